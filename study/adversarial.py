@@ -1,0 +1,78 @@
+"""The adversarial environment: a vector wrapper that perturbs every action before the step.
+
+It attacks any agent whose Gaussian is available: `policy.distribution(obs)` must return the
+mean (n, act) and std (act,) or (n, act) of the action distribution at raw observations.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Callable, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from study.attack import AttackResult, mas_attack, random_attack
+from study.config import AttackConfig
+
+NORM_ORDERS = {"l1": 1.0, "l2": 2.0, "linf": float("inf")}
+
+Attack = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], AttackResult]
+"""(sampled action, mean, std) -> AttackResult."""
+
+
+class GaussianPolicy(Protocol):
+    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.Generator | None = None) -> Attack:
+    """The MAS attack ('mas') or its random control of the same budget ('random') as a callable."""
+    if method == "mas":
+        return partial(_mas, norm=norm, config=config)
+    if method == "random":
+        if generator is None:
+            raise ValueError("generator: the random attack needs a torch.Generator")
+        return partial(_random, norm=norm, budget=config.budget, generator=generator)
+    raise ValueError(f"method must be 'mas' or 'random', got {method!r}")
+
+
+def _mas(action, mean, std, *, norm: str, config: AttackConfig) -> AttackResult:
+    return mas_attack(action, mean, std, norm=norm, budget=config.budget, step_size=config.step_size,
+                      tolerance=config.tolerance, max_iterations=config.max_iterations)
+
+
+def _random(action, mean, std, *, norm: str, budget: float, generator: torch.Generator) -> AttackResult:
+    return random_attack(action, norm=norm, budget=budget, generator=generator)
+
+
+class AdversarialVectorEnv(gym.vector.VectorWrapper):
+    """Executes attack(a, mu(s), sigma) instead of a.
+
+    `info` gains, per environment, the executed action, the norm of the projected displacement
+    (in the attack's own norm) and the number of gradient steps the attack took.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, policy: GaussianPolicy, attack: Attack, norm: str):
+        super().__init__(env)
+        self.policy = policy
+        self.attack = attack
+        self.norm_order = NORM_ORDERS[norm]
+        self._obs: np.ndarray | None = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._obs = obs
+        return obs, info
+
+    def step(self, actions):
+        action = torch.as_tensor(actions, dtype=torch.float32)
+        mean, std = self.policy.distribution(torch.as_tensor(self._obs, dtype=torch.float32))
+        result = self.attack(action, mean, std)
+        executed = result.action.numpy()
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        self._obs = obs
+        info["executed_action"] = executed
+        info["attack_delta_norm"] = torch.linalg.vector_norm(result.delta, ord=self.norm_order, dim=-1).numpy()
+        info["attack_iterations"] = result.iterations.numpy()
+        return obs, reward, terminated, truncated, info

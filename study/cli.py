@@ -1,0 +1,149 @@
+"""Command line: `python -m study {init-store,train,evaluate,bench}`.
+
+Every config field becomes a flag whose help is the field's docstring (`--ppo.gamma 0.99`).
+Bad input prints one line naming the value and exits with status 2 before the store is touched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, ConfigError, EvalConfig, RunConfig,
+                          field_docs, get_profile)
+from study.tracking import DEFAULT_RESULTS, StoreError
+
+SIZE_FIELDS = {"episodes"}  # set by the profile unless given
+
+
+class OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse prints the whole usage; one line is enough
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _flag_type(annotation: str):
+    if annotation == "int":
+        return {"type": int}
+    if annotation == "float":
+        return {"type": float}
+    if annotation == "bool":
+        return {"action": argparse.BooleanOptionalAction}
+    if annotation.startswith("tuple[int"):
+        return {"type": int, "nargs": "+"}
+    return {"type": str}
+
+
+def add_config_flags(parser: argparse.ArgumentParser, cls, prefix: str = "", skip: tuple[str, ...] = ()) -> None:
+    """One flag per (nested) field, default None so that only what the user gives overrides."""
+    docs = field_docs(cls)
+    group = parser.add_argument_group(prefix.rstrip(".") or cls.__name__) if prefix else parser
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        if isinstance(f.type, str) and f.type in ("EnvConfig", "PPOConfig", "AttackConfig"):
+            add_config_flags(parser, f.default_factory, f"{prefix}{f.name}.")
+            continue
+        name = f"{prefix}{f.name}"
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        help_text = docs.get(f.name, "")
+        if name not in SIZE_FIELDS:
+            help_text += f" (default: {default})"
+        group.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None, help=help_text,
+                           **_flag_type(f.type))
+
+
+def build_config(cls, values: dict, fixed: dict | None = None):
+    """cls(**defaults overridden by the flags given), nested by the dotted flag names."""
+    nested: dict = dict(fixed or {})
+    for key, value in values.items():
+        if value is None:
+            continue
+        *parents, leaf = key.split(".")
+        target = nested
+        for parent in parents:
+            target = target.setdefault(parent, {})
+        target[leaf] = tuple(value) if isinstance(value, list) else value
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in nested:
+            value = nested[f.name]
+            kwargs[f.name] = f.default_factory(**value) if isinstance(value, dict) else value
+    return cls(**kwargs)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="python -m study", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+
+    def common(sub):
+        sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
+                         help="folder of the SQLite store, receipts and logs (default: results)")
+        sub.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    init = commands.add_parser("init-store", help="create the store and the profile's experiment once")
+    init.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
+    common(init)
+
+    train = commands.add_parser("train", help="train one agent and log it to MLflow")
+    add_config_flags(train, RunConfig)
+    common(train)
+
+    evaluate = commands.add_parser("evaluate", help="evaluate finished training runs in every environment")
+    evaluate.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
+    evaluate.add_argument("--agent", choices=AGENT_KINDS, help="only this agent kind")
+    evaluate.add_argument("--seed", type=int, help="only this seed")
+    evaluate.add_argument("--environments", nargs="+", choices=EVAL_ENVIRONMENTS, default=list(EVAL_ENVIRONMENTS),
+                          help="environments to evaluate in (default: all)")
+    add_config_flags(evaluate, EvalConfig, skip=("environment",))
+    common(evaluate)
+
+    bench = commands.add_parser("bench", help="environment and training throughput, to results/bench.json")
+    bench.add_argument("--steps", type=int, default=200_000, help="environment steps per measurement")
+    common(bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    values = {key: value for key, value in vars(args).items()
+              if key not in ("command", "results_dir", "no_progress", "agent_filter")}
+    try:
+        if args.command == "init-store":
+            from study.tracking import ensure_experiment
+
+            experiment_id = ensure_experiment(get_profile(args.profile).name, args.results_dir)
+            print(f"store ready: experiment {experiment_id} for profile {args.profile}")
+            return 0
+        if args.command == "train":
+            from study.jobs import train_job
+
+            profile = get_profile(values.get("profile") or "paper")
+            fixed = {"episodes": profile.train_episodes}
+            config = build_config(RunConfig, values, fixed)
+            train_job(config, args.results_dir, progress=not args.no_progress)
+            return 0
+        if args.command == "evaluate":
+            from study.jobs import evaluate_job
+
+            profile = get_profile(args.profile)
+            if args.seed is not None and args.seed < 0:
+                raise ConfigError(f"seed must be non-negative, got {args.seed}")
+            eval_values = {k: v for k, v in values.items()
+                           if k not in ("profile", "agent", "seed", "environments")}
+            configs = [build_config(EvalConfig, eval_values, {"environment": env, "episodes": profile.eval_episodes})
+                       for env in args.environments]
+            evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
+                         progress=not args.no_progress)
+            return 0
+        if args.command == "bench":
+            from study.bench import run_bench
+
+            run_bench(args.steps, args.results_dir)
+            return 0
+    except (ConfigError, StoreError) as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+    return 2

@@ -1,0 +1,281 @@
+"""Configuration of the study: frozen dataclasses, named profiles, validation.
+
+Every field carries a one-line docstring; `study.cli` turns those lines into `--help`.
+A profile (`paper`, `quick`, `smoke`) changes sizes only, never code paths.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import hashlib
+import inspect
+import json
+import math
+from dataclasses import dataclass, field
+from functools import cache
+
+AGENT_KINDS = ("nominal", "robust-l1", "robust-l2")
+"""Agent kinds of the study: trained without attack, or under the MAS attack with an l1 or l2 ball."""
+
+EVAL_ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-l1", "random-l2")
+"""Environments every agent is evaluated in: no attack, the MAS attack, and the random control."""
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range; the message names the value."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The environment and how it is vectorised."""
+
+    env_id: str = "LunarLanderContinuous-v3"
+    """gymnasium environment id (Box2D, 1000-step limit)"""
+    num_envs: int = 16
+    """environments stepped together in one synchronous vector"""
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Proximal policy optimisation with a shared actor-critic trunk (DESIGN.md section 3)."""
+
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """widths of the shared tanh trunk"""
+    rollout_steps: int = 256
+    """steps per environment between two updates (batch = rollout_steps * num_envs)"""
+    minibatch_size: int = 1024
+    """samples per gradient step"""
+    update_epochs: int = 10
+    """passes over each batch"""
+    learning_rate: float = 3e-4
+    """Adam learning rate"""
+    gamma: float = 0.999
+    """discount factor"""
+    gae_lambda: float = 0.98
+    """GAE lambda"""
+    clip_coef: float = 0.2
+    """PPO surrogate clipping range"""
+    value_coef: float = 0.5
+    """weight of the value loss in the joint loss"""
+    entropy_coef: float = 0.0
+    """weight of the entropy bonus in the joint loss"""
+    max_grad_norm: float = 0.5
+    """global gradient-norm clip"""
+    reward_scale: float = 0.01
+    """rewards are multiplied by this before learning (the authors' 0.01)"""
+    obs_clip: float = 5.0
+    """normalised observations are clipped to [-obs_clip, obs_clip]"""
+    init_log_std: float = 0.0
+    """initial log standard deviation of the Gaussian actor"""
+    normalize_advantages: bool = True
+    """standardise advantages within each minibatch"""
+
+
+@dataclass(frozen=True)
+class AttackConfig:
+    """The MAS attack applied during adversarial training (the paper's Algorithm 1)."""
+
+    budget: float = 1.0
+    """radius B of the l1 or l2 ball the perturbation is projected onto"""
+    step_size: float = 3.0
+    """gradient step size alpha"""
+    tolerance: float = 0.1
+    """per-sample convergence threshold epsilon on the change of the action ("-inf" runs every iteration, as the released code does)"""
+    max_iterations: int = 25
+    """gradient steps allowed after the first two"""
+    buffer_action: str = "sampled"
+    """action the PPO buffer stores: 'sampled' (the agent's own, faithful) or 'executed' (the perturbed one)"""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One training run: an agent kind, a seed, and everything that shapes it."""
+
+    agent: str = "nominal"
+    """agent kind: nominal, robust-l1 or robust-l2"""
+    seed: int = 0
+    """seed of python, numpy, torch and the environments"""
+    profile: str = "paper"
+    """named size profile: paper, quick or smoke"""
+    episodes: int = 15_000
+    """training episodes (the profile sets it)"""
+    torch_threads: int = 1
+    """torch intra-op threads; one per job keeps runs bit-identical and lets jobs run side by side"""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    attack: AttackConfig = field(default_factory=AttackConfig)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def attack_norm(self) -> str | None:
+        """The ball of the training attack: 'l1', 'l2', or None for the nominal agent."""
+        return None if self.agent == "nominal" else self.agent.removeprefix("robust-")
+
+    @property
+    def run_name(self) -> str:
+        return f"{self.agent}-seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation of one trained agent in one environment."""
+
+    environment: str = "nominal"
+    """nominal, mas-l1, mas-l2, random-l1 or random-l2"""
+    episodes: int = 100
+    """test episodes per (agent, seed, environment) (the profile sets it)"""
+    env_seed: int = 10_000
+    """first environment seed; episode i uses env_seed + i for every agent (a paired design)"""
+    deterministic: bool = False
+    """act with the Gaussian mean instead of a sampled action (the authors sample)"""
+    num_envs: int = 16
+    """environments evaluated together"""
+    policy_seed: int = 0
+    """seed of the action sampling and of the random control"""
+    attack: AttackConfig = field(default_factory=AttackConfig)
+
+    def __post_init__(self) -> None:
+        if self.environment not in EVAL_ENVIRONMENTS:
+            raise ConfigError(
+                f"unknown environment {self.environment!r}; known: {', '.join(EVAL_ENVIRONMENTS)}"
+            )
+        _require_positive("episodes", self.episodes)
+        _require_positive("num_envs", self.num_envs)
+        _require_non_negative("env_seed", self.env_seed)
+        _validate_attack(self.attack)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Sizes of a study; the code paths are the same for every profile."""
+
+    name: str
+    train_episodes: int
+    seeds: tuple[int, ...]
+    eval_episodes: int
+    cost: str
+
+
+PROFILES = {
+    "paper": Profile("paper", 15_000, tuple(range(7)), 100, "a few hours on 2 cores"),
+    "quick": Profile("quick", 3_000, (0, 1), 50, "under 20 minutes on 2 cores"),
+    "smoke": Profile("smoke", 12, (0,), 4, "seconds; for the tests"),
+}
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise ConfigError(f"unknown profile {name!r}; known: {', '.join(PROFILES)}")
+    return PROFILES[name]
+
+
+def _require_positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ConfigError(f"{name} must be positive, got {value!r}")
+
+
+def _require_non_negative(name: str, value: float) -> None:
+    if not value >= 0:
+        raise ConfigError(f"{name} must be non-negative, got {value!r}")
+
+
+def _validate_attack(attack: AttackConfig) -> None:
+    _require_non_negative("attack.budget", attack.budget)
+    _require_non_negative("attack.step_size", attack.step_size)
+    _require_non_negative("attack.max_iterations", attack.max_iterations)
+    if math.isnan(attack.tolerance):
+        raise ConfigError("attack.tolerance must not be NaN")
+    if attack.buffer_action not in ("sampled", "executed"):
+        raise ConfigError(
+            f"attack.buffer_action must be 'sampled' or 'executed', got {attack.buffer_action!r}"
+        )
+
+
+def validate(config: RunConfig) -> None:
+    """Raise ConfigError naming the first value out of range."""
+    if config.agent not in AGENT_KINDS:
+        raise ConfigError(f"unknown agent kind {config.agent!r}; known: {', '.join(AGENT_KINDS)}")
+    get_profile(config.profile)
+    _require_positive("episodes", config.episodes)
+    _require_non_negative("seed", config.seed)
+    _require_positive("torch_threads", config.torch_threads)
+    _require_positive("env.num_envs", config.env.num_envs)
+    ppo = config.ppo
+    for name in ("rollout_steps", "minibatch_size", "update_epochs", "learning_rate", "max_grad_norm",
+                 "reward_scale", "obs_clip"):
+        _require_positive(f"ppo.{name}", getattr(ppo, name))
+    if not ppo.hidden_sizes or min(ppo.hidden_sizes) < 1:
+        raise ConfigError(f"ppo.hidden_sizes must be positive widths, got {ppo.hidden_sizes!r}")
+    for name in ("gamma", "gae_lambda"):
+        if not 0.0 <= getattr(ppo, name) <= 1.0:
+            raise ConfigError(f"ppo.{name} must lie in [0, 1], got {getattr(ppo, name)!r}")
+    for name in ("clip_coef", "value_coef", "entropy_coef"):
+        _require_non_negative(f"ppo.{name}", getattr(ppo, name))
+    if ppo.minibatch_size > ppo.rollout_steps * config.env.num_envs:
+        raise ConfigError(
+            f"ppo.minibatch_size {ppo.minibatch_size} exceeds the batch "
+            f"{ppo.rollout_steps * config.env.num_envs} (rollout_steps * env.num_envs)"
+        )
+    _validate_attack(config.attack)
+
+
+def to_dict(config) -> dict:
+    return dataclasses.asdict(config)
+
+
+def flat_params(config) -> dict[str, str]:
+    """The config as dotted MLflow params: {'ppo.gamma': '0.999', ...}."""
+    out: dict[str, str] = {}
+
+    def walk(prefix: str, value) -> None:
+        if isinstance(value, dict):
+            for key, inner in value.items():
+                walk(f"{prefix}{key}.", inner)
+        else:
+            out[prefix[:-1]] = json.dumps(value) if isinstance(value, (list, tuple)) else str(value)
+
+    walk("", to_dict(config))
+    return out
+
+
+def config_hash(config) -> str:
+    """A short stable hash of the whole config (sorted canonical JSON)."""
+    text = json.dumps(to_dict(config), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def from_dict(cls, data: dict):
+    """Rebuild a (nested) config dataclass from `to_dict` output."""
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        value = data[f.name]
+        factory = f.default_factory
+        if factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory):
+            value = from_dict(factory, value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+@cache
+def field_docs(cls) -> dict[str, str]:
+    """The one-line docstring under each field of a dataclass, read from its source."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body
+    docs = {}
+    for node, following in zip(body, body[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+            and isinstance(following.value.value, str)
+        ):
+            docs[node.target.id] = following.value.value.strip()
+    return docs

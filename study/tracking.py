@@ -1,0 +1,245 @@
+"""Everything the study writes to or reads from MLflow, and its receipt files.
+
+Store: the embedded SQLite file `<results>/mlflow.db` unless MLFLOW_TRACKING_URI names another.
+One experiment per profile. Tags under the `study.` prefix say what a run is.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from study.config import RunConfig, config_hash, flat_params, from_dict, get_profile, to_dict
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_RESULTS = Path(os.environ.get("STUDY_RESULTS_DIR", "results"))
+METRIC_BATCH = 1000  # MLflow's log_batch accepts at most 1000 metrics a call
+
+TAG_STAGE = "study.stage"
+TAG_PROFILE = "study.profile"
+TAG_AGENT = "study.agent_kind"
+TAG_SEED = "study.seed"
+TAG_HASH = "study.config_hash"
+TAG_COMMIT = "study.git_commit"
+TAG_COMMAND = "study.command"
+TAG_ENVIRONMENT = "study.environment"
+TAG_TRAINING_RUN = "study.training_run_id"
+
+
+class StoreError(RuntimeError):
+    """The tracking store is missing, broken, or lacks the run asked for."""
+
+
+def tracking_uri(results_dir: Path = DEFAULT_RESULTS) -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{(Path(results_dir) / 'mlflow.db').resolve()}"
+
+
+def experiment_name(profile: str) -> str:
+    return f"mas-robust-rl-{profile}"
+
+
+def client(results_dir: Path = DEFAULT_RESULTS):
+    from mlflow.tracking import MlflowClient
+
+    uri = tracking_uri(results_dir)
+    if uri.startswith("sqlite:///"):
+        Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    return MlflowClient(tracking_uri=uri)
+
+
+def ensure_experiment(profile: str, results_dir: Path = DEFAULT_RESULTS) -> str:
+    """Create the store (schema migrations) and the profile's experiment if missing; return its id.
+
+    Run it once before parallel jobs start: MLflow's migrations and experiment creation race
+    when several processes do them at once on a fresh SQLite file.
+    """
+    get_profile(profile)
+    store = client(results_dir)
+    name = experiment_name(profile)
+    experiment = store.get_experiment_by_name(name)
+    if experiment is not None:
+        return experiment.experiment_id
+    artifact_location = None
+    if tracking_uri(results_dir).startswith("sqlite:"):
+        artifact_location = (Path(results_dir).resolve() / "artifacts" / profile).as_uri()
+    try:
+        return store.create_experiment(name, artifact_location=artifact_location)
+    except Exception:
+        experiment = store.get_experiment_by_name(name)  # another process won the race
+        if experiment is None:
+            raise
+        return experiment.experiment_id
+
+
+def require_experiment(profile: str, results_dir: Path = DEFAULT_RESULTS) -> str:
+    """The profile's experiment id, or StoreError saying how to create it (reads never create)."""
+    uri = tracking_uri(results_dir)
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():
+        raise StoreError(f"no tracking store at {uri}; run `make train PROFILE={profile}` first")
+    try:
+        experiment = client(results_dir).get_experiment_by_name(experiment_name(profile))
+    except Exception as error:  # a corrupt or foreign file
+        raise StoreError(f"cannot read the tracking store at {uri}: {error}") from error
+    if experiment is None:
+        raise StoreError(f"the store at {uri} has no experiment {experiment_name(profile)!r}; "
+                         f"run `make train PROFILE={profile}` first")
+    return experiment.experiment_id
+
+
+def git_commit() -> str:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
+                                text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=PROJECT_ROOT,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit + ("-dirty" if dirty else "")
+
+
+def command_line() -> str:
+    return shlex.join([Path(sys.executable).name, "-m", "study", *sys.argv[1:]])
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON to a temporary file beside `path`, then rename: readers see all or nothing."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, prefix=f".{path.name}.", delete=False) as tmp:
+        json.dump(data, tmp, indent=2, sort_keys=True)
+        tmp.write("\n")
+        tmp.flush()
+        os.fsync(tmp.fileno())
+    os.replace(tmp.name, path)
+
+
+def receipt_path(results_dir: Path, profile: str, stage: str, name: str) -> Path:
+    return Path(results_dir) / profile / "receipts" / stage / f"{name}.json"
+
+
+class TrackedRun:
+    """An MLflow run that is FINISHED only if the block inside `with` completes.
+
+    Metrics are buffered and sent with log_batch; an exception (or Ctrl-C) marks the run
+    FAILED or KILLED, and a SIGKILL leaves it RUNNING: never FINISHED either way.
+    """
+
+    def __init__(self, store, experiment_id: str, run_name: str, tags: dict[str, str]):
+        self.store = store
+        self.run = store.create_run(experiment_id, run_name=run_name, tags=tags)
+        self.run_id = self.run.info.run_id
+        self._metrics: list = []
+
+    def __enter__(self) -> "TrackedRun":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.flush()
+            self.store.set_terminated(self.run_id, "FINISHED")
+        else:
+            self.store.set_terminated(self.run_id, "KILLED" if exc_type is KeyboardInterrupt else "FAILED")
+
+    def log_params(self, params: dict[str, str]) -> None:
+        from mlflow.entities import Param
+
+        items = [Param(key, value) for key, value in params.items()]
+        for start in range(0, len(items), 100):
+            self.store.log_batch(self.run_id, params=items[start:start + 100])
+
+    def log_metrics(self, rows: list[dict[str, float]], steps: list[int]) -> None:
+        """Queue one point per (row, key): rows[i][key] at step steps[i]."""
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        for row, step in zip(rows, steps):
+            for key, value in row.items():
+                if value is not None:
+                    self._metrics.append(Metric(key, float(value), now, int(step)))
+        if len(self._metrics) >= METRIC_BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        while self._metrics:
+            chunk, self._metrics = self._metrics[:METRIC_BATCH], self._metrics[METRIC_BATCH:]
+            self.store.log_batch(self.run_id, metrics=chunk)
+
+    def log_json(self, data: dict, artifact_file: str) -> None:
+        self.store.log_dict(self.run_id, data, artifact_file)
+
+    def log_file(self, path: Path, artifact_path: str | None = None) -> None:
+        self.store.log_artifact(self.run_id, str(path), artifact_path)
+
+
+def run_tags(config, stage: str, **extra: str) -> dict[str, str]:
+    tags = {
+        TAG_STAGE: stage,
+        TAG_PROFILE: config.profile if hasattr(config, "profile") else extra.pop("profile"),
+        TAG_HASH: config_hash(config),
+        TAG_COMMIT: git_commit(),
+        TAG_COMMAND: command_line(),
+    }
+    tags.update(extra)
+    return tags
+
+
+def training_tags(config: RunConfig) -> dict[str, str]:
+    return run_tags(config, "train", **{TAG_AGENT: config.agent, TAG_SEED: str(config.seed)})
+
+
+def log_config(run: TrackedRun, config) -> None:
+    run.log_params(flat_params(config))
+    run.log_json(to_dict(config), "config.json")
+
+
+def save_weights(run: TrackedRun, state_dict: dict[str, torch.Tensor]) -> None:
+    """The state dict alone (tensors only), so it loads with torch.load(weights_only=True)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "weights.pt"
+        torch.save(state_dict, path)
+        run.log_file(path, "model")
+
+
+def finished_runs(profile: str, stage: str, results_dir: Path = DEFAULT_RESULTS, **tags: str) -> list:
+    """FINISHED runs of a stage in the profile's experiment, newest first, filtered by study tags."""
+    experiment_id = require_experiment(profile, results_dir)
+    query = [f"tags.`{TAG_STAGE}` = '{stage}'", "attributes.status = 'FINISHED'"]
+    query += [f"tags.`study.{key}` = '{value}'" for key, value in tags.items()]
+    return client(results_dir).search_runs(
+        [experiment_id], " and ".join(query), max_results=50_000, order_by=["attributes.start_time DESC"]
+    )
+
+
+def get_run(run_id: str, results_dir: Path = DEFAULT_RESULTS):
+    try:
+        return client(results_dir).get_run(run_id)
+    except Exception as error:
+        raise StoreError(f"no run {run_id!r} in the store at {tracking_uri(results_dir)}") from error
+
+
+def load_training_config(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> RunConfig:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = client(results_dir).download_artifacts(run_id, "config.json", tmp)
+        return from_dict(RunConfig, json.loads(Path(path).read_text()))
+
+
+def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS):
+    """Rebuild the trained policy of a training run from the store (no unpickling of code)."""
+    from study.agent import ActorCritic
+
+    get_run(run_id, results_dir)
+    config = load_training_config(run_id, results_dir)
+    agent = ActorCritic.from_config(config)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = client(results_dir).download_artifacts(run_id, "model/weights.pt", tmp)
+        agent.load_state_dict(torch.load(path, weights_only=True))
+    agent.eval()
+    return agent
