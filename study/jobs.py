@@ -96,3 +96,76 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True) -> di
           f"{result.seconds:.0f} s ({result.env_steps / result.seconds:,.0f} steps/s), "
           f"last-{RECENT} mean return {final_mean:.1f}, run {run.run_id}", flush=True)
     return receipt
+
+
+def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None, seed: int | None) -> list:
+    """The newest FINISHED training run of each (agent, seed) of the profile, after the filters."""
+    filters = {}
+    if agent is not None:
+        filters["agent_kind"] = agent
+    if seed is not None:
+        filters["seed"] = str(seed)
+    runs = tracking.finished_runs(profile, "train", results_dir, **filters)
+    newest = {}
+    for run in runs:  # newest first
+        newest.setdefault(run.info.run_name, run)
+    if not newest:
+        wanted = f"{agent or '*'}-seed{'*' if seed is None else seed}"
+        raise tracking.StoreError(f"no FINISHED training run {wanted} in profile {profile!r}; train it first")
+    return sorted(newest.values(), key=lambda run: run.info.run_name)
+
+
+def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
+                 seed: int | None = None, run_id: str | None = None, progress: bool = True) -> list[dict]:
+    """Evaluate training runs in every environment of `configs`; one MLflow run per environment."""
+    from study.evaluate import evaluate
+
+    if run_id is not None:
+        training_runs = [tracking.get_run(run_id, results_dir)]
+        if training_runs[0].info.status != "FINISHED":
+            raise tracking.StoreError(f"training run {run_id} is {training_runs[0].info.status}, not FINISHED")
+    else:
+        training_runs = training_runs_to_evaluate(profile, results_dir, agent, seed)
+    experiment_id = tracking.ensure_experiment(profile, results_dir)
+    store = tracking.client(results_dir)
+    receipts = []
+    for training_run in training_runs:
+        train_tags = training_run.data.tags
+        name = training_run.info.run_name
+        policy = tracking.load_agent(training_run.info.run_id, results_dir)
+        train_config = tracking.load_training_config(training_run.info.run_id, results_dir)
+        summary = {}
+        for config in configs:
+            tags = tracking.run_tags(config, "evaluate", profile=profile, **{
+                tracking.TAG_AGENT: train_tags[tracking.TAG_AGENT], tracking.TAG_SEED: train_tags[tracking.TAG_SEED],
+                tracking.TAG_ENVIRONMENT: config.environment, tracking.TAG_TRAINING_RUN: training_run.info.run_id,
+                "study.training_config_hash": train_tags.get(tracking.TAG_HASH, ""),
+            })
+            start = time.perf_counter()
+            with tracking.TrackedRun(store, experiment_id, f"eval-{name}-{config.environment}", tags) as run:
+                tracking.log_config(run, config)
+                episodes = evaluate(policy, config, train_config.env)
+                run.log_metrics(
+                    [{"episode_return": e.env_return, "episode_return_scaled": e.env_return / 100.0,
+                      "episode_length": e.length, "attack_delta_norm": e.attack_delta_norm,
+                      "attack_iterations": e.attack_iterations} for e in episodes],
+                    [e.episode for e in episodes])
+                mean_return = float(np.mean([e.env_return for e in episodes]))
+                run.log_metrics([{"mean_return": mean_return}], [len(episodes)])
+                log_table(run, episodes_frame(episodes), "episodes.parquet")
+            summary[config.environment] = {"run_id": run.run_id, "mean_return": round(mean_return, 3),
+                                           "episodes": len(episodes)}
+            if progress:
+                print(f"  {name} in {config.environment}: mean return {mean_return:.1f} over {len(episodes)} "
+                      f"episodes ({time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
+        receipt = {
+            "stage": "evaluate", "profile": profile, "training_run_id": training_run.info.run_id,
+            "run_name": name, "git_commit": tracking.git_commit(),
+            "config_hashes": {config.environment: config_hash(config) for config in configs},
+            "environments": summary,
+        }
+        tracking.write_json_atomic(tracking.receipt_path(results_dir, profile, "evaluate", name), receipt)
+        print(f"eval {name}: " + ", ".join(f"{env} {cell['mean_return']:.1f}" for env, cell in summary.items()),
+              flush=True)
+        receipts.append(receipt)
+    return receipts

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import torch
 
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
 from study.config import RunConfig, config_hash, flat_params, from_dict, get_profile, to_dict
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
