@@ -110,9 +110,9 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
             log_prob_buf[t] = log_prob
             value_buf[t] = value.numpy()
             learn_reward = reward * ppo.reward_scale
-            if truncated.any():
+            cut = np.flatnonzero(truncated & ~terminated)
+            if cut.size:
                 # A time limit is not a failure: bootstrap V(s_T) where the episode was cut.
-                cut = np.flatnonzero(truncated & ~terminated)
                 final_obs = np.stack([info["final_obs"][i] for i in cut])
                 with torch.no_grad():
                     _, _, final_value = agent.heads(agent.normalizer(torch.from_numpy(final_obs)))
