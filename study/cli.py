@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -73,6 +74,13 @@ def build_config(cls, values: dict, fixed: dict | None = None):
     return cls(**kwargs)
 
 
+def read_receipt(path: Path) -> dict:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        raise ConfigError(f"cannot read receipt {path}: {error}") from error
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="python -m study", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
@@ -94,6 +102,8 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
     evaluate.add_argument("--agent", choices=AGENT_KINDS, help="only this agent kind")
     evaluate.add_argument("--seed", type=int, help="only this seed")
+    evaluate.add_argument("--train-receipt", type=Path, help="only the training run named by this receipt")
+    evaluate.add_argument("--run-id", help="only this training run")
     evaluate.add_argument("--environments", nargs="+", choices=EVAL_ENVIRONMENTS, default=list(EVAL_ENVIRONMENTS),
                           help="environments to evaluate in (default: all)")
     add_config_flags(evaluate, EvalConfig, skip=("environment",))
@@ -131,12 +141,15 @@ def main(argv: list[str] | None = None) -> int:
             profile = get_profile(args.profile)
             if args.seed is not None and args.seed < 0:
                 raise ConfigError(f"seed must be non-negative, got {args.seed}")
+            run_id = args.run_id
+            if args.train_receipt is not None:
+                run_id = read_receipt(args.train_receipt)["run_id"]
             eval_values = {k: v for k, v in values.items()
-                           if k not in ("profile", "agent", "seed", "environments")}
+                           if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id")}
             configs = [build_config(EvalConfig, eval_values, {"environment": env, "episodes": profile.eval_episodes})
                        for env in args.environments]
             evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
-                         progress=not args.no_progress)
+                         run_id=run_id, progress=not args.no_progress)
             return 0
         if args.command == "bench":
             from study.bench import run_bench

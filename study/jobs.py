@@ -122,6 +122,8 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
 
     if run_id is not None:
         training_runs = [tracking.get_run(run_id, results_dir)]
+        if training_runs[0].data.tags.get(tracking.TAG_STAGE) != "train":
+            raise tracking.StoreError(f"run {run_id} is not a training run")
         if training_runs[0].info.status != "FINISHED":
             raise tracking.StoreError(f"training run {run_id} is {training_runs[0].info.status}, not FINISHED")
     else:

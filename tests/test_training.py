@@ -1,0 +1,111 @@
+"""Training into a real temporary MLflow store: config validation, the tracked run, reload, determinism."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from study import load_agent, tracking
+from study.cli import main
+from study.config import RunConfig, get_profile
+from study.train import train
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["--profile", "nope"], "nope"),
+    (["--agent", "robust-l7"], "robust-l7"),
+    (["--episodes", "0"], "episodes"),
+    (["--episodes", "-5"], "episodes"),
+    (["--seed", "-1"], "seed"),
+    (["--seed", "three"], "three"),
+    (["--ppo.gamma", "1.5"], "ppo.gamma"),
+    (["--ppo.learning-rate", "fast"], "fast"),
+    (["--attack.budget", "-1"], "attack.budget"),
+    (["--attack.buffer-action", "both"], "both"),
+    (["--no-such-flag", "1"], "--no-such-flag"),
+])
+def test_bad_config_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, named):
+    with pytest.raises(SystemExit) as exited:
+        code = main(["train", "--profile", "smoke", *argv, "--results-dir", str(tmp_path / "r")])
+        raise SystemExit(code)
+    assert exited.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and named in err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    results = tmp_path_factory.mktemp("store") / "results"
+    assert main(["train", "--agent", "nominal", "--seed", "3", "--profile", "smoke",
+                 "--results-dir", str(results), "--no-progress"]) == 0
+    receipt = json.loads((results / "smoke/receipts/train/nominal-seed3.json").read_text())
+    return results, receipt
+
+
+def test_smoke_run_is_fully_tracked(smoke_run):
+    results, receipt = smoke_run
+    store = tracking.client(results)
+    run = store.get_run(receipt["run_id"])
+    assert run.info.status == "FINISHED" and run.info.run_name == "nominal-seed3"
+    assert store.get_experiment(run.info.experiment_id).name == "mas-robust-rl-smoke"
+    tags = run.data.tags
+    assert tags["study.agent_kind"] == "nominal" and tags["study.seed"] == "3"
+    assert tags["study.profile"] == "smoke" and tags["study.config_hash"] == receipt["config_hash"]
+    assert "train" in tags["study.command"] and tags["study.git_commit"]
+    assert run.data.params["ppo.gamma"] == str(RunConfig().ppo.gamma)
+    assert run.data.params["episodes"] == str(get_profile("smoke").train_episodes)
+
+    episodes = get_profile("smoke").train_episodes
+    history = store.get_metric_history(run.info.run_id, "episode_return")
+    assert [m.step for m in history] == list(range(1, episodes + 1))
+    scaled = store.get_metric_history(run.info.run_id, "episode_return_scaled")
+    np.testing.assert_allclose([m.value for m in scaled], [m.value / 100 for m in history])
+    lengths = store.get_metric_history(run.info.run_id, "episode_length")
+    assert all(m.value >= 1 for m in lengths)
+
+    artifacts = {a.path for a in store.list_artifacts(run.info.run_id)}
+    assert {"config.json", "episodes.parquet", "model"} <= artifacts
+    table = pd.read_parquet(store.download_artifacts(run.info.run_id, "episodes.parquet", str(results / "dl")))
+    np.testing.assert_allclose(table["return"], [m.value for m in history])
+    assert receipt["final_mean_return"] == pytest.approx(table["return"].mean(), abs=1e-3)
+    weights = torch.load(store.download_artifacts(run.info.run_id, "model/weights.pt", str(results / "dl")),
+                         weights_only=True)
+    assert "log_std" in weights and "normalizer.mean" in weights
+
+
+def test_loaded_agent_acts_like_the_trained_one_and_training_is_deterministic(smoke_run):
+    results, receipt = smoke_run
+    config = RunConfig(agent="nominal", seed=3, profile="smoke", episodes=get_profile("smoke").train_episodes)
+    retrained = train(config)  # same seed and config, so it must be the same agent
+    store = tracking.client(results)
+    logged = [m.value for m in store.get_metric_history(receipt["run_id"], "episode_return")]
+    assert [e.env_return for e in retrained.episodes] == logged
+
+    loaded = load_agent(receipt["run_id"], results)
+    obs = np.random.default_rng(0).normal(size=(64, 8)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.act(obs, deterministic=True), retrained.agent.act(obs, deterministic=True))
+    sampled = [agent.act(obs, generator=torch.Generator().manual_seed(5)) for agent in (loaded, retrained.agent)]
+    np.testing.assert_array_equal(*sampled)
+
+
+def test_different_seeds_give_different_runs():
+    runs = [train(RunConfig(seed=seed, profile="smoke", episodes=6)) for seed in (0, 1)]
+    assert [e.env_return for e in runs[0].episodes] != [e.env_return for e in runs[1].episodes]
+
+
+def test_failed_run_is_not_finished_and_writes_no_receipt(tmp_path, monkeypatch):
+    import study.train
+
+    def explode(config, on_episodes=None):
+        raise RuntimeError("simulated crash mid-training")
+
+    monkeypatch.setattr(study.train, "train", explode)
+    with pytest.raises(RuntimeError):
+        main(["train", "--profile", "smoke", "--results-dir", str(tmp_path), "--no-progress"])
+    runs = tracking.client(tmp_path).search_runs([tracking.require_experiment("smoke", tmp_path)])
+    assert [run.info.status for run in runs] == ["FAILED"]
+    assert not list(Path(tmp_path).rglob("receipts/train/*.json"))
