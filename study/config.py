@@ -48,8 +48,10 @@ class PPOConfig:
     """samples per gradient step"""
     update_epochs: int = 10
     """passes over each batch"""
-    learning_rate: float = 3e-4
-    """Adam learning rate"""
+    learning_rate: float = 1e-3
+    """Adam learning rate at the first update"""
+    anneal_learning_rate: bool = True
+    """decay the learning rate linearly to zero over the training episodes"""
     gamma: float = 0.999
     """discount factor"""
     gae_lambda: float = 0.98

@@ -156,6 +156,8 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
             advantages=torch.from_numpy(advantages.reshape(-1)),
             returns=torch.from_numpy(returns.reshape(-1)),
         )
+        if ppo.anneal_learning_rate:
+            optimizer.param_groups[0]["lr"] = ppo.learning_rate * (1.0 - len(episodes) / config.episodes)
         ppo_update(agent, optimizer, batch, ppo, generator)
 
     envs.close()
