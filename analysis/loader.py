@@ -40,6 +40,16 @@ TRAIN_FILE = "train_episodes.parquet"
 EVAL_FILE = "eval_episodes.parquet"
 EPISODES_ARTIFACT = "episodes.parquet"
 
+
+def _file_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+FILE_MODE = _file_mode()
+"""permissions of written files: what open() would give (mkstemp alone gives 0600)"""
+
 TRAIN_COLUMNS = ["kind", "seed", "episode", "return", "return_scaled", "length", "run_id"]
 EVAL_COLUMNS = ["kind", "seed", "environment", "episode", "env_seed", "return", "return_scaled", "length",
                 "attack_delta_norm", "attack_iterations", "run_id", "training_run_id"]
@@ -333,6 +343,7 @@ def write_parquet_atomic(frame: pd.DataFrame, path: Path) -> None:
     os.close(fd)
     try:
         frame.to_parquet(tmp, index=False)
+        os.chmod(tmp, FILE_MODE)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

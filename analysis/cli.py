@@ -1,0 +1,213 @@
+"""Command line: `python -m analysis {snapshot,convergence,histograms,controls,figures,table,all}`.
+
+Every step reads the snapshot (`results/<profile>/{train,eval}_episodes.parquet`) and builds
+it from the tracking store only when it is missing (`snapshot` or `--rebuild-snapshot` rebuild it).
+Outputs are computed in memory first and written only when all of them succeeded, each one
+atomically (temporary file, then rename); bad input or missing runs print one line and exit 2
+without writing anything. Reruns on the same runs give byte-identical files.
+
+  snapshot     results/<p>/train_episodes.parquet, eval_episodes.parquet
+  convergence  results/<p>/convergence.csv, <figures>/<p>/convergence.{png,pdf}
+  histograms   <figures>/<p>/histograms-l1.{png,pdf}, histograms-l2.{png,pdf}
+  controls     <figures>/<p>/controls.{png,pdf}
+  figures      convergence, histograms and controls figures
+  table        results/<p>/summary.csv, summary.md, summary.tex, tests.csv, convergence.csv
+  all          every output above
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from analysis import loader
+from study.config import ConfigError, Profile, get_profile, PROFILES
+from study.tracking import DEFAULT_RESULTS, StoreError
+
+DEFAULT_FIGURES = Path("paper_figures")
+COMMANDS = ("snapshot", "convergence", "histograms", "controls", "figures", "table", "all")
+FIGURE_FORMATS = {
+    "png": {"Software": None},
+    "pdf": {"CreationDate": None, "Creator": None, "Producer": None},
+}
+"""formats of every figure and the metadata that would otherwise carry versions or timestamps"""
+NEEDS = {
+    "convergence": ("train",), "histograms": ("eval",), "controls": ("eval",), "figures": ("train", "eval"),
+    "table": ("train", "eval"), "all": ("train", "eval"),
+}
+
+
+class OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="python -m analysis", description=__doc__.splitlines()[0],
+                           formatter_class=argparse.RawDescriptionHelpFormatter,
+                           epilog="\n".join(__doc__.splitlines()[1:]))
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    helps = {
+        "snapshot": "rebuild the parquet snapshot from the tracking store",
+        "convergence": "training convergence plot (paper Fig. 3) and convergence.csv",
+        "histograms": "2 x 2 reward histograms per projection (paper Fig. 4)",
+        "controls": "supplementary figure: every agent in all five environments",
+        "figures": "convergence, histograms and controls figures",
+        "table": "summary table (Table I), controls, significance tests, convergence.csv",
+        "all": "every table and figure",
+    }
+    for name in COMMANDS:
+        sub = commands.add_parser(name, help=helps[name])
+        sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
+        sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
+                         help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
+        sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
+                         help="folder of the figures (default: paper_figures)")
+        if name != "snapshot":
+            sub.add_argument("--rebuild-snapshot", action="store_true",
+                             help="rebuild the snapshot from the store before the analysis")
+    return parser
+
+
+# --------------------------------------------------------------------------- rendering and writing
+
+
+def render_figure(fig, fmt: str) -> bytes:
+    """The figure's bytes in one format, without timestamps or software versions."""
+    from analysis.figures import style
+
+    buffer = io.BytesIO()
+    with style():
+        fig.savefig(buffer, format=fmt, metadata=FIGURE_FORMATS[fmt])
+    return buffer.getvalue()
+
+
+def csv_bytes(frame: pd.DataFrame) -> bytes:
+    return frame.to_csv(index=False, float_format="%.6g", lineterminator="\n").encode()
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write to a temporary file beside `path`, then rename it over `path` (readers see all or nothing)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp, loader.FILE_MODE)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# --------------------------------------------------------------------------- products
+
+
+class Outputs:
+    """Computes the products of one command in memory; `files` maps each path to its bytes."""
+
+    def __init__(self, profile: Profile, tables: dict, results_dir: Path, figures_dir: Path):
+        self.profile = profile
+        self.tables = tables
+        self.results = Path(results_dir) / profile.name
+        self.figures = Path(figures_dir) / profile.name
+        self.files: dict[Path, bytes] = {}
+        self._summary = None
+
+    def summary(self) -> pd.DataFrame:
+        from analysis import table
+
+        if self._summary is None:
+            self._summary = table.summary_table(self.tables["eval"])
+        return self._summary
+
+    def figure(self, name: str, fig) -> None:
+        from matplotlib.figure import Figure
+
+        assert isinstance(fig, Figure)
+        for fmt in FIGURE_FORMATS:
+            self.files[self.figures / f"{name}.{fmt}"] = render_figure(fig, fmt)
+
+    def convergence(self, with_figure: bool = True) -> None:
+        from analysis import figures
+
+        curves = figures.convergence_curves(self.tables["train"])
+        self.files[self.results / "convergence.csv"] = csv_bytes(figures.convergence_table(curves))
+        if with_figure:
+            self.figure("convergence", figures.plot_convergence(curves))
+
+    def histograms(self) -> None:
+        from analysis import figures, table
+
+        eval_df = self.tables["eval"]
+        bins = figures.histogram_bins(figures.histogram_values(eval_df))  # shared by both grids
+        for projection in figures.PROJECTIONS:
+            paper = {(agent, env): value for (p, agent, env), value in table.PAPER_TABLE.items() if p == projection}
+            self.figure(f"histograms-{projection}", figures.plot_histograms(eval_df, projection, bins=bins, paper=paper))
+
+    def controls(self) -> None:
+        from analysis import figures
+
+        summary = self.summary()
+        self.figure("controls", figures.plot_controls(summary[summary["section"] == "controls"], self.tables["eval"]))
+
+    def table(self) -> None:
+        from analysis import table
+
+        eval_df = self.tables["eval"]
+        summary = self.summary()
+        tests = table.tests_table(eval_df)
+        per_cell = eval_df.groupby(["kind", "seed", "environment"])["episode"].nunique()
+        episodes = int(per_cell.iloc[0]) if per_cell.nunique() == 1 else None
+        markdown = table.summary_markdown(summary, tests, self.profile.name, episodes_per_cell=episodes,
+                                          mde=table.minimum_detectable_effects(eval_df))
+        self.files[self.results / "summary.csv"] = csv_bytes(summary)
+        self.files[self.results / "tests.csv"] = csv_bytes(tests)
+        self.files[self.results / "summary.md"] = markdown.encode()
+        self.files[self.results / "summary.tex"] = table.summary_latex(summary).encode()
+        self.convergence(with_figure=False)
+
+
+def run(command: str, profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool = False) -> list[Path]:
+    """Compute every output of a command, then write them; returns the paths written."""
+    if command == "snapshot":
+        loader.rebuild_snapshot(profile, results_dir)
+        return list(loader.snapshot_paths(profile.name, results_dir).values())
+    tables = loader.load_tables(profile, results_dir, NEEDS[command], rebuild=rebuild)
+    outputs = Outputs(profile, tables, results_dir, figures_dir)
+    if command in ("convergence", "figures", "all"):
+        outputs.convergence()
+    if command in ("histograms", "figures", "all"):
+        outputs.histograms()
+    if command in ("controls", "figures", "all"):
+        outputs.controls()
+    if command in ("table", "all"):
+        outputs.table()
+    for path, data in outputs.files.items():
+        write_bytes_atomic(path, data)
+    return list(outputs.files)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    try:
+        profile = get_profile(args.profile)
+        written = run(args.command, profile, args.results_dir, args.figures_dir,
+                      rebuild=getattr(args, "rebuild_snapshot", False))
+    except (ConfigError, StoreError, FileNotFoundError) as error:
+        message = " ".join(str(error).split())  # one line, whatever the exception carried
+        print(f"{parser.prog}: error: {message}", file=sys.stderr)
+        return 2
+    for path in written:
+        print(path)
+    return 0

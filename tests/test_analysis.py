@@ -1,0 +1,241 @@
+"""The analysis package against a real smoke store built with the study's own CLI (no mocks of MLflow).
+
+One store per module: every agent kind trained for the smoke profile's seeds, then evaluated in
+every environment. Tests that change a store (a failed run, a duplicate, a snapshot) work on a
+copy, so the shared one stays complete and snapshot-free.
+"""
+
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from analysis import cli, loader, table  # noqa: E402
+from study import cli as study_cli  # noqa: E402
+from study import tracking  # noqa: E402
+from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, get_profile  # noqa: E402
+
+SMOKE = PROFILES["smoke"]
+TABLE_FILES = ["summary.csv", "summary.md", "summary.tex", "tests.csv", "convergence.csv"]
+FIGURE_FILES = [f"{name}.{fmt}" for name in ("convergence", "histograms-l1", "histograms-l2", "controls")
+                for fmt in ("png", "pdf")]
+
+
+@pytest.fixture(autouse=True)
+def _default_store(monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """results dir of a complete smoke study: 3 kinds x smoke seeds trained, all evaluated."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.delenv("MLFLOW_TRACKING_URI", raising=False)
+        results = tmp_path_factory.mktemp("store") / "results"
+        for kind in AGENT_KINDS:
+            for seed in SMOKE.seeds:
+                assert study_cli.main(["train", "--agent", kind, "--seed", str(seed), "--profile", "smoke",
+                                       "--results-dir", str(results), "--no-progress"]) == 0
+        assert study_cli.main(["evaluate", "--profile", "smoke", "--results-dir", str(results), "--no-progress"]) == 0
+        yield results
+
+
+@pytest.fixture
+def store_copy(store, tmp_path):
+    """A private copy of the store (its artifacts stay where the experiment says they are)."""
+    copy = tmp_path / "results"
+    shutil.copytree(store, copy)
+    return copy
+
+
+def _finished(results, stage, **tags):
+    return tracking.finished_runs("smoke", stage, results, **tags)
+
+
+def _files(*folders) -> dict[str, bytes]:
+    out = {}
+    for folder in folders:
+        for path in sorted(Path(folder).rglob("*")):
+            if path.is_file() and path.suffix in (".csv", ".md", ".tex", ".png", ".pdf", ".parquet"):
+                out[str(path.relative_to(folder))] = path.read_bytes()
+    return out
+
+
+# --------------------------------------------------------------------------- loader
+
+
+def test_loader_builds_tidy_tables(store):
+    tables = loader.build_tables("smoke", store)
+    train, evaluation = tables["train"], tables["eval"]
+    assert list(train.columns) == loader.TRAIN_COLUMNS
+    assert list(evaluation.columns) == loader.EVAL_COLUMNS
+    n_cells = len(AGENT_KINDS) * len(SMOKE.seeds)
+    assert len(train) == n_cells * SMOKE.train_episodes
+    assert len(evaluation) == n_cells * len(EVAL_ENVIRONMENTS) * SMOKE.eval_episodes
+    assert set(train["kind"]) == set(AGENT_KINDS) and set(evaluation["environment"]) == set(EVAL_ENVIRONMENTS)
+    np.testing.assert_allclose(train["return_scaled"], train["return"] / 100)
+    np.testing.assert_allclose(evaluation["return_scaled"], evaluation["return"] / 100)
+    assert train.groupby(["kind", "seed"])["episode"].apply(lambda e: list(e) == list(range(1, len(e) + 1))).all()
+    # paired design: every agent saw the same environment seeds
+    seeds = evaluation.groupby(["environment", "kind"])["env_seed"].apply(tuple)
+    for environment in EVAL_ENVIRONMENTS:
+        assert len(set(seeds.loc[environment])) == 1
+    # evaluations link to the training run the loader chose
+    chosen = dict(zip(zip(train["kind"], train["seed"]), train["run_id"]))
+    linked = dict(zip(zip(evaluation["kind"], evaluation["seed"]), evaluation["training_run_id"]))
+    assert linked == chosen
+    assert evaluation.loc[evaluation["environment"] == "nominal", "attack_delta_norm"].isna().all()
+    assert evaluation.loc[evaluation["environment"] == "mas-l1", "attack_delta_norm"].notna().all()
+
+
+def test_missing_cells_are_all_named_and_nothing_is_written(store_copy, tmp_path, capsys):
+    store = tracking.client(store_copy)
+    evaluation = _finished(store_copy, "evaluate", agent_kind="nominal", environment="mas-l1")[0]
+    store.set_terminated(evaluation.info.run_id, "FAILED")  # a failed run never fills a cell
+    with pytest.raises(loader.MissingRunsError) as error:
+        loader.select_runs("smoke", store_copy)
+    assert "evaluate nominal seed 0 in mas-l1" in str(error.value)
+    training = _finished(store_copy, "train", agent_kind="robust-l2")[0]
+    store.set_terminated(training.info.run_id, "KILLED")
+    with pytest.raises(loader.MissingRunsError) as error:
+        loader.select_runs("smoke", store_copy)
+    message = str(error.value)
+    assert "train robust-l2 seed 0" in message and "evaluate nominal seed 0 in mas-l1" in message
+    assert "\n" not in message
+
+    figures = tmp_path / "figures"
+    capsys.readouterr()
+    assert cli.main(["all", "--profile", "smoke", "--results-dir", str(store_copy),
+                     "--figures-dir", str(figures)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "train robust-l2 seed 0" in err and "mas-l1" in err
+    assert not figures.exists()
+    assert not (store_copy / "smoke" / "summary.csv").exists()
+    assert not any((store_copy / "smoke").glob("*.parquet"))
+
+
+def test_a_profile_without_its_runs_is_refused(store, tmp_path, capsys):
+    with pytest.raises(tracking.StoreError, match="mas-robust-rl-quick"):
+        loader.select_runs("quick", store)
+    assert cli.main(["histograms", "--profile", "quick", "--results-dir", str(store),
+                     "--figures-dir", str(tmp_path / "f")]) == 2
+    assert "mas-robust-rl-quick" in capsys.readouterr().err
+    assert cli.main(["table", "--profile", "nope", "--results-dir", str(store)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown profile 'nope'" in err and err.strip().count("\n") == 0
+    assert not (tmp_path / "f").exists()
+
+
+def test_superseded_config_is_noted_and_duplicate_is_refused(store_copy, capsys):
+    older = _finished(store_copy, "evaluate", agent_kind="robust-l1", environment="nominal")[0].info.run_id
+    assert study_cli.main(["evaluate", "--profile", "smoke", "--results-dir", str(store_copy), "--agent", "robust-l1",
+                           "--seed", "0", "--environments", "nominal", "--policy-seed", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    tables = loader.build_tables("smoke", store_copy, parts=("eval",))
+    note = capsys.readouterr().err
+    assert older in note and "robust-l1-seed0 in nominal" in note
+    newest = _finished(store_copy, "evaluate", agent_kind="robust-l1", environment="nominal")[0].info.run_id
+    cell = tables["eval"][(tables["eval"]["kind"] == "robust-l1") & (tables["eval"]["environment"] == "nominal")]
+    assert set(cell["run_id"]) == {newest}
+
+    assert study_cli.main(["evaluate", "--profile", "smoke", "--results-dir", str(store_copy), "--agent", "nominal",
+                           "--seed", "0", "--environments", "mas-l2", "--no-progress"]) == 0
+    ids = [run.info.run_id for run in _finished(store_copy, "evaluate", agent_kind="nominal", environment="mas-l2")]
+    assert len(ids) == 2
+    with pytest.raises(loader.DuplicateRunsError) as error:
+        loader.select_runs("smoke", store_copy)
+    assert all(run_id in str(error.value) for run_id in ids)
+    assert "nominal-seed0 in mas-l2" in str(error.value)
+
+
+# --------------------------------------------------------------------------- commands
+
+
+def test_commands_write_their_files_and_reruns_are_byte_identical(store_copy, tmp_path):
+    figures = tmp_path / "figures"
+    common = ["--profile", "smoke", "--results-dir", str(store_copy), "--figures-dir", str(figures)]
+    assert cli.main(["all", *common]) == 0
+    results = store_copy / "smoke"
+    for name in TABLE_FILES + [loader.TRAIN_FILE, loader.EVAL_FILE]:
+        assert (results / name).stat().st_size > 0, name
+    for name in FIGURE_FILES:
+        assert (figures / "smoke" / name).stat().st_size > 0, name
+    first = _files(results, figures)
+    assert not [name for name in first if ".tmp" in name]
+
+    summary = pd.read_csv(results / "summary.csv")
+    assert list(summary.columns) == table.SUMMARY_COLUMNS
+    assert (summary["section"] == "table1").sum() == 8
+    assert (summary["section"] == "controls").sum() == len(AGENT_KINDS) * len(EVAL_ENVIRONMENTS)
+    tests = pd.read_csv(results / "tests.csv")
+    assert list(tests.columns) == table.TESTS_COLUMNS
+    assert len(tests) == 3 * len(table.comparisons())
+    assert (tests["p_holm"].dropna() >= tests["p"].dropna() - 1e-12).all()
+    convergence = pd.read_csv(results / "convergence.csv")
+    assert list(convergence["kind"]) == list(AGENT_KINDS)
+    assert convergence["window"].eq(min(100, SMOKE.train_episodes)).all()
+    markdown = (results / "summary.md").read_text()
+    for heading in ("## Table I, l1 projection", "## Table I, l2 projection", "## Controls", "## Significance tests",
+                    "## What these seeds can detect"):
+        assert heading in markdown
+    assert str(tmp_path) not in markdown and str(store_copy) not in (results / "summary.tex").read_text()
+
+    # the store rebuilt into a fresh snapshot, then every step on its own: the same bytes
+    assert cli.main(["snapshot", *common]) == 0
+    for command in ("convergence", "histograms", "controls", "table", "figures"):
+        assert cli.main([command, *common]) == 0
+    assert _files(results, figures) == first
+
+    # steps read the snapshot: they run without the store, and refuse an incomplete snapshot
+    (store_copy / "mlflow.db").rename(store_copy / "moved.db")
+    assert cli.main(["table", *common]) == 0
+    assert _files(results, figures) == first
+    partial = pd.read_parquet(results / loader.EVAL_FILE)
+    loader.write_parquet_atomic(partial[partial["environment"] != "random-l2"], results / loader.EVAL_FILE)
+    before = (results / "summary.csv").read_bytes()
+    assert cli.main(["table", *common]) == 2
+    assert (results / "summary.csv").read_bytes() == before
+
+
+# --------------------------------------------------------------------------- table, with seven seeds
+
+
+def _synthetic_eval(n_seeds=7, episodes=20, seed=0) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    rows = []
+    for kind in AGENT_KINDS:
+        for s in range(n_seeds):
+            for environment in EVAL_ENVIRONMENTS:
+                drop = 1.5 if (kind == "nominal" and environment.startswith("mas")) else 0.0
+                values = rng.normal(2.2 - drop, 0.7, episodes)
+                rows.append(pd.DataFrame({"kind": kind, "seed": s, "environment": environment,
+                                          "episode": np.arange(1, episodes + 1), "return_scaled": values,
+                                          "attack_delta_norm": np.nan if environment == "nominal" else 1.0}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def test_table_with_seven_seeds():
+    eval_df = _synthetic_eval()
+    summary = table.summary_table(eval_df, n_resamples=200)
+    row = summary[(summary["section"] == "table1") & (summary["projection"] == "l1")
+                  & (summary["agent"] == "nominal") & (summary["environment"] == "mas-l1")].iloc[0]
+    assert (row["n_episodes"], row["n_seeds"], row["paper_mean"], row["paper_std"]) == (140, 7, 0.74, 1.33)
+    assert row["ci_low"] < row["mean"] < row["ci_high"]
+    tests = table.tests_table(eval_df)
+    seeds = tests[tests["unit"] == "seed means"]
+    assert (seeds[["n_a", "n_b"]] == 7).all().all()
+    np.testing.assert_allclose(seeds["mde_cohens_d"], 1.63, atol=0.01)
+    strong = tests[(tests["question"] == "robust-l1 vs nominal agent in mas-l1 env")]
+    assert strong["significant_holm"].all() and (strong["difference"] > 1).all()
+    assert (tests["p_holm"] >= tests["p"] - 1e-12).all()
+    markdown = table.summary_markdown(summary, tests, "paper", mde=table.minimum_detectable_effects(eval_df))
+    assert "1.63 pooled standard deviations" in markdown and "weak evidence" in markdown
+    latex = table.summary_latex(summary)
+    assert latex.count("\\begin{tabular}") == 2 and "$0.74\\pm1.33$" in latex
+    assert get_profile("paper").seeds == tuple(range(7))
