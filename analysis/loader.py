@@ -229,6 +229,16 @@ def select_runs(profile: str | Profile, results_dir: Path = tracking.DEFAULT_RES
                     else:
                         evaluate[(kind, seed, environment)] = chosen
 
+    for environment in EVAL_ENVIRONMENTS:  # the paired design assumes one evaluation config per environment
+        hashes: dict[str, list[str]] = {}
+        for (kind, seed, env), record in evaluate.items():
+            if env == environment:
+                hashes.setdefault(record.config_hash, []).append(f"{kind}-seed{seed}")
+        if len(hashes) > 1:
+            notes.append(f"evaluations in {environment} use {len(hashes)} different configs ("
+                         + "; ".join(f"{h}: {', '.join(cells)}" for h, cells in sorted(hashes.items()))
+                         + "), so their episodes may not share environment seeds")
+
     if train_missing or eval_missing or duplicates:
         parts = []
         if train_missing or eval_missing:
