@@ -164,7 +164,7 @@ class Profile:
 PROFILES = {
     "paper": Profile("paper", 15_000, tuple(range(7)), 100, "a few hours on 2 cores"),
     "quick": Profile("quick", 3_000, (0, 1), 50, "under 20 minutes on 2 cores"),
-    "smoke": Profile("smoke", 12, (0,), 4, "seconds; for the tests"),
+    "smoke": Profile("smoke", 40, (0,), 4, "seconds; for the tests"),
 }
 
 

@@ -10,6 +10,7 @@ import torch
 
 from study import load_agent, tracking
 from study.cli import main
+from study.agent import ActorCritic
 from study.config import RunConfig, get_profile
 from study.train import train
 
@@ -84,6 +85,10 @@ def test_loaded_agent_acts_like_the_trained_one_and_training_is_deterministic(sm
     store = tracking.client(results)
     logged = [m.value for m in store.get_metric_history(receipt["run_id"], "episode_return")]
     assert [e.env_return for e in retrained.episodes] == logged
+
+    torch.manual_seed(config.seed)
+    fresh = ActorCritic.from_config(config)  # the initial weights of the run
+    assert not torch.equal(fresh.trunk[0].weight, retrained.agent.trunk[0].weight), "no PPO update happened"
 
     loaded = load_agent(receipt["run_id"], results)
     obs = np.random.default_rng(0).normal(size=(64, 8)).astype(np.float32)
