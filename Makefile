@@ -1,5 +1,10 @@
 # The study as a DAG of real files: training receipts -> evaluation receipts -> snapshot -> tables, figures.
 # `make` alone prints the targets. PROFILE=paper (default), quick or smoke.
+#
+# Each job (one training run, one evaluation of a trained agent) writes a receipt as its last
+# act, and the receipt is the job's target: a job that failed or was killed leaves none, so the
+# next `make` redoes exactly the missing jobs and nothing else. Options of the jobs are
+# variables (see `make help`); changing one does not invalidate receipts already written.
 
 .DEFAULT_GOAL := help
 SHELL := /bin/bash
@@ -17,17 +22,24 @@ PORT ?= 5000
 PYTHON ?= python3
 RESULTS ?= results
 FIGURES ?= paper_figures
+# Extra flags of every `python -m study train` / `evaluate` job, e.g. TRAIN_FLAGS="--ppo.learning-rate 3e-4".
+TRAIN_FLAGS ?=
+EVAL_FLAGS ?=
 
-# Independent jobs run on every core unless the user gave -j.
-ifeq ($(filter -j%,$(MAKEFLAGS)),)
+# Independent jobs run on every core unless the user chose: a -j on the command line always
+# wins; an exported MAKEFLAGS=-jN and make >= 4.4 (which shows -j to the makefile) are honoured here.
+ifeq ($(filter -j% j% --jobs%,$(MAKEFLAGS) $(shell printenv MAKEFLAGS)),)
 MAKEFLAGS += -j$(shell nproc 2>/dev/null || echo 2)
 endif
 
 VENV := .venv
-PY := $(VENV)/bin/python
+PY ?= $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# Jobs need the interpreter to exist (created on first use); they never wait for a reinstall.
+# With PY set to another interpreter (PY=python) no venv is made.
+NEED_PY := $(if $(filter $(VENV)/bin/python,$(PY)),$(PY))
 
-ifneq ($(filter reproduce train train-% evaluate analysis figures table snapshot,$(MAKECMDGOALS)),)
+ifneq ($(filter reproduce train train-% evaluate analysis figures table snapshot clean-profile,$(MAKECMDGOALS)),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
 $(error unknown PROFILE '$(PROFILE)'; known: $(PROFILES))
 endif
@@ -42,11 +54,14 @@ RUNS := $(foreach kind,$(KINDS),$(call runs_of,$(kind)))
 TRAIN_RECEIPTS := $(RUNS:%=$(R)/receipts/train/%.json)
 EVAL_RECEIPTS := $(RUNS:%=$(R)/receipts/evaluate/%.json)
 SNAPSHOT := $(R)/train_episodes.parquet $(R)/eval_episodes.parquet
+# `analysis figures` rewrites convergence.csv too (same bytes); it is listed once, here.
 TABLES := $(R)/summary.csv $(R)/summary.md $(R)/summary.tex $(R)/tests.csv $(R)/convergence.csv
 FIGURE_FILES := $(foreach name,convergence histograms-l1 histograms-l2 controls,$(F)/$(name).png $(F)/$(name).pdf)
 
 kind_of = $(word 1,$(subst -seed, ,$(1)))
 seed_of = $(word 2,$(subst -seed, ,$(1)))
+# On failure: the last lines of the job's log (progress bars split into lines), and a non-zero exit.
+show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile
@@ -55,29 +70,42 @@ help: ## this list
 	@echo "Usage: make <target> [PROFILE=paper|quick|smoke] [-j N]"
 	@grep -E '^[a-z][a-zA-Z0-9_-]*:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | \
 	  awk -F'\t' '{printf "  %-18s %s\n", $$1, $$2}'
+	@echo "Variables: PROFILE (default paper), RESULTS=$(RESULTS), FIGURES=$(FIGURES), PORT=$(PORT) (ui),"
+	@echo "  TRAIN_FLAGS / EVAL_FLAGS: extra flags of every train / evaluate job (python -m study train --help),"
+	@echo "  PY=python to use an interpreter of your own instead of $(VENV). Jobs run on all cores unless -j N."
+	@echo "Logs of every job: $(RESULTS)/<profile>/logs/. Rerunning a target redoes only the missing jobs."
+
+define install_venv
+test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+$(VENV)/bin/python -m pip install --quiet --upgrade pip
+$(VENV)/bin/python -m pip install --quiet -c constraints.txt torch==2.13.0
+$(VENV)/bin/python -m pip install --quiet -c constraints.txt -e '.[test]'
+touch $(STAMP)
+endef
 
 install: $(STAMP) ## create .venv with the pinned versions (done by every target on first use)
 
 $(STAMP): pyproject.toml constraints.txt
-	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -c constraints.txt torch==2.13.0
-	$(PY) -m pip install --quiet -c constraints.txt -e '.[test]'
-	touch $@
+	$(install_venv)
 
-test: $(STAMP) ## run the test suite (a few minutes on 2 cores)
+$(VENV)/bin/python:
+	$(install_venv)
+
+test: | $(NEED_PY) ## run the test suite (a few minutes on 2 cores)
 	$(PY) -m pytest
 
-bench: $(STAMP) ## environment vs training throughput, written to results/bench.json
+bench: | $(NEED_PY) ## environment vs training throughput, written to results/bench.json
 	$(PY) -m study bench --results-dir $(RESULTS)
 
-reproduce: $(STAMP) ## the whole study: train, evaluate, tables and figures (PROFILE=paper)
-	@$(MAKE) --no-print-directory table figures PROFILE=$(PROFILE)
+reproduce: analysis ## the whole study: train, evaluate, tables and figures (PROFILE=paper)
 	@echo "done: tables in $(R)/, figures in $(F)/; browse runs with 'make ui'"
 
-$(STORE): | $(STAMP)
+# The store (schema migrations) and the profile's experiment, created once before the parallel
+# jobs start: every job has it as an order-only prerequisite.
+$(STORE): | $(NEED_PY)
 	@mkdir -p $(R)/logs
-	$(PY) -m study init-store --profile $(PROFILE) --results-dir $(RESULTS) > $(R)/logs/init-store.log 2>&1
+	@$(PY) -m study init-store --profile $(PROFILE) --results-dir $(RESULTS) > $(R)/logs/init-store.log 2>&1 \
+	  || $(call show_failure,init-store,$(R)/logs/init-store.log)
 	@echo '{"profile": "$(PROFILE)"}' > $@.tmp && mv $@.tmp $@
 
 train: $(TRAIN_RECEIPTS) ## train 3 kinds x the profile's seeds
@@ -85,42 +113,56 @@ train-nominal: $(foreach run,$(call runs_of,nominal),$(R)/receipts/train/$(run).
 train-robust-l1: $(foreach run,$(call runs_of,robust-l1),$(R)/receipts/train/$(run).json) ## train the l1-robust agents
 train-robust-l2: $(foreach run,$(call runs_of,robust-l2),$(R)/receipts/train/$(run).json) ## train the l2-robust agents
 
-$(R)/receipts/train/%.json: | $(STORE)
+$(R)/receipts/train/%.json: | $(STORE) $(NEED_PY)
+	@mkdir -p $(R)/logs
 	@echo "train $* ($(PROFILE)): log in $(R)/logs/train-$*.log"
 	@$(PY) -m study train --agent $(call kind_of,$*) --seed $(call seed_of,$*) --profile $(PROFILE) \
-	  --results-dir $(RESULTS) > $(R)/logs/train-$*.log 2>&1 \
-	  || { tail -n 5 $(R)/logs/train-$*.log; exit 1; }
+	  --results-dir $(RESULTS) $(TRAIN_FLAGS) > $(R)/logs/train-$*.log 2>&1 \
+	  || $(call show_failure,train $*,$(R)/logs/train-$*.log)
 	@tail -n 1 $(R)/logs/train-$*.log
 
 evaluate: $(EVAL_RECEIPTS) ## evaluate every trained agent in every environment
 
-$(R)/receipts/evaluate/%.json: $(R)/receipts/train/%.json
+$(R)/receipts/evaluate/%.json: $(R)/receipts/train/%.json | $(STORE) $(NEED_PY)
+	@mkdir -p $(R)/logs
 	@echo "evaluate $* ($(PROFILE)): log in $(R)/logs/evaluate-$*.log"
-	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $< --results-dir $(RESULTS) \
-	  > $(R)/logs/evaluate-$*.log 2>&1 || { tail -n 5 $(R)/logs/evaluate-$*.log; exit 1; }
+	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $< --results-dir $(RESULTS) $(EVAL_FLAGS) \
+	  > $(R)/logs/evaluate-$*.log 2>&1 || $(call show_failure,evaluate $*,$(R)/logs/evaluate-$*.log)
 	@tail -n 1 $(R)/logs/evaluate-$*.log
 
 snapshot: $(SNAPSHOT) ## pull every finished run of the profile from the store into parquet tables
 
-$(SNAPSHOT) &: $(TRAIN_RECEIPTS) $(EVAL_RECEIPTS) analysis/loader.py
-	$(PY) -m analysis snapshot --profile $(PROFILE) --results-dir $(RESULTS)
+ANALYSIS = $(PY) -m analysis $(1) --profile $(PROFILE) --results-dir $(RESULTS) --figures-dir $(FIGURES)
+run_analysis = @mkdir -p $(R)/logs; echo "analysis $(1) ($(PROFILE)): log in $(R)/logs/analysis-$(1).log"; \
+	$(call ANALYSIS,$(1)) > $(R)/logs/analysis-$(1).log 2>&1 \
+	  || $(call show_failure,analysis $(1),$(R)/logs/analysis-$(1).log)
+
+$(SNAPSHOT) &: $(TRAIN_RECEIPTS) $(EVAL_RECEIPTS) analysis/loader.py | $(NEED_PY)
+	$(call run_analysis,snapshot)
 
 table: $(TABLES) ## summary table (Table I), significance tests, convergence episodes
 
-$(TABLES) &: $(SNAPSHOT) analysis/table.py analysis/stats.py
-	$(PY) -m analysis table --profile $(PROFILE) --results-dir $(RESULTS) --figures-dir $(FIGURES)
+$(TABLES) &: $(SNAPSHOT) analysis/cli.py analysis/table.py analysis/stats.py | $(NEED_PY)
+	$(call run_analysis,table)
+	@echo "tables: $(R)/summary.md (and .csv, .tex), $(R)/tests.csv, $(R)/convergence.csv"
 
 figures: $(FIGURE_FILES) ## convergence plot, 2 x 2 histograms per projection, controls figure
 
-$(FIGURE_FILES) &: $(SNAPSHOT) analysis/figures.py analysis/stats.py
-	$(PY) -m analysis figures --profile $(PROFILE) --results-dir $(RESULTS) --figures-dir $(FIGURES)
+$(FIGURE_FILES) &: $(SNAPSHOT) analysis/cli.py analysis/figures.py analysis/stats.py | $(NEED_PY)
+	$(call run_analysis,figures)
+	@echo "figures: $(F)/{convergence,histograms-l1,histograms-l2,controls}.{png,pdf}"
 
 analysis: table figures ## every analysis output from the finished runs
 
-ui: $(STAMP) ## MLflow UI on the study's store at http://127.0.0.1:$(PORT)
-	@test -f $(RESULTS)/mlflow.db || { echo "no store at $(RESULTS)/mlflow.db: create one with 'make train PROFILE=smoke' (or quick, paper)"; exit 1; }
-	@echo "MLflow UI on http://127.0.0.1:$(PORT) (Ctrl-C stops it)"
-	$(VENV)/bin/mlflow server --backend-store-uri sqlite:///$(abspath $(RESULTS))/mlflow.db \
+# The UI reads the store the jobs write: MLFLOW_TRACKING_URI if it is a sqlite URI, else RESULTS/mlflow.db.
+# One worker, and no job runner (MLflow's GenAI job execution: a second process and 7 s more to start).
+UI_DB := $(if $(filter sqlite:///%,$(MLFLOW_TRACKING_URI)),$(patsubst sqlite:///%,%,$(MLFLOW_TRACKING_URI)),$(abspath $(RESULTS))/mlflow.db)
+
+ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (PORT=5000 by default)
+	@$(if $(filter-out sqlite:///%,$(MLFLOW_TRACKING_URI)),{ echo "runs go to MLFLOW_TRACKING_URI=$(MLFLOW_TRACKING_URI): open its own UI" >&2; exit 1; })
+	@test -f $(UI_DB) || { echo "no store at $(UI_DB): create one with 'make train PROFILE=smoke' (or quick, paper)" >&2; exit 1; }
+	@echo "MLflow UI on http://127.0.0.1:$(PORT) for $(UI_DB) (Ctrl-C stops it)"
+	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(PY) -m mlflow server --backend-store-uri sqlite:///$(UI_DB) \
 	  --host 127.0.0.1 --port $(PORT) --workers 1
 
 clean-profile: ## delete the receipts, tables and figures of PROFILE (the MLflow runs stay)

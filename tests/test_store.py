@@ -1,0 +1,179 @@
+"""One SQLite store, many writers: concurrent real training jobs lose nothing; the UI serves it.
+
+The store is created once by `init-store` (as make's $(STORE) target does), then several
+`python -m study train` processes write into it at the same time. Every run must end
+FINISHED with every param and every metric point, and no job may see "database is locked".
+The same store is then served by `make ui` (a real `mlflow server`) and queried over REST.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from study import tracking
+from study.config import RunConfig, flat_params
+
+ROOT = Path(__file__).resolve().parent.parent
+PROFILE = "smoke"
+EPISODES = 60
+JOBS = [("nominal", 0), ("robust-l1", 1), ("robust-l2", 2), ("nominal", 3)]
+PER_EPISODE = {"nominal": ["episode_return", "episode_return_scaled", "episode_length"]}
+PER_EPISODE["robust-l1"] = PER_EPISODE["robust-l2"] = PER_EPISODE["nominal"] + ["attack_delta_norm",
+                                                                                "attack_iterations"]
+SUMMARY = ["final_mean_return", "env_steps", "train_seconds", "steps_per_second"]
+
+
+def clean_env() -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "STUDY_RESULTS_DIR")}
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@pytest.fixture(scope="module")
+def concurrent_store(tmp_path_factory):
+    """A fresh store made once by init-store, then len(JOBS) training processes started together."""
+    results = tmp_path_factory.mktemp("store") / "results"
+    started = time.perf_counter()
+    init = subprocess.run([sys.executable, "-m", "study", "init-store", "--profile", PROFILE,
+                           "--results-dir", str(results)], cwd=ROOT, env=clean_env(),
+                          capture_output=True, text=True, timeout=120)
+    assert init.returncode == 0, init.stderr
+    procs = [subprocess.Popen([sys.executable, "-m", "study", "train", "--agent", kind, "--seed", str(seed),
+                               "--profile", PROFILE, "--episodes", str(EPISODES), "--no-progress",
+                               "--results-dir", str(results)],
+                              cwd=ROOT, env=clean_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for kind, seed in JOBS]
+    outputs = []
+    try:
+        for proc in procs:
+            out, err = proc.communicate(timeout=240)
+            outputs.append((proc.returncode, out, err))
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    print(f"init-store + {len(JOBS)} concurrent jobs: {time.perf_counter() - started:.1f} s")
+    return results, outputs
+
+
+def test_concurrent_jobs_all_finish_without_lock_errors(concurrent_store):
+    results, outputs = concurrent_store
+    for (kind, seed), (code, out, err) in zip(JOBS, outputs):
+        assert "database is locked" not in err + out, err
+        assert code == 0, f"{kind}-seed{seed} exited {code}:\n{err[-2000:]}"
+        assert out.strip().splitlines()[-1].startswith(f"{kind}-seed{seed}: {EPISODES} episodes")
+
+
+def test_every_run_param_and_metric_point_landed(concurrent_store):
+    results, _ = concurrent_store
+    store = tracking.client(results)
+    experiment = store.get_experiment_by_name(tracking.experiment_name(PROFILE))
+    runs = store.search_runs([experiment.experiment_id], max_results=100)
+    assert sorted(r.info.run_name for r in runs) == sorted(f"{k}-seed{s}" for k, s in JOBS)
+    assert len({r.info.run_id for r in runs}) == len(JOBS)
+    for kind, seed in JOBS:
+        name = f"{kind}-seed{seed}"
+        receipt = json.loads(tracking.receipt_path(results, PROFILE, "train", name).read_text())
+        run = store.get_run(receipt["run_id"])
+        assert run.info.status == "FINISHED" and run.info.run_name == name
+        config = RunConfig(agent=kind, seed=seed, profile=PROFILE, episodes=EPISODES)
+        assert run.data.params == flat_params(config)
+        assert run.data.tags[tracking.TAG_HASH] == receipt["config_hash"]
+        assert run.data.tags[tracking.TAG_AGENT] == kind and run.data.tags[tracking.TAG_SEED] == str(seed)
+        for key in PER_EPISODE[kind]:
+            history = store.get_metric_history(run.info.run_id, key)
+            assert sorted(m.step for m in history) == list(range(1, EPISODES + 1)), (name, key)
+        for key in SUMMARY:
+            assert [m.step for m in store.get_metric_history(run.info.run_id, key)] == [EPISODES], (name, key)
+        assert set(run.data.metrics) == set(PER_EPISODE[kind] + SUMMARY)
+
+
+# --------------------------------------------------------------------------- the UI
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def http_json(url: str, body: dict | None = None, timeout: float = 5.0) -> dict:
+    data = None if body is None else json.dumps(body).encode()
+    request = urllib.request.Request(url, data=data, headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(request, timeout=timeout) as response:
+        return json.loads(response.read())
+
+
+def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path):
+    """`make ui` starts a real `mlflow server` (--workers 1) on 127.0.0.1:PORT for RESULTS/mlflow.db."""
+    results, _ = concurrent_store
+    port = free_port()
+    log = (tmp_path / "ui.log").open("w+")
+    proc = subprocess.Popen(["make", "-C", str(ROOT), "--no-print-directory", "ui", f"RESULTS={results}",
+                             f"PORT={port}"], env=clean_env(), stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                with urllib.request.urlopen(f"{base}/health", timeout=2) as response:
+                    if response.status == 200:
+                        break
+            except (urllib.error.URLError, ConnectionError, TimeoutError):
+                pass
+            assert proc.poll() is None, f"make ui exited {proc.returncode}: {Path(log.name).read_text()}"
+            assert time.monotonic() < deadline, f"no /health after 90 s: {Path(log.name).read_text()}"
+            time.sleep(0.5)
+
+        name = urllib.parse.quote(tracking.experiment_name(PROFILE))
+        experiment = http_json(f"{base}/api/2.0/mlflow/experiments/get-by-name?experiment_name={name}")["experiment"]
+        found = http_json(f"{base}/api/2.0/mlflow/runs/search", {
+            "experiment_ids": [experiment["experiment_id"]],
+            "filter": f"tags.`{tracking.TAG_STAGE}` = 'train' and tags.`{tracking.TAG_AGENT}` = 'robust-l1'",
+            "max_results": 10,
+        })["runs"]
+        assert len(found) == 1
+        run = found[0]
+        receipt = json.loads(tracking.receipt_path(results, PROFILE, "train", "robust-l1-seed1").read_text())
+        assert run["info"]["run_id"] == receipt["run_id"] and run["info"]["status"] == "FINISHED"
+        tags = {tag["key"]: tag["value"] for tag in run["data"]["tags"]}
+        assert tags[tracking.TAG_SEED] == "1" and tags[tracking.TAG_PROFILE] == PROFILE
+        assert tags[tracking.TAG_HASH] == receipt["config_hash"]
+        everything = http_json(f"{base}/api/2.0/mlflow/runs/search", {
+            "experiment_ids": [experiment["experiment_id"]], "filter": f"tags.`{tracking.TAG_STAGE}` = 'train'",
+        })["runs"]
+        assert len(everything) == len(JOBS)
+        output = Path(log.name).read_text()
+        assert f"http://127.0.0.1:{port}" in output and str(results) in output
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=15)
+        except ProcessLookupError:
+            pass
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        log.close()
+
+
+def test_make_ui_without_a_store_says_how_to_make_one(tmp_path):
+    done = subprocess.run(["make", "-C", str(ROOT), "--no-print-directory", "ui", f"RESULTS={tmp_path / 'none'}"],
+                          env=clean_env(), capture_output=True, text=True, timeout=60)
+    assert done.returncode != 0
+    assert "no store at" in done.stderr and "make train PROFILE=smoke" in done.stderr
+    assert not (tmp_path / "none").exists()
