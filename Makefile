@@ -132,6 +132,10 @@ $(R)/receipts/evaluate/%.json: $(R)/receipts/train/%.json | $(STORE) $(NEED_PY)
 
 snapshot: $(SNAPSHOT) ## pull every finished run of the profile from the store into parquet tables
 
+# Tables and figures share code (the table's convergence.csv comes from figures.py, the figures
+# use the table's summary): both are redone when any analysis module changes.
+ANALYSIS_CODE := $(wildcard analysis/*.py)
+
 ANALYSIS = $(PY) -m analysis $(1) --profile $(PROFILE) --results-dir $(RESULTS) --figures-dir $(FIGURES)
 run_analysis = @mkdir -p $(R)/logs; echo "analysis $(1) ($(PROFILE)): log in $(R)/logs/analysis-$(1).log"; \
 	$(call ANALYSIS,$(1)) > $(R)/logs/analysis-$(1).log 2>&1 \
@@ -142,13 +146,13 @@ $(SNAPSHOT) &: $(TRAIN_RECEIPTS) $(EVAL_RECEIPTS) analysis/loader.py | $(NEED_PY
 
 table: $(TABLES) ## summary table (Table I), significance tests, convergence episodes
 
-$(TABLES) &: $(SNAPSHOT) analysis/cli.py analysis/table.py analysis/stats.py | $(NEED_PY)
+$(TABLES) &: $(SNAPSHOT) $(ANALYSIS_CODE) | $(NEED_PY)
 	$(call run_analysis,table)
 	@echo "tables: $(R)/summary.md (and .csv, .tex), $(R)/tests.csv, $(R)/convergence.csv"
 
 figures: $(FIGURE_FILES) ## convergence plot, 2 x 2 histograms per projection, controls figure
 
-$(FIGURE_FILES) &: $(SNAPSHOT) analysis/cli.py analysis/figures.py analysis/stats.py | $(NEED_PY)
+$(FIGURE_FILES) &: $(SNAPSHOT) $(ANALYSIS_CODE) | $(NEED_PY)
 	$(call run_analysis,figures)
 	@echo "figures: $(F)/{convergence,histograms-l1,histograms-l2,controls}.{png,pdf}"
 
@@ -165,5 +169,7 @@ ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (POR
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(PY) -m mlflow server --backend-store-uri sqlite:///$(UI_DB) \
 	  --host 127.0.0.1 --port $(PORT) --workers 1
 
-clean-profile: ## delete the receipts, tables and figures of PROFILE (the MLflow runs stay)
+# The runs stay in MLflow: retraining then adds a second FINISHED run of the same config, which
+# the analysis refuses as a duplicate until one of them is deleted (in the UI).
+clean-profile: ## delete the receipts, logs, tables and figures of PROFILE (the MLflow runs stay)
 	rm -rf $(R) $(F)

@@ -123,6 +123,20 @@ def all_runs(results: Path) -> set[str]:
     return {run.info.run_id for run in store.search_runs([experiment.experiment_id], max_results=1000)}
 
 
+def processes_mentioning(text: str) -> list[str]:
+    """Command lines of live processes that mention `text` (the jobs of one results folder)."""
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = next(line for line in (proc / "status").read_text().splitlines() if line.startswith("State:"))
+        except (OSError, StopIteration, UnicodeDecodeError):
+            continue
+        if text in cmdline and "zombie" not in state:
+            found.append(cmdline)
+    return found
+
+
 def mtimes(paths) -> dict[Path, int]:
     return {Path(p): Path(p).stat().st_mtime_ns for p in paths if Path(p).exists()}
 
@@ -155,9 +169,11 @@ def scenario(tmp_path_factory):
 
     # 3. The other jobs run until metrics land, then the whole make process group gets SIGKILL.
     start = time.perf_counter()
-    proc = subprocess.Popen(["make", "-C", str(ROOT), "--no-print-directory", "train", *where,
-                             "TRAIN_FLAGS=--episodes 100000"], env=clean_env(), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    log = base / "killed-make.log"
+    with log.open("w") as out:
+        proc = subprocess.Popen(["make", "-C", str(ROOT), "--no-print-directory", "train", *where,
+                                 "TRAIN_FLAGS=--episodes 100000"], env=clean_env(), stdout=out,
+                                stderr=subprocess.STDOUT, start_new_session=True)
     running = {}
     try:
         deadline = time.monotonic() + 180
@@ -171,6 +187,11 @@ def scenario(tmp_path_factory):
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     s["seconds"]["killed"] = time.perf_counter() - start
+    s["killed_log"] = log.read_text()
+    deadline = time.monotonic() + 10  # SIGKILLed processes take a moment to exit
+    while (survivors := processes_mentioning(str(results))) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    s["survivors"] = survivors
     s["running_at_kill"] = running
     s["after_kill"] = {"receipts": mtimes(train_receipts.values()), "runs": training_runs(results)}
 
@@ -216,7 +237,9 @@ def test_each_job_prints_a_one_line_summary(scenario):
 
 def test_sigkill_leaves_the_run_running_and_no_receipt(scenario):
     running = scenario["running_at_kill"]
-    assert sorted(run.info.run_name for run in running.values()) == sorted(KILLED)  # side by side: -j by default
+    assert sorted(run.info.run_name for run in running.values()) == sorted(KILLED), scenario["killed_log"]
+    assert any(run.data.metrics for run in running.values())  # killed half way, after metrics landed
+    assert scenario["survivors"] == []  # SIGKILL of the process group took every job with it
     after = scenario["after_kill"]
     assert list(after["receipts"]) == [scenario["train_receipts"]["nominal-seed0"]]
     for run_id in running:
