@@ -88,8 +88,9 @@ install: $(STAMP) ## create .venv with the pinned versions (done by every target
 $(STAMP): pyproject.toml constraints.txt
 	$(install_venv)
 
+# First use only: the guard keeps `make -B` (rebuild everything) from reinstalling the venv.
 $(VENV)/bin/python:
-	$(install_venv)
+	@test -x $@ || $(MAKE) --no-print-directory install
 
 test: | $(NEED_PY) ## run the test suite (a few minutes on 2 cores)
 	$(PY) -m pytest

@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PROFILE = "smoke"
 RUNS = [f"{kind}-seed{seed}" for kind in AGENT_KINDS for seed in PROFILES[PROFILE].seeds]
 KILLED = [run for run in RUNS if not run.startswith("nominal")]
+PARALLEL = min(len(os.sched_getaffinity(0)), len(KILLED))  # jobs make runs side by side by default
 TABLES = ["summary.csv", "summary.md", "summary.tex", "tests.csv", "convergence.csv"]
 FIGURES = [f"{name}.{fmt}" for name in ("convergence", "histograms-l1", "histograms-l2", "controls")
            for fmt in ("png", "pdf")]
@@ -105,6 +106,14 @@ def test_every_job_waits_for_the_store_order_only():
         assert "store.json" not in normal, (target, prerequisites)
 
 
+def test_rebuilding_everything_never_reinstalls_the_venv(tmp_path):
+    """`make -B` remakes every target; the venv is made on first use only (and by `make install`)."""
+    done = make("-n", "-B", "reproduce", "PROFILE=smoke", f"RESULTS={tmp_path / 'r'}", f"FIGURES={tmp_path / 'f'}")
+    assert done.returncode == 0, done.stderr
+    assert "pip install" not in done.stdout and "-m study train" in done.stdout
+    assert not (tmp_path / "r").exists()
+
+
 # --------------------------------------------------------------------------- the scenario
 
 
@@ -180,11 +189,14 @@ def scenario(tmp_path_factory):
         while time.monotonic() < deadline and proc.poll() is None:
             running = {run_id: run for run_id, run in training_runs(results).items()
                        if run.info.status == "RUNNING"}
-            if len(running) == len(KILLED) and any(run.data.metrics for run in running.values()):
+            if len(running) == PARALLEL and any(run.data.metrics for run in running.values()):
                 break
             time.sleep(0.5)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # make, its shells and the python jobs: one group
+        except ProcessLookupError:
+            pass
         proc.wait()
     s["seconds"]["killed"] = time.perf_counter() - start
     s["killed_log"] = log.read_text()
@@ -227,8 +239,8 @@ def test_a_failing_job_shows_its_log_and_stops_make(scenario):
 def test_each_job_prints_a_one_line_summary(scenario):
     out = scenario["nominal"].stdout
     assert scenario["nominal"].returncode == 0, scenario["nominal"].stderr
-    assert re.search(rf"^nominal-seed0: {PROFILES[PROFILE].train_episodes} episodes, .* steps .* run [0-9a-f]{{32}}$", out,
-                     flags=re.M), out
+    episodes = PROFILES[PROFILE].train_episodes
+    assert re.search(rf"^nominal-seed0: {episodes} episodes, .* steps .* run [0-9a-f]{{32}}$", out, flags=re.M), out
     assert "robust" not in out
     reproduce = scenario["reproduce"].stdout
     for run in RUNS:
@@ -237,7 +249,8 @@ def test_each_job_prints_a_one_line_summary(scenario):
 
 def test_sigkill_leaves_the_run_running_and_no_receipt(scenario):
     running = scenario["running_at_kill"]
-    assert sorted(run.info.run_name for run in running.values()) == sorted(KILLED), scenario["killed_log"]
+    names = sorted(run.info.run_name for run in running.values())
+    assert len(names) == PARALLEL and set(names) <= set(KILLED), scenario["killed_log"]
     assert any(run.data.metrics for run in running.values())  # killed half way, after metrics landed
     assert scenario["survivors"] == []  # SIGKILL of the process group took every job with it
     after = scenario["after_kill"]

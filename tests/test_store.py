@@ -36,7 +36,9 @@ SUMMARY = ["final_mean_return", "env_steps", "train_seconds", "steps_per_second"
 
 
 def clean_env() -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("MLFLOW_TRACKING_URI", "STUDY_RESULTS_DIR")}
+    """No tracking URI of the user's, and no make state of an enclosing `make test`."""
+    drop = {"MLFLOW_TRACKING_URI", "STUDY_RESULTS_DIR", "MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES"}
+    env = {k: v for k, v in os.environ.items() if k not in drop}
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
