@@ -14,7 +14,7 @@ from pathlib import Path
 
 from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, ConfigError, EvalConfig, RunConfig,
                           field_docs, get_profile)
-from study.tracking import DEFAULT_RESULTS, StoreError
+from study.tracking import DEFAULT_RESULTS, StoreError, command_line
 
 SIZE_FIELDS = {"episodes"}  # set by the profile unless given
 
@@ -117,7 +117,9 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    command = command_line(argv)
     values = {key: value for key, value in vars(args).items()
               if key not in ("command", "results_dir", "no_progress", "agent_filter")}
     try:
@@ -133,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             profile = get_profile(values.get("profile") or "paper")
             fixed = {"episodes": profile.train_episodes}
             config = build_config(RunConfig, values, fixed)
-            train_job(config, args.results_dir, progress=not args.no_progress)
+            train_job(config, args.results_dir, progress=not args.no_progress, command=command)
             return 0
         if args.command == "evaluate":
             from study.jobs import evaluate_job
@@ -149,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             configs = [build_config(EvalConfig, eval_values, {"environment": env, "episodes": profile.eval_episodes})
                        for env in args.environments]
             evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
-                         run_id=run_id, progress=not args.no_progress)
+                         run_id=run_id, progress=not args.no_progress, command=command)
             return 0
         if args.command == "bench":
             from study.bench import run_bench

@@ -56,13 +56,13 @@ def log_table(run: tracking.TrackedRun, frame: pd.DataFrame, name: str) -> None:
         run.log_file(path)
 
 
-def train_job(config: RunConfig, results_dir: Path, progress: bool = True) -> dict:
+def train_job(config: RunConfig, results_dir: Path, progress: bool = True, command: str | None = None) -> dict:
     """Train one agent inside a tracked run; return (and write) its receipt."""
     from study.train import train
 
     experiment_id = tracking.ensure_experiment(config.profile, results_dir)
     store = tracking.client(results_dir)
-    with tracking.TrackedRun(store, experiment_id, config.run_name, tracking.training_tags(config)) as run:
+    with tracking.TrackedRun(store, experiment_id, config.run_name, tracking.training_tags(config, command or tracking.command_line())) as run:
         tracking.log_config(run, config)
         bar = Progress(config.episodes, config.run_name, progress)
 
@@ -116,7 +116,8 @@ def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None
 
 
 def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
-                 seed: int | None = None, run_id: str | None = None, progress: bool = True) -> list[dict]:
+                 seed: int | None = None, run_id: str | None = None, progress: bool = True,
+                 command: str | None = None) -> list[dict]:
     """Evaluate training runs in every environment of `configs`; one MLflow run per environment."""
     from study.evaluate import evaluate
 
@@ -138,7 +139,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
         train_config = tracking.load_training_config(training_run.info.run_id, results_dir)
         summary = {}
         for config in configs:
-            tags = tracking.run_tags(config, "evaluate", profile=profile, **{
+            tags = tracking.run_tags(config, "evaluate", command or tracking.command_line(), profile=profile, **{
                 tracking.TAG_AGENT: train_tags[tracking.TAG_AGENT], tracking.TAG_SEED: train_tags[tracking.TAG_SEED],
                 tracking.TAG_ENVIRONMENT: config.environment, tracking.TAG_TRAINING_RUN: training_run.info.run_id,
                 "study.training_config_hash": train_tags.get(tracking.TAG_HASH, ""),

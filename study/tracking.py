@@ -107,8 +107,9 @@ def git_commit() -> str:
     return commit + ("-dirty" if dirty else "")
 
 
-def command_line() -> str:
-    return shlex.join([Path(sys.executable).name, "-m", "study", *sys.argv[1:]])
+def command_line(argv: list[str] | None = None) -> str:
+    """The command that started this job, as a shell line (argv defaults to this process's)."""
+    return shlex.join(["python", "-m", "study", *(sys.argv[1:] if argv is None else argv)])
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -181,20 +182,20 @@ class TrackedRun:
         self.store.log_artifact(self.run_id, str(path), artifact_path)
 
 
-def run_tags(config, stage: str, **extra: str) -> dict[str, str]:
+def run_tags(config, stage: str, command: str, **extra: str) -> dict[str, str]:
     tags = {
         TAG_STAGE: stage,
         TAG_PROFILE: config.profile if hasattr(config, "profile") else extra.pop("profile"),
         TAG_HASH: config_hash(config),
         TAG_COMMIT: git_commit(),
-        TAG_COMMAND: command_line(),
+        TAG_COMMAND: command,
     }
     tags.update(extra)
     return tags
 
 
-def training_tags(config: RunConfig) -> dict[str, str]:
-    return run_tags(config, "train", **{TAG_AGENT: config.agent, TAG_SEED: str(config.seed)})
+def training_tags(config: RunConfig, command: str) -> dict[str, str]:
+    return run_tags(config, "train", command, **{TAG_AGENT: config.agent, TAG_SEED: str(config.seed)})
 
 
 def log_config(run: TrackedRun, config) -> None:
