@@ -56,7 +56,8 @@ def test_smoke_run_is_fully_tracked(smoke_run):
     tags = run.data.tags
     assert tags["study.agent_kind"] == "nominal" and tags["study.seed"] == "3"
     assert tags["study.profile"] == "smoke" and tags["study.config_hash"] == receipt["config_hash"]
-    assert "train" in tags["study.command"] and tags["study.git_commit"]
+    assert tags["study.command"].startswith("python -m study train --agent nominal --seed 3 --profile smoke")
+    assert tags["study.git_commit"]
     assert run.data.params["ppo.gamma"] == str(RunConfig().ppo.gamma)
     assert run.data.params["episodes"] == str(get_profile("smoke").train_episodes)
 
