@@ -27,6 +27,7 @@ from pathlib import Path
 import pandas as pd
 
 from analysis import loader
+from study.cli import OneLineParser
 from study.config import ConfigError, Profile, get_profile, PROFILES
 from study.tracking import DEFAULT_RESULTS, StoreError
 
@@ -41,11 +42,6 @@ NEEDS = {
     "convergence": ("train",), "histograms": ("eval",), "controls": ("eval",), "figures": ("train", "eval"),
     "table": ("train", "eval"), "all": ("train", "eval"),
 }
-
-
-class OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def make_parser() -> argparse.ArgumentParser:
