@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import argparse
 import io
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import pandas as pd
@@ -29,7 +27,7 @@ import pandas as pd
 from analysis import loader
 from study.cli import OneLineParser
 from study.config import ConfigError, Profile, get_profile, PROFILES
-from study.tracking import DEFAULT_RESULTS, StoreError
+from study.tracking import DEFAULT_RESULTS, StoreError, write_bytes_atomic
 
 DEFAULT_FIGURES = Path("paper_figures")
 COMMANDS = ("snapshot", "convergence", "histograms", "controls", "figures", "table", "all")
@@ -86,23 +84,6 @@ def render_figure(fig, fmt: str) -> bytes:
 
 def csv_bytes(frame: pd.DataFrame) -> bytes:
     return frame.to_csv(index=False, float_format="%.6g", lineterminator="\n").encode()
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write to a temporary file beside `path`, then rename it over `path` (readers see all or nothing)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, loader.FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # --------------------------------------------------------------------------- products

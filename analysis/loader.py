@@ -24,7 +24,7 @@ when it is missing; `python -m analysis snapshot` rebuilds it on demand.
 
 from __future__ import annotations
 
-import os
+import io
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -34,21 +34,12 @@ import pandas as pd
 
 from study import tracking
 from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile, get_profile
-from study.tracking import StoreError
+from study.tracking import StoreError, write_bytes_atomic
 
 TRAIN_FILE = "train_episodes.parquet"
 EVAL_FILE = "eval_episodes.parquet"
 EPISODES_ARTIFACT = "episodes.parquet"
 
-
-def _file_mode() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-FILE_MODE = _file_mode()
-"""permissions of written files: what open() would give (mkstemp alone gives 0600)"""
 
 TRAIN_COLUMNS = ["kind", "seed", "episode", "return", "return_scaled", "length", "run_id"]
 EVAL_COLUMNS = ["kind", "seed", "environment", "episode", "env_seed", "return", "return_scaled", "length",
@@ -346,18 +337,10 @@ def snapshot_paths(profile: str, results_dir: Path = tracking.DEFAULT_RESULTS) -
 
 
 def write_parquet_atomic(frame: pd.DataFrame, path: Path) -> None:
-    """Write to a temporary file beside `path`, then rename it over `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        frame.to_parquet(tmp, index=False)
-        os.chmod(tmp, FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Serialise in memory, then write atomically (temporary file beside `path`, then rename)."""
+    buffer = io.BytesIO()
+    frame.to_parquet(buffer, index=False)
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def check_complete(frame: pd.DataFrame, profile: Profile, part: str) -> None:
