@@ -18,7 +18,9 @@ without writing anything. Reruns on the same runs give byte-identical files.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
+import os
 import sys
 from pathlib import Path
 
@@ -27,7 +29,7 @@ import pandas as pd
 from analysis import loader
 from study.cli import OneLineParser
 from study.config import ConfigError, Profile, get_profile, PROFILES
-from study.tracking import DEFAULT_RESULTS, StoreError, write_bytes_atomic
+from study.tracking import DEFAULT_RESULTS, StoreError, tracking_uri, write_bytes_atomic
 
 DEFAULT_FIGURES = Path("paper_figures")
 COMMANDS = ("snapshot", "convergence", "histograms", "controls", "figures", "table", "all")
@@ -66,6 +68,10 @@ def make_parser() -> argparse.ArgumentParser:
         if name != "snapshot":
             sub.add_argument("--rebuild-snapshot", action="store_true",
                              help="rebuild the snapshot from the store before the analysis")
+        sub.add_argument("--seeds", type=int, nargs="+",
+                         help="a preliminary look at only these seeds of the profile, while the others train; "
+                              "everything is written under <results>/partial/seeds-.../ and "
+                              "<figures>/partial/seeds-.../, never over the full study's outputs")
     return parser
 
 
@@ -149,6 +155,11 @@ class Outputs:
                                           mde=table.minimum_detectable_effects(eval_df))
         self.files[self.results / "summary.csv"] = csv_bytes(summary)
         self.files[self.results / "tests.csv"] = csv_bytes(tests)
+        full_seeds = get_profile(self.profile.name).seeds
+        if self.profile.seeds != full_seeds:
+            markdown = (f"> Preliminary: seeds {list(self.profile.seeds)} of the profile's {list(full_seeds)} "
+                        f"(`--seeds`); the full study's outputs are in `results/{self.profile.name}/`.\n\n"
+                        + markdown)
         self.files[self.results / "summary.md"] = markdown.encode()
         self.files[self.results / "summary.tex"] = table.summary_latex(summary).encode()
         self.convergence(with_figure=False)
@@ -174,17 +185,41 @@ def run(command: str, profile: Profile, results_dir: Path, figures_dir: Path, re
     return list(outputs.files)
 
 
+def partial_view(profile: Profile, seeds: list[int], results_dir: Path, figures_dir: Path):
+    """The profile restricted to some of its seeds, with output folders of its own.
+
+    The runs still come from the profile's store: its URI is fixed through MLFLOW_TRACKING_URI
+    (the documented override) before the results folder moves.
+    """
+    unknown = sorted(set(seeds) - set(profile.seeds))
+    if unknown:
+        raise ConfigError(f"seeds {unknown} are not seeds of profile {profile.name!r} ({list(profile.seeds)})")
+    os.environ["MLFLOW_TRACKING_URI"] = tracking_uri(results_dir)
+    label = Path("partial") / ("seeds-" + "-".join(str(seed) for seed in sorted(set(seeds))))
+    return (dataclasses.replace(profile, seeds=tuple(sorted(set(seeds)))), Path(results_dir) / label,
+            Path(figures_dir) / label)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
+    previous_uri = os.environ.get("MLFLOW_TRACKING_URI")
     try:
         profile = get_profile(args.profile)
+        if args.seeds:
+            profile, args.results_dir, args.figures_dir = partial_view(profile, args.seeds, args.results_dir,
+                                                                       args.figures_dir)
         written = run(args.command, profile, args.results_dir, args.figures_dir,
                       rebuild=getattr(args, "rebuild_snapshot", False))
     except (ConfigError, StoreError, FileNotFoundError) as error:
         message = " ".join(str(error).split())  # one line, whatever the exception carried
         print(f"{parser.prog}: error: {message}", file=sys.stderr)
         return 2
+    finally:  # main may run inside another program (the tests): leave its environment as it was
+        if previous_uri is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = previous_uri
     for path in written:
         print(path)
     return 0

@@ -239,3 +239,25 @@ def test_table_with_seven_seeds():
     latex = table.summary_latex(summary)
     assert latex.count("\\begin{tabular}") == 2 and "$0.74\\pm1.33$" in latex
     assert get_profile("paper").seeds == tuple(range(7))
+
+
+def test_a_preliminary_look_at_some_seeds_writes_apart_from_the_study(tmp_path, capsys):
+    """`--seeds`: the quick profile with only seed 0 of its 2 trained is refused, unless asked for seed 0."""
+    results, figures = tmp_path / "results", tmp_path / "figures"
+    for kind in AGENT_KINDS:
+        assert study_cli.main(["train", "--agent", kind, "--seed", "0", "--profile", "quick", "--episodes", "12",
+                               "--results-dir", str(results), "--no-progress"]) == 0
+    assert study_cli.main(["evaluate", "--profile", "quick", "--episodes", "4", "--results-dir", str(results),
+                           "--no-progress"]) == 0
+    common = ["--profile", "quick", "--results-dir", str(results), "--figures-dir", str(figures)]
+    assert cli.main(["table", *common]) == 2
+    assert "seed 1" in capsys.readouterr().err
+    assert cli.main(["table", *common, "--seeds", "7"]) == 2
+    assert "not seeds of profile" in capsys.readouterr().err
+
+    assert cli.main(["all", *common, "--seeds", "0"]) == 0
+    partial = results / "partial" / "seeds-0" / "quick"
+    assert (partial / "summary.md").read_text().startswith("> Preliminary: seeds [0] of the profile's [0, 1]")
+    assert (figures / "partial" / "seeds-0" / "quick" / "histograms-l1.png").exists()
+    assert not (results / "quick" / "summary.md").exists()  # the full study's place stays empty
+    assert "MLFLOW_TRACKING_URI" not in os.environ
