@@ -57,7 +57,10 @@ def client(results_dir: Path = DEFAULT_RESULTS):
     uri = tracking_uri(results_dir)
     if uri.startswith("sqlite:///"):
         Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-    return MlflowClient(tracking_uri=uri)
+    try:
+        return MlflowClient(tracking_uri=uri)  # opens the store: a corrupt file fails here
+    except Exception as error:
+        raise StoreError(f"cannot open the tracking store at {uri}: {_first_line(error)}") from error
 
 
 def ensure_experiment(profile: str, results_dir: Path = DEFAULT_RESULTS) -> str:
@@ -69,7 +72,11 @@ def ensure_experiment(profile: str, results_dir: Path = DEFAULT_RESULTS) -> str:
     get_profile(profile)
     store = client(results_dir)
     name = experiment_name(profile)
-    experiment = store.get_experiment_by_name(name)
+    try:
+        experiment = store.get_experiment_by_name(name)
+    except Exception as error:  # a corrupt or foreign file
+        raise StoreError(f"cannot read the tracking store at {tracking_uri(results_dir)}: "
+                         f"{_first_line(error)}") from error
     if experiment is not None:
         return experiment.experiment_id
     artifact_location = None
@@ -84,15 +91,20 @@ def ensure_experiment(profile: str, results_dir: Path = DEFAULT_RESULTS) -> str:
         return experiment.experiment_id
 
 
+def _first_line(error: Exception) -> str:
+    return (str(error).strip().splitlines() or [type(error).__name__])[0]
+
+
 def require_experiment(profile: str, results_dir: Path = DEFAULT_RESULTS) -> str:
     """The profile's experiment id, or StoreError saying how to create it (reads never create)."""
     uri = tracking_uri(results_dir)
     if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():
         raise StoreError(f"no tracking store at {uri}; run `make train PROFILE={profile}` first")
+    store = client(results_dir)
     try:
-        experiment = client(results_dir).get_experiment_by_name(experiment_name(profile))
+        experiment = store.get_experiment_by_name(experiment_name(profile))
     except Exception as error:  # a corrupt or foreign file
-        raise StoreError(f"cannot read the tracking store at {uri}: {error}") from error
+        raise StoreError(f"cannot read the tracking store at {uri}: {_first_line(error)}") from error
     if experiment is None:
         raise StoreError(f"the store at {uri} has no experiment {experiment_name(profile)!r}; "
                          f"run `make train PROFILE={profile}` first")

@@ -115,3 +115,13 @@ def test_failed_run_is_not_finished_and_writes_no_receipt(tmp_path, monkeypatch)
     runs = tracking.client(tmp_path).search_runs([tracking.require_experiment("smoke", tmp_path)])
     assert [run.info.status for run in runs] == ["FAILED"]
     assert not list(Path(tmp_path).rglob("receipts/train/*.json"))
+
+
+@pytest.mark.parametrize("command", [["train", "--profile", "smoke", "--no-progress"],
+                                     ["evaluate", "--profile", "smoke"], ["init-store", "--profile", "smoke"]])
+def test_a_broken_store_is_one_clear_line(tmp_path, capsys, command):
+    (tmp_path / "mlflow.db").write_text("not a database")
+    assert main([*command, "--results-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot open the tracking store" in err
+    assert (tmp_path / "mlflow.db").read_text() == "not a database"
