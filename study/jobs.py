@@ -43,8 +43,16 @@ class Progress:
         self.bar.close()
 
 
+def episode_metrics(episodes) -> tuple[list[dict[str, float | None]], list[int]]:
+    """Per-episode MLflow metrics of training or evaluation episodes, and their steps (the episode numbers)."""
+    rows = [{"episode_return": e.env_return, "episode_return_scaled": e.env_return / 100.0,
+             "episode_length": e.length, "attack_delta_norm": e.attack_delta_norm,
+             "attack_iterations": e.attack_iterations} for e in episodes]
+    return rows, [e.episode for e in episodes]
+
+
 def episodes_frame(episodes) -> pd.DataFrame:
-    frame = pd.DataFrame([vars(e) for e in episodes]).rename(columns={"index": "episode", "env_return": "return"})
+    frame = pd.DataFrame([vars(e) for e in episodes]).rename(columns={"env_return": "return"})
     frame["return_scaled"] = frame["return"] / 100.0
     return frame.dropna(axis=1, how="all")
 
@@ -67,12 +75,7 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
         bar = Progress(config.episodes, config.run_name, progress)
 
         def on_episodes(new, env_steps):
-            run.log_metrics(
-                [{"episode_return": e.env_return, "episode_return_scaled": e.env_return / 100.0,
-                  "episode_length": e.length, "attack_delta_norm": e.attack_delta_norm,
-                  "attack_iterations": e.attack_iterations} for e in new],
-                [e.index for e in new],
-            )
+            run.log_metrics(*episode_metrics(new))
             bar.update([e.env_return for e in new], env_steps)
 
         result = train(config, on_episodes)
@@ -148,11 +151,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
             with tracking.TrackedRun(store, experiment_id, f"eval-{name}-{config.environment}", tags) as run:
                 tracking.log_config(run, config)
                 episodes = evaluate(policy, config, train_config.env)
-                run.log_metrics(
-                    [{"episode_return": e.env_return, "episode_return_scaled": e.env_return / 100.0,
-                      "episode_length": e.length, "attack_delta_norm": e.attack_delta_norm,
-                      "attack_iterations": e.attack_iterations} for e in episodes],
-                    [e.episode for e in episodes])
+                run.log_metrics(*episode_metrics(episodes))
                 mean_return = float(np.mean([e.env_return for e in episodes]))
                 run.log_metrics([{"mean_return": mean_return}], [len(episodes)])
                 log_table(run, episodes_frame(episodes), "episodes.parquet")

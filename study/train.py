@@ -25,7 +25,7 @@ from study.ppo import Batch, compute_gae, ppo_update
 class Episode:
     """One finished training episode."""
 
-    index: int
+    episode: int
     """1-based episode number, in order of completion"""
     env_return: float
     """undiscounted raw return"""
@@ -130,7 +130,7 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
                 if len(episodes) < config.episodes:
                     length = int(running_length[i])
                     episodes.append(Episode(
-                        index=len(episodes) + 1,
+                        episode=len(episodes) + 1,
                         env_return=float(running_return[i]),
                         length=length,
                         attack_delta_norm=float(running_delta[i] / length) if attacked else None,
