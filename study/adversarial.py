@@ -33,7 +33,8 @@ def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.G
     if method == "random":
         if generator is None:
             raise ValueError("generator: the random attack needs a torch.Generator")
-        return partial(_random, norm=norm, budget=config.budget, generator=generator)
+        return partial(_random, norm=norm, budget=config.budget, fraction=config.random_fraction,
+                       generator=generator)
     raise ValueError(f"method must be 'mas' or 'random', got {method!r}")
 
 
@@ -42,8 +43,9 @@ def _mas(action, mean, std, *, norm: str, config: AttackConfig) -> AttackResult:
                       tolerance=config.tolerance, max_iterations=config.max_iterations)
 
 
-def _random(action, mean, std, *, norm: str, budget: float, generator: torch.Generator) -> AttackResult:
-    return random_attack(action, norm=norm, budget=budget, generator=generator)
+def _random(action, mean, std, *, norm: str, budget: float, fraction: str,
+            generator: torch.Generator) -> AttackResult:
+    return random_attack(action, norm=norm, budget=budget, fraction=fraction, generator=generator)
 
 
 class AdversarialVectorEnv(gym.vector.VectorWrapper):

@@ -399,13 +399,16 @@ def random_attack(
     norm: str,
     budget: float,
     generator: torch.Generator,
+    fraction: str = "uniform",
     low: float = -1.0,
     high: float = 1.0,
 ) -> AttackResult:
     """Random control of the same budget and norm, as in the authors' code.
 
     Per sample (``action`` is ``(..., d)``): a direction ``u`` uniform on the unit sphere of
-    ``norm`` (see ``_unit_sphere_direction``), a fraction ``f ~ U[0, 1)``, one per sample,
+    ``norm`` (see ``_unit_sphere_direction``), a fraction ``f ~ U[0, 1)``, one per sample
+    (``fraction="uniform"``, the authors' code; ``fraction="full"`` takes ``f = 1``, a control
+    of the same size as the MAS attack, whose projection nearly always binds),
     ``delta = f * budget * u`` (so ``||delta|| = f * budget``), executed action
     ``clip(clip(action, low, high) + delta, low, high)``. ``iterations`` is all zeros. All draws
     come from ``generator`` (a ``torch.Generator`` on the action's device), so a seeded
@@ -420,10 +423,16 @@ def random_attack(
     if not isinstance(generator, torch.Generator):
         raise ValueError(f"generator must be a torch.Generator, got {type(generator).__name__}")
 
+    if fraction not in ("uniform", "full"):
+        raise ValueError(f"fraction must be 'uniform' or 'full', got {fraction!r}")
+
     dtype, device = action.dtype, action.device
     direction = _unit_sphere_direction(action.shape, norm, generator, dtype, device)
-    fraction = torch.rand((*action.shape[:-1], 1), generator=generator, dtype=dtype, device=device)
-    delta = direction * (fraction * budget)
+    if fraction == "uniform":
+        scale = torch.rand((*action.shape[:-1], 1), generator=generator, dtype=dtype, device=device) * budget
+    else:
+        scale = budget
+    delta = direction * scale
     start = action.clamp(low, high)
     executed = (start + delta).clamp(low, high)
     iterations = torch.zeros(action.shape[:-1], dtype=torch.int64, device=device)

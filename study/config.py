@@ -88,6 +88,8 @@ class AttackConfig:
     """gradient steps allowed after the first two"""
     buffer_action: str = "sampled"
     """action the PPO buffer stores: 'sampled' (the agent's own, faithful) or 'executed' (the perturbed one)"""
+    random_fraction: str = "uniform"
+    """share of the budget the random control spends: 'uniform' (a U(0,1) fraction, the authors' code) or 'full' (the MAS attack's size)"""
 
 
 @dataclass(frozen=True)
@@ -190,6 +192,10 @@ def _validate_attack(attack: AttackConfig) -> None:
     _require_non_negative("attack.max_iterations", attack.max_iterations)
     if math.isnan(attack.tolerance):
         raise ConfigError("attack.tolerance must not be NaN")
+    if attack.random_fraction not in ("uniform", "full"):
+        raise ConfigError(
+            f"attack.random_fraction must be 'uniform' or 'full', got {attack.random_fraction!r}"
+        )
     if attack.buffer_action not in ("sampled", "executed"):
         raise ConfigError(
             f"attack.buffer_action must be 'sampled' or 'executed', got {attack.buffer_action!r}"

@@ -459,6 +459,17 @@ def test_random_attack_budget_reproducibility_and_spread(norm):
     assert bool(((first.action >= -1) & (first.action <= 1)).all())
 
 
+@pytest.mark.parametrize("norm", NORMS)
+def test_full_fraction_random_attack_spends_the_whole_budget(norm):
+    action = torch.rand(500, 2, generator=torch.Generator().manual_seed(3), dtype=torch.float64) * 2 - 1
+    full = random_attack(action, norm=norm, budget=0.8, fraction="full", generator=torch.Generator().manual_seed(4))
+    torch.testing.assert_close(lp_norm(full.delta, norm), torch.full((500,), 0.8, dtype=torch.float64))
+    uniform = random_attack(action, norm=norm, budget=0.8, generator=torch.Generator().manual_seed(4))
+    assert float(lp_norm(uniform.delta, norm).mean()) < 0.5
+    with pytest.raises(ValueError, match="fraction"):
+        random_attack(action, norm=norm, budget=0.8, fraction="half", generator=torch.Generator())
+
+
 def test_random_attack_directions_are_uniform_on_the_sphere():
     n = 8000
     zeros = torch.zeros(n, 2, dtype=torch.float64)
