@@ -68,8 +68,13 @@ class AdversarialVectorEnv(gym.vector.VectorWrapper):
         return obs, info
 
     def step(self, actions):
-        action = torch.as_tensor(actions, dtype=torch.float32)
         mean, std = self.policy.distribution(torch.as_tensor(self._obs, dtype=torch.float32))
+        return self.step_with_distribution(actions, mean, std)
+
+    def step_with_distribution(self, actions, mean: torch.Tensor, std: torch.Tensor):
+        """`step`, for a caller that already holds the policy's Gaussian at the current observations
+        (the training loop): saves recomputing it on every step."""
+        action = torch.as_tensor(actions, dtype=torch.float32)
         result = self.attack(action, mean, std)
         executed = result.action.numpy()
         obs, reward, terminated, truncated, info = self.env.step(executed)

@@ -102,7 +102,10 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
                 action = mean + std * torch.randn(mean.shape, generator=generator)
                 log_prob = gaussian_log_prob(action, mean, agent.log_std)
 
-            obs, reward, terminated, truncated, info = envs.step(action.numpy())
+            if attacked:  # the adversary sees the same Gaussian the action was drawn from
+                obs, reward, terminated, truncated, info = envs.step_with_distribution(action, mean, std)
+            else:
+                obs, reward, terminated, truncated, info = envs.step(action.numpy())
             env_steps += n_envs
 
             obs_buf[t] = normalized
