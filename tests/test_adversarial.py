@@ -117,3 +117,20 @@ def test_evaluating_a_missing_or_unfinished_run_is_a_clear_error(smoke_store, tm
     store.delete_run(unfinished.info.run_id)
     assert main(["evaluate", "--profile", "smoke", "--results-dir", str(tmp_path / "empty")]) == 2
     assert "no tracking store" in capsys.readouterr().err
+
+
+def test_step_with_a_given_distribution_equals_step():
+    torch.manual_seed(1)
+    agent = ActorCritic(8, 2, (16,), obs_clip=5.0, init_log_std=-0.5)
+    attack = make_attack("mas", "l2", AttackConfig())
+    envs = [AdversarialVectorEnv(make_vector_env(EnvConfig(), 3), agent, attack, "l2") for _ in range(2)]
+    obs = [env.reset(seed=11)[0] for env in envs]
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        action = rng.normal(size=(3, 2)).astype(np.float32)
+        mean, std = agent.distribution(torch.from_numpy(obs[1]))
+        first = envs[0].step(action)
+        second = envs[1].step_with_distribution(torch.from_numpy(action), mean, std)
+        obs = [first[0], second[0]]
+        np.testing.assert_array_equal(first[0], second[0])
+        np.testing.assert_array_equal(first[4]["executed_action"], second[4]["executed_action"])
