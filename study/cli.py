@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     command = command_line(argv)
     values = {key: value for key, value in vars(args).items()
-              if key not in ("command", "results_dir", "no_progress", "agent_filter")}
+              if key not in ("command", "results_dir", "no_progress")}
     try:
         if args.command == "init-store":
             from study.tracking import ensure_experiment
