@@ -64,7 +64,7 @@ seed_of = $(word 2,$(subst -seed, ,$(1)))
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs
 
 help: ## this list
 	@echo "Usage: make <target> [PROFILE=paper|quick|smoke] [-j N]"
@@ -169,6 +169,60 @@ ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (POR
 	@echo "MLflow UI on http://127.0.0.1:$(PORT) for $(UI_DB) (Ctrl-C stops it)"
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(PY) -m mlflow server --backend-store-uri sqlite:///$(UI_DB) \
 	  --host 127.0.0.1 --port $(PORT) --workers 1
+
+# ---- The ablation (study/ablation.py): which difference from the authors' agent decides the verdict.
+# Its own experiment and receipts under $(RESULTS)/ablation/; the rules of its jobs are generated
+# from the list of arms (with the system python: that module needs only the standard library).
+ABLATION_SIZE ?= full
+AR := $(RESULTS)/ablation
+AF := $(FIGURES)/ablation
+ABLATION_STORE := $(AR)/store.json
+ABLATION_RULES := $(AR)/rules-$(ABLATION_SIZE).mk
+ABLATION_OUTPUTS := $(AR)/ablation.md $(AR)/ablation.csv $(AR)/diagnostics.csv $(AF)/training-curves.png $(AF)/training-curves.pdf
+
+ifneq ($(filter ablation ablation-%,$(MAKECMDGOALS)),)
+include $(ABLATION_RULES)
+endif
+
+$(ABLATION_RULES): study/ablation.py
+	@mkdir -p $(AR)
+	@$(PYTHON) study/ablation.py $(RESULTS) $(ABLATION_SIZE) > $@.tmp && mv $@.tmp $@
+
+$(ABLATION_STORE): | $(NEED_PY)
+	@mkdir -p $(AR)/logs
+	@$(PY) -m study init-store --profile ablation --results-dir $(RESULTS) > $(AR)/logs/init-store.log 2>&1 \
+	  || $(call show_failure,init-store,$(AR)/logs/init-store.log)
+	@echo '{"profile": "ablation"}' > $@.tmp && mv $@.tmp $@
+
+# $(1) arm/kind-seedN, $(2) kind, $(3) seed, $(4) the arm's flags
+define ablation_train
+@mkdir -p $(dir $(AR)/logs/$(1))
+@echo "train $(1) (ablation): log in $(AR)/logs/$(1).train.log"
+@$(PY) -m study train --agent $(2) --seed $(3) --profile ablation --results-dir $(RESULTS) $(4) $(TRAIN_FLAGS) \
+  > $(AR)/logs/$(1).train.log 2>&1 || $(call show_failure,train $(1),$(AR)/logs/$(1).train.log)
+@tail -n 1 $(AR)/logs/$(1).train.log
+endef
+
+# $(1) arm/kind-seedN, $(2) its training receipt
+define ablation_evaluate
+@mkdir -p $(dir $(AR)/logs/$(1))
+@echo "evaluate $(1) (ablation): log in $(AR)/logs/$(1).evaluate.log"
+@$(PY) -m study evaluate --profile ablation --train-receipt $(2) --environments $(ABLATION_ENVIRONMENTS) \
+  --episodes $(ABLATION_EVAL_EPISODES) --results-dir $(RESULTS) $(EVAL_FLAGS) \
+  > $(AR)/logs/$(1).evaluate.log 2>&1 || $(call show_failure,evaluate $(1),$(AR)/logs/$(1).evaluate.log)
+@tail -n 1 $(AR)/logs/$(1).evaluate.log
+endef
+
+ablation-jobs: $(ABLATION_EVAL_RECEIPTS) ## train and evaluate every arm of the ablation (resumable)
+
+$(ABLATION_OUTPUTS) &: $(ABLATION_EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(AR)/logs
+	@echo "analysis ablation: log in $(AR)/logs/analysis.log"
+	@$(PY) -m analysis ablation --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(ABLATION_SIZE) \
+	  > $(AR)/logs/analysis.log 2>&1 || $(call show_failure,analysis ablation,$(AR)/logs/analysis.log)
+
+ablation: $(ABLATION_OUTPUTS) ## the ablation: arms x kinds x seeds, tables and training curves (ABLATION_SIZE=smoke for a test)
+	@echo "done: $(AR)/ablation.md, $(AF)/training-curves.png"
 
 # The runs stay in MLflow: retraining then adds a second FINISHED run of the same config, which
 # the analysis refuses as a duplicate until one of them is deleted (in the UI).

@@ -1,4 +1,4 @@
-"""The PPO actor-critic: a shared tanh trunk, a Gaussian actor head, a value head.
+"""The PPO actor-critic: a Gaussian policy with state-independent std and a value function.
 
 The observation normaliser lives inside the module (as buffers), so saved weights carry it and
 a policy loaded back from the store acts exactly like the one that was trained.
@@ -64,37 +64,80 @@ def _orthogonal(layer: nn.Linear, gain: float) -> nn.Linear:
 
 
 class ActorCritic(nn.Module):
-    """pi(a|s) = N(mu(s), diag(sigma)^2) with a learned state-independent sigma; V(s) from the same trunk."""
+    """pi(a|s) = N(mu(s), diag(sigma)^2) with a learned state-independent sigma, and a value V(s).
+
+    Two choices, each a config field (docs/method.md, "Agent recipes"):
+    - architecture 'shared': one tanh trunk feeds the Gaussian mean and the value (the paper's
+      words); 'separate': a tanh policy MLP and a ReLU value MLP with ChainerRL's LeCun-normal
+      initialisation (the authors' code).
+    - policy_head 'linear': mean = linear(h), std = exp(log_std) (unbounded mean; the environment
+      clips); 'tanh-softplus': mean = tanh(linear(h)) inside the action bounds (-1, 1) and
+      variance = softplus(var_param) (ChainerRL's FCGaussianPolicyWithStateIndependentCovariance
+      with bound_mean=True, the authors' code).
+    """
 
     def __init__(self, obs_size: int, action_size: int, hidden_sizes: tuple[int, ...],
-                 obs_clip: float, init_log_std: float):
+                 obs_clip: float, init_log_std: float, *, architecture: str = "shared",
+                 policy_head: str = "linear"):
         super().__init__()
+        self.architecture = architecture
+        self.policy_head = policy_head
         self.normalizer = ObservationNormalizer(obs_size, obs_clip)
-        layers: list[nn.Module] = []
-        width = obs_size
-        for hidden in hidden_sizes:
-            layers += [_orthogonal(nn.Linear(width, hidden), math.sqrt(2.0)), nn.Tanh()]
-            width = hidden
-        self.trunk = nn.Sequential(*layers)
-        self.mean_head = _orthogonal(nn.Linear(width, action_size), 0.01)
-        self.value_head = _orthogonal(nn.Linear(width, 1), 1.0)
-        self.log_std = nn.Parameter(torch.full((action_size,), float(init_log_std)))
+        if architecture == "shared":
+            self.trunk = _mlp(obs_size, hidden_sizes, nn.Tanh, init="orthogonal")
+            self.mean_head = _orthogonal(nn.Linear(hidden_sizes[-1], action_size), 0.01)
+            self.value_head = _orthogonal(nn.Linear(hidden_sizes[-1], 1), 1.0)
+        elif architecture == "separate":
+            self.policy_net = _mlp(obs_size, hidden_sizes, nn.Tanh, init="lecun")
+            self.mean_head = _lecun(nn.Linear(hidden_sizes[-1], action_size), 1e-2)
+            self.value_net = _mlp(obs_size, hidden_sizes, nn.ReLU, init="lecun")
+            self.value_head = _lecun(nn.Linear(hidden_sizes[-1], 1), 1.0)
+        else:
+            raise ValueError(f"architecture must be 'shared' or 'separate', got {architecture!r}")
+        if policy_head == "linear":
+            self.log_std = nn.Parameter(torch.full((action_size,), float(init_log_std)))
+        elif policy_head == "tanh-softplus":
+            # ChainerRL's var_param_init=0: variance softplus(0) = ln 2, std 0.83 at the start.
+            self.var_param = nn.Parameter(torch.zeros(action_size))
+        else:
+            raise ValueError(f"policy_head must be 'linear' or 'tanh-softplus', got {policy_head!r}")
 
     @classmethod
     def from_config(cls, config, obs_size: int = 8, action_size: int = 2) -> "ActorCritic":
         ppo = config.ppo
-        return cls(obs_size, action_size, tuple(ppo.hidden_sizes), ppo.obs_clip, ppo.init_log_std)
+        return cls(obs_size, action_size, tuple(ppo.hidden_sizes), ppo.obs_clip, ppo.init_log_std,
+                   architecture=ppo.architecture, policy_head=ppo.policy_head)
+
+    def gaussian_log_std(self) -> torch.Tensor:
+        """Log standard deviation of the Gaussian, (act,), whichever parameterisation the head has."""
+        if self.policy_head == "linear":
+            return self.log_std
+        return 0.5 * torch.log(nn.functional.softplus(self.var_param))
+
+    def _mean(self, hidden: torch.Tensor) -> torch.Tensor:
+        mean = self.mean_head(hidden)
+        return torch.tanh(mean) if self.policy_head == "tanh-softplus" else mean
 
     def heads(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """normalized_obs (n, obs) -> Gaussian mean (n, act), std (act,), value (n,)."""
-        hidden = self.trunk(normalized_obs)
-        return self.mean_head(hidden), self.log_std.exp(), self.value_head(hidden).squeeze(-1)
+        """normalized_obs (n, obs) -> Gaussian mean (n, act), log std (act,), value (n,)."""
+        if self.architecture == "shared":
+            hidden = self.trunk(normalized_obs)
+            return self._mean(hidden), self.gaussian_log_std(), self.value_head(hidden).squeeze(-1)
+        mean = self._mean(self.policy_net(normalized_obs))
+        return mean, self.gaussian_log_std(), self.value_head(self.value_net(normalized_obs)).squeeze(-1)
+
+    def value(self, normalized_obs: torch.Tensor) -> torch.Tensor:
+        """normalized_obs (n, obs) -> V (n,)."""
+        if self.architecture == "shared":
+            return self.value_head(self.trunk(normalized_obs)).squeeze(-1)
+        return self.value_head(self.value_net(normalized_obs)).squeeze(-1)
 
     @torch.no_grad()
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw observations (n, obs) -> Gaussian mean (n, act) and std (act,): what an attacker needs."""
-        hidden = self.trunk(self.normalizer(obs))
-        return self.mean_head(hidden), self.log_std.exp()
+        normalized = self.normalizer(obs)
+        hidden = self.trunk(normalized) if self.architecture == "shared" else self.policy_net(normalized)
+        return self._mean(hidden), self.gaussian_log_std().exp()
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, *, deterministic: bool = False,
@@ -104,6 +147,24 @@ class ActorCritic(nn.Module):
         if deterministic:
             return mean.numpy()
         return (mean + std * torch.randn(mean.shape, generator=generator)).numpy()
+
+
+def _mlp(inputs: int, hidden_sizes: tuple[int, ...], activation, init: str) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    width = inputs
+    for hidden in hidden_sizes:
+        linear = nn.Linear(width, hidden)
+        layers += [_orthogonal(linear, math.sqrt(2.0)) if init == "orthogonal" else _lecun(linear, 1.0),
+                   activation()]
+        width = hidden
+    return nn.Sequential(*layers)
+
+
+def _lecun(layer: nn.Linear, scale: float) -> nn.Linear:
+    """Chainer's default initialiser, LeCunNormal(scale): N(0, scale^2 / fan_in), zero bias."""
+    nn.init.normal_(layer.weight, 0.0, scale / math.sqrt(layer.in_features))
+    nn.init.zeros_(layer.bias)
+    return layer
 
 
 def gaussian_log_prob(action: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:

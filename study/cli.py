@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, ConfigError, EvalConfig, RunConfig,
+from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, RECIPES, ConfigError, EvalConfig, RunConfig,
                           field_docs, get_profile)
 from study.tracking import DEFAULT_RESULTS, StoreError, command_line
 
@@ -74,6 +74,15 @@ def build_config(cls, values: dict, fixed: dict | None = None):
     return cls(**kwargs)
 
 
+def with_recipe(values: dict) -> dict:
+    """The flags given, on top of the values of the recipe they name (RECIPES)."""
+    recipe = values.get("recipe") or "default"
+    if recipe not in RECIPES:
+        raise ConfigError(f"unknown recipe {recipe!r}; known: {', '.join(RECIPES)}")
+    given = {key: value for key, value in values.items() if value is not None}
+    return {**RECIPES[recipe], **given}
+
+
 def read_receipt(path: Path) -> dict:
     try:
         return json.loads(Path(path).read_text())
@@ -96,6 +105,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     train = commands.add_parser("train", help="train one agent and log it to MLflow")
     add_config_flags(train, RunConfig)
+    train.add_argument("--init-from-receipt", type=Path,
+                       help="start from the nominal run this training receipt names (sets --init-from)")
     common(train)
 
     evaluate = commands.add_parser("evaluate", help="evaluate finished training runs in every environment")
@@ -121,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     command = command_line(argv)
     values = {key: value for key, value in vars(args).items()
-              if key not in ("command", "results_dir", "no_progress")}
+              if key not in ("command", "results_dir", "no_progress", "init_from_receipt")}
     try:
         if args.command == "init-store":
             from study.tracking import ensure_experiment
@@ -134,7 +145,9 @@ def main(argv: list[str] | None = None) -> int:
 
             profile = get_profile(values.get("profile") or "paper")
             fixed = {"episodes": profile.train_episodes}
-            config = build_config(RunConfig, values, fixed)
+            if args.init_from_receipt is not None:
+                values["init_from"] = read_receipt(args.init_from_receipt)["run_id"]
+            config = build_config(RunConfig, with_recipe(values), fixed)
             train_job(config, args.results_dir, progress=not args.no_progress, command=command)
             return 0
         if args.command == "evaluate":

@@ -18,8 +18,13 @@ from functools import cache
 AGENT_KINDS = ("nominal", "robust-l1", "robust-l2")
 """Agent kinds of the study: trained without attack, or under the MAS attack with an l1 or l2 ball."""
 
-EVAL_ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-l1", "random-l2")
-"""Environments every agent is evaluated in: no attack, the MAS attack, and the random control."""
+EVAL_ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-l1", "random-l2", "random-full-l1", "random-full-l2")
+"""Environments every agent is evaluated in: no attack, the MAS attack, the authors' random control
+(a uniform fraction of the budget) and the size-matched random control (the whole budget)."""
+
+TRAIN_ADVERSARIES = ("mas", "random-full")
+"""What perturbs a robust agent's actions in training: the MAS attack (the paper), or random noise
+of the same size (the training-side control: is the adversary needed, or any noise of that size?)."""
 
 
 class ConfigError(ValueError):
@@ -38,10 +43,14 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """Proximal policy optimisation with a shared actor-critic trunk (DESIGN.md section 3)."""
+    """Proximal policy optimisation of a Gaussian actor-critic (docs/method.md, "Agent recipes")."""
 
+    architecture: str = "shared"
+    """'shared': one tanh trunk for policy and value (the paper); 'separate': tanh policy MLP, ReLU value MLP (the authors' code)"""
     hidden_sizes: tuple[int, ...] = (64, 64)
-    """widths of the shared tanh trunk"""
+    """widths of the hidden layers (of each network when separate)"""
+    policy_head: str = "linear"
+    """'linear': unbounded mean, std = exp(param); 'tanh-softplus': mean = tanh(.) in the bounds, variance = softplus(param) (the authors')"""
     rollout_steps: int = 256
     """steps per environment between two updates (batch = rollout_steps * num_envs)"""
     minibatch_size: int = 1024
@@ -63,15 +72,19 @@ class PPOConfig:
     entropy_coef: float = 0.0
     """weight of the entropy bonus in the joint loss"""
     max_grad_norm: float = 0.5
-    """global gradient-norm clip"""
+    """global gradient-norm clip ("inf": none, as the authors)"""
     reward_scale: float = 0.01
     """rewards are multiplied by this before learning (the authors' 0.01)"""
     obs_clip: float = 5.0
     """normalised observations are clipped to [-obs_clip, obs_clip]"""
     init_log_std: float = 0.0
     """initial log standard deviation of the Gaussian actor"""
-    normalize_advantages: bool = True
-    """standardise advantages within each minibatch"""
+    advantage_normalization: str = "minibatch"
+    """standardise advantages per 'minibatch', over the whole 'batch' (the authors'), or 'none'"""
+    time_limit: str = "bootstrap"
+    """at the 1000-step limit: 'bootstrap' V(final observation), or treat it as 'terminal' (ChainerRL)"""
+    normalizer_update: str = "step"
+    """update the observation normaliser every 'step', or once per 'rollout' at update time (the authors')"""
 
 
 @dataclass(frozen=True)
@@ -101,7 +114,15 @@ class RunConfig:
     seed: int = 0
     """seed of python, numpy, torch and the environments"""
     profile: str = "paper"
-    """named size profile: paper, quick or smoke"""
+    """named size profile: paper, quick, smoke or ablation"""
+    recipe: str = "default"
+    """named bundle of agent settings applied before the other flags: default, authors-head or authors"""
+    variant: str = ""
+    """arm of the ablation this run belongs to (empty for the study itself); prefixes the run name"""
+    adversary: str = "mas"
+    """what perturbs a robust agent's actions in training: 'mas' (the paper) or 'random-full' (noise of the full budget)"""
+    init_from: str = ""
+    """run id of a FINISHED nominal training run (same seed and recipe) to start from; empty: a fresh policy (Algorithm 1)"""
     episodes: int = 15_000
     """training episodes (the profile sets it)"""
     torch_threads: int = 1
@@ -120,7 +141,8 @@ class RunConfig:
 
     @property
     def run_name(self) -> str:
-        return f"{self.agent}-seed{self.seed}"
+        name = f"{self.agent}-seed{self.seed}"
+        return f"{self.variant}/{name}" if self.variant else name
 
 
 @dataclass(frozen=True)
@@ -167,7 +189,37 @@ PROFILES = {
     "paper": Profile("paper", 15_000, tuple(range(7)), 100, "a few hours on 2 cores"),
     "quick": Profile("quick", 3_000, (0, 1), 50, "under 20 minutes on 2 cores"),
     "smoke": Profile("smoke", 40, (0,), 4, "seconds; for the tests"),
+    # The ablation's arms set their own episodes and seeds (study/ablation.py); these are its defaults.
+    "ablation": Profile("ablation", 10_000, (0, 1, 2), 100, "hours on 2 cores (make ablation)"),
 }
+
+RECIPES: dict[str, dict[str, object]] = {
+    "default": {},
+    "authors-head": {"ppo.policy_head": "tanh-softplus"},
+    "authors": {
+        "ppo.policy_head": "tanh-softplus",
+        "ppo.architecture": "separate",
+        "ppo.hidden_sizes": (128, 128, 128),
+        # one update every 2048 samples: 16 environments x 128 steps (theirs: 1 x 2048)
+        "ppo.rollout_steps": 128,
+        "ppo.minibatch_size": 64,
+        "ppo.update_epochs": 10,
+        "ppo.learning_rate": 3e-4,
+        "ppo.anneal_learning_rate": False,
+        "ppo.gamma": 0.99,
+        "ppo.gae_lambda": 0.95,
+        # ChainerRL's value loss is the plain mean squared error; ours carries a 1/2, hence 2.0.
+        "ppo.value_coef": 2.0,
+        "ppo.entropy_coef": 0.0,
+        "ppo.max_grad_norm": float("inf"),
+        "ppo.advantage_normalization": "batch",
+        "ppo.time_limit": "terminal",
+        "ppo.normalizer_update": "rollout",
+    },
+}
+"""Named bundles of agent settings (dotted field -> value). `default` is this study's own agent;
+`authors-head` swaps in the authors' bounded policy head alone; `authors` is the whole agent of
+the authors' code as docs/method.md describes it. Flags given beside a recipe override it."""
 
 
 def get_profile(name: str) -> Profile:
@@ -202,11 +254,23 @@ def _validate_attack(attack: AttackConfig) -> None:
         )
 
 
+def _require_choice(name: str, value: str, choices) -> None:
+    if value not in choices:
+        raise ConfigError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+
+
 def validate(config: RunConfig) -> None:
     """Raise ConfigError naming the first value out of range."""
     if config.agent not in AGENT_KINDS:
         raise ConfigError(f"unknown agent kind {config.agent!r}; known: {', '.join(AGENT_KINDS)}")
     get_profile(config.profile)
+    if config.recipe not in RECIPES:
+        raise ConfigError(f"unknown recipe {config.recipe!r}; known: {', '.join(RECIPES)}")
+    _require_choice("adversary", config.adversary, TRAIN_ADVERSARIES)
+    if config.variant and not all(c.isalnum() or c in "-_" for c in config.variant):
+        raise ConfigError(f"variant must be letters, digits, '-' or '_', got {config.variant!r}")
+    if config.init_from and config.agent == "nominal":
+        raise ConfigError("init_from: only a robust agent starts from a trained nominal agent")
     _require_positive("episodes", config.episodes)
     _require_non_negative("seed", config.seed)
     _require_positive("torch_threads", config.torch_threads)
@@ -222,6 +286,11 @@ def validate(config: RunConfig) -> None:
             raise ConfigError(f"ppo.{name} must lie in [0, 1], got {getattr(ppo, name)!r}")
     for name in ("clip_coef", "value_coef", "entropy_coef"):
         _require_non_negative(f"ppo.{name}", getattr(ppo, name))
+    _require_choice("ppo.architecture", ppo.architecture, ("shared", "separate"))
+    _require_choice("ppo.policy_head", ppo.policy_head, ("linear", "tanh-softplus"))
+    _require_choice("ppo.advantage_normalization", ppo.advantage_normalization, ("minibatch", "batch", "none"))
+    _require_choice("ppo.time_limit", ppo.time_limit, ("bootstrap", "terminal"))
+    _require_choice("ppo.normalizer_update", ppo.normalizer_update, ("step", "rollout"))
     if ppo.minibatch_size > ppo.rollout_steps * config.env.num_envs:
         raise ConfigError(
             f"ppo.minibatch_size {ppo.minibatch_size} exceeds the batch "

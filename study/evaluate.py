@@ -7,14 +7,16 @@ are not differences in the luck of the draw.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from study.adversarial import AdversarialVectorEnv, make_attack
+from study.adversarial import NORM_ORDERS, AdversarialVectorEnv, make_attack
 from study.agent import ActorCritic
 from study.config import EvalConfig, EnvConfig
+from study.diagnostics import EpisodeDiagnostics
 from study.envs import make_vector_env
 
 
@@ -27,13 +29,15 @@ class EvalEpisode:
     length: int
     attack_delta_norm: float | None
     attack_iterations: float | None
+    diagnostics: dict = field(default_factory=dict)
+    """per-episode means of study.diagnostics.STEP_FEATURES and the episode's outcome"""
 
 
 def environment_attack(environment: str) -> tuple[str, str] | None:
-    """'mas-l1' -> ('mas', 'l1'); 'nominal' -> None."""
+    """'mas-l1' -> ('mas', 'l1'); 'random-full-l2' -> ('random-full', 'l2'); 'nominal' -> None."""
     if environment == "nominal":
         return None
-    method, norm = environment.split("-")
+    method, norm = environment.rsplit("-", 1)
     return method, norm
 
 
@@ -49,9 +53,15 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
     n_envs = min(config.num_envs, config.episodes)
     envs = make_vector_env(env, n_envs)
     attack_spec = environment_attack(config.environment)
+    norm_order = 2.0
     if attack_spec is not None:
         method, norm = attack_spec
-        envs = AdversarialVectorEnv(envs, agent, make_attack(method, norm, config.attack, attack_generator), norm)
+        attack_config = config.attack
+        if method == "random-full":  # the size-matched control: the whole budget, every step
+            method, attack_config = "random", dataclasses.replace(config.attack, random_fraction="full")
+        envs = AdversarialVectorEnv(envs, agent, make_attack(method, norm, attack_config, attack_generator), norm)
+        norm_order = NORM_ORDERS[norm]
+    diagnostics = EpisodeDiagnostics(n_envs, norm_order)
 
     episodes: list[EvalEpisode] = []
     for first in range(0, config.episodes, n_envs):
@@ -62,20 +72,32 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
         deltas, iterations = np.zeros(n_envs), np.zeros(n_envs)
         running = np.ones(n_envs, dtype=bool)
         running[wanted:] = False
+        ends: dict[int, dict] = {}
         while running.any():
-            action = agent.act(obs, deterministic=config.deterministic, generator=generator)
-            obs, reward, terminated, truncated, info = envs.step(action)
+            mean, std = agent.distribution(torch.as_tensor(obs, dtype=torch.float32))
+            action = mean if config.deterministic else mean + std * torch.randn(mean.shape, generator=generator)
+            if attack_spec is not None:  # the adversary sees the Gaussian the action was drawn from
+                obs, reward, terminated, truncated, info = envs.step_with_distribution(action, mean, std)
+                executed = info["executed_action"]
+            else:
+                obs, reward, terminated, truncated, info = envs.step(action.numpy())
+                executed = np.clip(action.numpy(), -1.0, 1.0)
             returns += reward * running
             lengths += running
+            diagnostics.step(action.numpy(), executed, mean.numpy(), running)
             if attack_spec is not None:
                 deltas += info["attack_delta_norm"] * running
                 iterations += info["attack_iterations"] * running
+            for i in np.flatnonzero(running & (terminated | truncated)):
+                ends[i] = diagnostics.finish(i, int(lengths[i]), bool(terminated[i]), float(reward[i]))
             running &= ~(terminated | truncated)
+        diagnostics.sums[:] = 0.0
         for i in range(wanted):
             episodes.append(EvalEpisode(
                 episode=first + i + 1, env_seed=seeds[i], env_return=float(returns[i]), length=int(lengths[i]),
                 attack_delta_norm=float(deltas[i] / lengths[i]) if attack_spec else None,
                 attack_iterations=float(iterations[i] / lengths[i]) if attack_spec else None,
+                diagnostics=ends[i],
             ))
     envs.close()
     return episodes

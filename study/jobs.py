@@ -16,6 +16,7 @@ import pandas as pd
 
 from study import tracking
 from study.config import RunConfig, config_hash
+from study.diagnostics import OUTCOMES
 
 RECENT = 100  # episodes in the "recent mean return" of progress bars and receipts
 
@@ -44,15 +45,30 @@ class Progress:
 
 
 def episode_metrics(episodes) -> tuple[list[dict[str, float | None]], list[int]]:
-    """Per-episode MLflow metrics of training or evaluation episodes, and their steps (the episode numbers)."""
-    rows = [{"episode_return": e.env_return, "episode_return_scaled": e.env_return / 100.0,
-             "episode_length": e.length, "attack_delta_norm": e.attack_delta_norm,
-             "attack_iterations": e.attack_iterations} for e in episodes]
+    """Per-episode MLflow metrics of training or evaluation episodes, and their steps (the episode numbers).
+
+    The outcome is a code (OUTCOMES index: 0 at rest, 1 crashed, 2 time limit); episodes.parquet
+    holds it as text.
+    """
+    rows = []
+    for e in episodes:
+        row = {"episode_return": e.env_return, "episode_return_scaled": e.env_return / 100.0,
+               "episode_length": e.length, "attack_delta_norm": e.attack_delta_norm,
+               "attack_iterations": e.attack_iterations}
+        row.update({key: value for key, value in e.diagnostics.items() if key != "outcome"})
+        if "outcome" in e.diagnostics:
+            row["outcome_code"] = OUTCOMES.index(e.diagnostics["outcome"])
+        rows.append(row)
     return rows, [e.episode for e in episodes]
 
 
 def episodes_frame(episodes) -> pd.DataFrame:
-    frame = pd.DataFrame([vars(e) for e in episodes]).rename(columns={"env_return": "return"})
+    rows = []
+    for e in episodes:
+        row = {key: value for key, value in vars(e).items() if key != "diagnostics"}
+        row.update(e.diagnostics)
+        rows.append(row)
+    frame = pd.DataFrame(rows).rename(columns={"env_return": "return"})
     frame["return_scaled"] = frame["return"] / 100.0
     return frame.dropna(axis=1, how="all")
 
@@ -69,22 +85,31 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
     from study.train import train
 
     experiment_id = tracking.ensure_experiment(config.profile, results_dir)
+    initial_state = initial_agent_state(config, experiment_id, results_dir) if config.init_from else None
     store = tracking.client(results_dir)
     with tracking.TrackedRun(store, experiment_id, config.run_name, tracking.training_tags(config, command or tracking.command_line())) as run:
         tracking.log_config(run, config)
         bar = Progress(config.episodes, config.run_name, progress)
+        logged_updates = 0
 
         def on_episodes(new, env_steps):
+            nonlocal logged_updates
             run.log_metrics(*episode_metrics(new))
+            new_updates = result_updates[logged_updates:]
+            run.log_metrics([{f"update_{k}": v for k, v in u.items() if k != "update"} for u in new_updates],
+                            [u["update"] for u in new_updates])
+            logged_updates += len(new_updates)
             bar.update([e.env_return for e in new], env_steps)
 
-        result = train(config, on_episodes)
+        result_updates: list[dict] = []
+        result = train(config, on_episodes, initial_state, updates=result_updates)
         bar.close()
         final_mean = float(np.mean([e.env_return for e in result.episodes[-RECENT:]]))
         run.log_metrics([{"final_mean_return": final_mean, "env_steps": result.env_steps,
                           "train_seconds": result.seconds,
                           "steps_per_second": result.env_steps / result.seconds}], [len(result.episodes)])
         log_table(run, episodes_frame(result.episodes), "episodes.parquet")
+        log_table(run, pd.DataFrame(result.updates), "updates.parquet")
         tracking.save_weights(run, result.agent.state_dict())
 
     receipt = {
@@ -99,6 +124,29 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
           f"{result.seconds:.0f} s ({result.env_steps / result.seconds:,.0f} steps/s), "
           f"last-{RECENT} mean return {final_mean:.1f}, run {run.run_id}", flush=True)
     return receipt
+
+
+def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path) -> dict:
+    """Weights and normaliser of the nominal run `config.init_from`, after checking it is the right one:
+    a FINISHED nominal training run of the same experiment, seed, recipe and agent settings."""
+    source = tracking.get_run(config.init_from, results_dir)
+    tags = source.data.tags
+    problems = []
+    if source.info.experiment_id != experiment_id:
+        problems.append(f"it belongs to another experiment than profile {config.profile!r}")
+    if tags.get(tracking.TAG_STAGE) != "train" or tags.get(tracking.TAG_AGENT) != "nominal":
+        problems.append("it is not a nominal training run")
+    if source.info.status != "FINISHED":
+        problems.append(f"it is {source.info.status}, not FINISHED")
+    if not problems:
+        source_config = tracking.load_training_config(config.init_from, results_dir)
+        if source_config.seed != config.seed:
+            problems.append(f"its seed is {source_config.seed}, not {config.seed}")
+        if source_config.ppo != config.ppo or source_config.env != config.env:
+            problems.append("its agent settings (ppo.*, env.*) differ from this run's")
+    if problems:
+        raise tracking.StoreError(f"init_from {config.init_from}: " + "; ".join(problems))
+    return tracking.load_agent(config.init_from, results_dir).state_dict()
 
 
 def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None, seed: int | None) -> list:
@@ -126,6 +174,8 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
 
     if run_id is not None:
         training_runs = [tracking.get_run(run_id, results_dir)]
+        if training_runs[0].info.experiment_id != tracking.require_experiment(profile, results_dir):
+            raise tracking.StoreError(f"run {run_id} is not in the experiment of profile {profile!r}")
         if training_runs[0].data.tags.get(tracking.TAG_STAGE) != "train":
             raise tracking.StoreError(f"run {run_id} is not a training run")
         if training_runs[0].info.status != "FINISHED":

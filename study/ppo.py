@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -45,37 +46,53 @@ class Batch(NamedTuple):
 
 def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, batch: Batch, config: PPOConfig,
                generator: torch.Generator) -> dict[str, float]:
-    """`update_epochs` passes of minibatch Adam steps on clipped surrogate + value loss - entropy bonus."""
+    """`update_epochs` passes of minibatch Adam steps on clipped surrogate + value loss - entropy bonus.
+
+    Returns the update's mean statistics: policy and value loss, approximate KL(old || new),
+    clip fraction, and the policy's entropy and std per action dimension after the update.
+    """
     size = batch.obs.shape[0]
-    stats = {"policy_loss": 0.0, "value_loss": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
+    advantages_all = batch.advantages
+    if config.advantage_normalization == "batch":  # ChainerRL: once, over the whole batch
+        advantages_all = (advantages_all - advantages_all.mean()) / (advantages_all.std() + 1e-8)
+    per_minibatch = config.advantage_normalization == "minibatch"
+    clip_grad = math.isfinite(config.max_grad_norm)
+    parameters = [p for p in agent.parameters() if p.requires_grad]
+    sums = torch.zeros(4)  # policy loss, value loss, approx KL, clip fraction
     n_steps = 0
     for _ in range(config.update_epochs):
         order = torch.randperm(size, generator=generator)
         for start in range(0, size - config.minibatch_size + 1, config.minibatch_size):
             index = order[start:start + config.minibatch_size]
-            mean, _, value = agent.heads(batch.obs[index])
-            log_ratio = gaussian_log_prob(batch.actions[index], mean, agent.log_std) - batch.log_probs[index]
+            mean, log_std, value = agent.heads(batch.obs[index])
+            log_ratio = gaussian_log_prob(batch.actions[index], mean, log_std) - batch.log_probs[index]
             ratio = log_ratio.exp()
-            advantages = batch.advantages[index]
-            if config.normalize_advantages:
+            advantages = advantages_all[index]
+            if per_minibatch:
                 advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
             policy_loss = torch.max(
                 -advantages * ratio,
                 -advantages * ratio.clamp(1.0 - config.clip_coef, 1.0 + config.clip_coef),
             ).mean()
             value_loss = 0.5 * (value - batch.returns[index]).square().mean()
-            entropy = gaussian_entropy(agent.log_std)
-            loss = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
+            loss = policy_loss + config.value_coef * value_loss
+            if config.entropy_coef:
+                loss = loss - config.entropy_coef * gaussian_entropy(log_std)
 
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
+            if clip_grad:
+                torch.nn.utils.clip_grad_norm_(parameters, config.max_grad_norm)
             optimizer.step()
 
-            with torch.no_grad():
-                stats["policy_loss"] += float(policy_loss)
-                stats["value_loss"] += float(value_loss)
-                stats["approx_kl"] += float(((ratio - 1.0) - log_ratio).mean())
-                stats["clip_fraction"] += float(((ratio - 1.0).abs() > config.clip_coef).float().mean())
+            with torch.no_grad():  # summed as tensors: one float() per update, not four per step
+                sums += torch.stack([policy_loss, value_loss, ((ratio - 1.0) - log_ratio).mean(),
+                                     ((ratio - 1.0).abs() > config.clip_coef).float().mean()])
             n_steps += 1
-    return {key: value / max(n_steps, 1) for key, value in stats.items()}
+    means = (sums / max(n_steps, 1)).tolist()
+    with torch.no_grad():
+        log_std = agent.gaussian_log_std()
+        stats = {"policy_loss": means[0], "value_loss": means[1], "approx_kl": means[2],
+                 "clip_fraction": means[3], "entropy": float(gaussian_entropy(log_std))}
+        stats.update({f"policy_std_{i}": float(s) for i, s in enumerate(log_std.exp())})
+    return stats

@@ -7,19 +7,21 @@ store a_t and its log-probability, and update the policy with PPO every `rollout
 
 from __future__ import annotations
 
+import dataclasses
 import random
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 import torch
 
+from study.adversarial import NORM_ORDERS
 from study.agent import ActorCritic, gaussian_log_prob
 from study.config import RunConfig
+from study.diagnostics import EpisodeDiagnostics
 from study.envs import make_vector_env
 from study.ppo import Batch, compute_gae, ppo_update
-
 
 @dataclass(frozen=True)
 class Episode:
@@ -34,6 +36,8 @@ class Episode:
     """mean norm of the projected perturbation over the episode's steps (robust agents)"""
     attack_iterations: float | None = None
     """mean gradient steps of the attack over the episode's steps (robust agents)"""
+    diagnostics: dict = field(default_factory=dict)
+    """per-episode means of study.diagnostics.STEP_FEATURES and the episode's outcome"""
 
 
 @dataclass(frozen=True)
@@ -42,6 +46,8 @@ class TrainResult:
     episodes: list[Episode]
     env_steps: int
     seconds: float
+    updates: list[dict]
+    """statistics of every PPO update (study.ppo.ppo_update), with its env_steps"""
 
 
 def seed_everything(seed: int, torch_threads: int) -> torch.Generator:
@@ -56,34 +62,51 @@ def build_envs(config: RunConfig, agent: ActorCritic):
     envs = make_vector_env(config.env)
     if config.attack_norm is None:
         return envs
-    from study.adversarial import AdversarialVectorEnv, make_attack
+    from study.adversarial import AdversarialVectorEnv, make_attack  # noqa: PLC0415
 
-    attack = make_attack("mas", config.attack_norm, config.attack)
+    if config.adversary == "mas":
+        attack = make_attack("mas", config.attack_norm, config.attack)
+    else:  # the training-side control: noise of the attack's full size, its own generator
+        full = dataclasses.replace(config.attack, random_fraction="full")
+        attack = make_attack("random", config.attack_norm, full,
+                             torch.Generator().manual_seed(1_000_003 + config.seed))
     return AdversarialVectorEnv(envs, agent, attack, config.attack_norm)
 
 
-def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] | None = None) -> TrainResult:
+def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] | None = None,
+          initial_state: dict[str, torch.Tensor] | None = None,
+          updates: list[dict] | None = None) -> TrainResult:
     """Train until `config.episodes` episodes have finished.
 
     on_episodes(new_episodes, env_steps) is called after every rollout with the episodes that
-    finished in it (logging and progress live there, not here).
+    finished in it (logging and progress live there, not here). initial_state: a state dict
+    (weights and observation normaliser) to start from instead of a fresh policy. updates: a list
+    the statistics of each PPO update are appended to as they happen (a new one by default).
     """
     generator = seed_everything(config.seed, config.torch_threads)
     ppo, n_envs, horizon = config.ppo, config.env.num_envs, config.ppo.rollout_steps
     agent = ActorCritic.from_config(config)
+    if initial_state is not None:
+        agent.load_state_dict(initial_state)
     optimizer = torch.optim.Adam(agent.parameters(), lr=ppo.learning_rate, eps=1e-5)
     envs = build_envs(config, agent)
-    store_executed = config.attack_norm is not None and config.attack.buffer_action == "executed"
     attacked = config.attack_norm is not None
+    store_executed = attacked and config.attack.buffer_action == "executed"
+    normalize_every_step = ppo.normalizer_update == "step"
+    bootstrap_time_limit = ppo.time_limit == "bootstrap"
+    obs_size, action_size = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
 
-    obs_buf = torch.zeros((horizon, n_envs, envs.single_observation_space.shape[0]))
-    action_buf = torch.zeros((horizon, n_envs, envs.single_action_space.shape[0]))
+    obs_buf = torch.zeros((horizon, n_envs, obs_size))
+    raw_obs_buf = np.zeros((horizon, n_envs, obs_size))
+    action_buf = torch.zeros((horizon, n_envs, action_size))
     log_prob_buf = torch.zeros((horizon, n_envs))
     value_buf = np.zeros((horizon, n_envs), dtype=np.float32)
     reward_buf = np.zeros((horizon, n_envs), dtype=np.float32)
     done_buf = np.zeros((horizon, n_envs), dtype=np.float32)
 
     episodes: list[Episode] = []
+    updates = [] if updates is None else updates
+    diagnostics = EpisodeDiagnostics(n_envs, NORM_ORDERS.get(config.attack_norm, 2.0))
     running_return = np.zeros(n_envs)
     running_length = np.zeros(n_envs, dtype=np.int64)
     running_delta = np.zeros(n_envs)
@@ -95,30 +118,38 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
     while len(episodes) < config.episodes:
         finished_before = len(episodes)
         for t in range(horizon):
-            agent.normalizer.update(obs)
+            if normalize_every_step:
+                agent.normalizer.update(obs)
+            else:
+                raw_obs_buf[t] = obs
             normalized = agent.normalizer(torch.from_numpy(obs))
             with torch.no_grad():
-                mean, std, value = agent.heads(normalized)
+                mean, log_std, value = agent.heads(normalized)
+                std = log_std.exp()
                 action = mean + std * torch.randn(mean.shape, generator=generator)
-                log_prob = gaussian_log_prob(action, mean, agent.log_std)
 
             if attacked:  # the adversary sees the same Gaussian the action was drawn from
                 obs, reward, terminated, truncated, info = envs.step_with_distribution(action, mean, std)
+                executed = info["executed_action"]
             else:
                 obs, reward, terminated, truncated, info = envs.step(action.numpy())
+                executed = np.clip(action.numpy(), -1.0, 1.0)  # what the environment applies
             env_steps += n_envs
 
+            # PPO's ratio needs the log-probability of the very action the buffer holds.
+            stored = torch.from_numpy(executed) if store_executed else action
             obs_buf[t] = normalized
-            action_buf[t] = torch.from_numpy(info["executed_action"]) if store_executed else action
-            log_prob_buf[t] = log_prob
+            action_buf[t] = stored
+            with torch.no_grad():
+                log_prob_buf[t] = gaussian_log_prob(stored, mean, log_std)
             value_buf[t] = value.numpy()
             learn_reward = reward * ppo.reward_scale
-            cut = np.flatnonzero(truncated & ~terminated)
-            if cut.size:
+            cut = np.flatnonzero(truncated & ~terminated) if bootstrap_time_limit else ()
+            if len(cut):
                 # A time limit is not a failure: bootstrap V(s_T) where the episode was cut.
                 final_obs = np.stack([info["final_obs"][i] for i in cut])
                 with torch.no_grad():
-                    _, _, final_value = agent.heads(agent.normalizer(torch.from_numpy(final_obs)))
+                    final_value = agent.value(agent.normalizer(torch.from_numpy(final_obs)))
                 learn_reward[cut] += ppo.gamma * final_value.numpy()
             reward_buf[t] = learn_reward
             done = terminated | truncated
@@ -126,18 +157,21 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
 
             running_return += reward
             running_length += 1
+            diagnostics.step(action.numpy(), executed, mean.numpy())
             if attacked:
                 running_delta += info["attack_delta_norm"]
                 running_iterations += info["attack_iterations"]
             for i in np.flatnonzero(done):
+                length = int(running_length[i])
+                row = diagnostics.finish(i, length, bool(terminated[i]), float(reward[i]))
                 if len(episodes) < config.episodes:
-                    length = int(running_length[i])
                     episodes.append(Episode(
                         episode=len(episodes) + 1,
                         env_return=float(running_return[i]),
                         length=length,
                         attack_delta_norm=float(running_delta[i] / length) if attacked else None,
                         attack_iterations=float(running_iterations[i] / length) if attacked else None,
+                        diagnostics=row,
                     ))
                 running_return[i] = running_length[i] = running_delta[i] = running_iterations[i] = 0
             if len(episodes) >= config.episodes:
@@ -149,7 +183,7 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
             break
 
         with torch.no_grad():
-            _, _, last_value = agent.heads(agent.normalizer(torch.from_numpy(obs)))
+            last_value = agent.value(agent.normalizer(torch.from_numpy(obs)))
         advantages, returns = compute_gae(reward_buf, value_buf, done_buf, last_value.numpy(),
                                           ppo.gamma, ppo.gae_lambda)
         batch = Batch(
@@ -161,8 +195,11 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
         )
         if ppo.anneal_learning_rate:
             optimizer.param_groups[0]["lr"] = ppo.learning_rate * (1.0 - len(episodes) / config.episodes)
-        ppo_update(agent, optimizer, batch, ppo, generator)
+        stats = ppo_update(agent, optimizer, batch, ppo, generator)
+        if not normalize_every_step:  # the authors': the normaliser learns from the rollout at update time
+            agent.normalizer.update(raw_obs_buf.reshape(horizon * n_envs, -1))
+        updates.append({"update": len(updates) + 1, "env_steps": env_steps, **stats})
 
     envs.close()
     return TrainResult(agent=agent, episodes=episodes, env_steps=env_steps,
-                       seconds=time.perf_counter() - start)
+                       seconds=time.perf_counter() - start, updates=updates)

@@ -12,7 +12,7 @@ from study.adversarial import AdversarialVectorEnv, make_attack
 from study.agent import ActorCritic
 from study.attack import mas_attack, project_l1
 from study.cli import main
-from study.config import AttackConfig, EnvConfig, get_profile
+from study.config import EVAL_ENVIRONMENTS, AttackConfig, EnvConfig, get_profile
 from study.envs import make_vector_env
 
 
@@ -78,7 +78,7 @@ def test_evaluation_runs_cover_every_environment_with_paired_seeds(smoke_store):
     runs = tracking.finished_runs("smoke", "evaluate", smoke_store)
     cells = {(r.data.tags["study.agent_kind"], r.data.tags["study.environment"]) for r in runs}
     assert cells == {(a, e) for a in ("nominal", "robust-l2")
-                     for e in ("nominal", "mas-l1", "mas-l2", "random-l1", "random-l2")}
+                     for e in EVAL_ENVIRONMENTS}
     seeds = set()
     for run in runs:
         training = store.get_run(run.data.tags["study.training_run_id"])

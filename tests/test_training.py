@@ -106,7 +106,7 @@ def test_different_seeds_give_different_runs():
 def test_failed_run_is_not_finished_and_writes_no_receipt(tmp_path, monkeypatch):
     import study.train
 
-    def explode(config, on_episodes=None):
+    def explode(config, *args, **kwargs):
         raise RuntimeError("simulated crash mid-training")
 
     monkeypatch.setattr(study.train, "train", explode)

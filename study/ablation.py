@@ -1,0 +1,119 @@
+"""The ablation: which difference between this study's agent and the authors' decides the verdict.
+
+Each arm is a recipe (study.config.RECIPES) plus flags, trained for some agent kinds and seeds
+and evaluated in the same environments, all in the `ablation` profile's own MLflow experiment.
+The arms are listed in the order make runs them: what decides the study first (today's agent
+beside the authors' bounded head, nominal and robust-l1, 3 seeds), the rest after.
+
+This module is the one list of arms. It uses only the standard library, so that make can turn it
+into rules before the virtual environment exists: `python3 study/ablation.py` prints them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+EPISODES = 10_000
+"""Training episodes of the deciding arms (the paper's l1 agents converge by about 4,500)."""
+SHORT_EPISODES = 5_000
+"""Training episodes of the secondary arms."""
+SEEDS = (0, 1, 2)
+ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
+"""Where every ablation agent is evaluated: unattacked, under MAS, and under noise of the same size."""
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One variant of the ablation."""
+
+    name: str
+    """the run-name prefix and the `study.variant` of its runs"""
+    question: str
+    """what the arm asks, in a line"""
+    flags: tuple[str, ...]
+    """flags of every training job (a recipe and overrides)"""
+    kinds: tuple[str, ...]
+    seeds: tuple[int, ...] = SEEDS
+    episodes: int = EPISODES
+    init_from: str | None = None
+    """arm whose nominal agent (same seed) robust training starts from; None: a fresh policy"""
+    deciding: bool = False
+    """one of the arms that decide the study: their jobs run first, seed by seed"""
+
+
+ARMS = (
+    Arm("default", "today's agent: shared trunk, unbounded mean, our PPO settings",
+        ("--recipe", "default"), ("nominal", "robust-l1"), deciding=True),
+    Arm("authors-head", "the authors' bounded tanh mean and softplus variance, nothing else",
+        ("--recipe", "authors-head"), ("nominal", "robust-l1"), deciding=True),
+    Arm("authors-head-finetune", "(authors-head) with robust training started from its nominal agent",
+        ("--recipe", "authors-head"), ("robust-l1",), episodes=SHORT_EPISODES, init_from="authors-head"),
+    Arm("authors-head-noise", "(authors-head) trained under random noise of the full budget instead of MAS",
+        ("--recipe", "authors-head", "--adversary", "random-full"), ("robust-l1",), episodes=SHORT_EPISODES),
+    Arm("authors-head-always25", "(authors-head) with the released code's always-25-iterations attack loop",
+        ("--recipe", "authors-head", "--attack.tolerance=-inf"), ("robust-l1",), episodes=SHORT_EPISODES),
+    Arm("authors-head-l2", "(authors-head) trained under the l2 attack",
+        ("--recipe", "authors-head"), ("robust-l2",), episodes=SHORT_EPISODES),
+    Arm("authors", "the authors' whole agent: separate 3x128 networks, their PPO settings, time limit terminal",
+        ("--recipe", "authors"), ("nominal", "robust-l1"), seeds=(0, 1), episodes=SHORT_EPISODES),
+)
+
+
+def arm(name: str) -> Arm:
+    for candidate in ARMS:
+        if candidate.name == name:
+            return candidate
+    raise KeyError(f"no ablation arm {name!r}; known: {', '.join(a.name for a in ARMS)}")
+
+
+def runs(selected: tuple[Arm, ...] = ARMS) -> list[tuple[Arm, str, int]]:
+    """(arm, kind, seed) of every training job: the deciding arms first, seed by seed, then the others."""
+    jobs = [(a, kind, seed) for a in selected for seed in a.seeds for kind in a.kinds]
+    order = {a.name: i for i, a in enumerate(selected)}
+    return sorted(jobs, key=lambda job: (not job[0].deciding, job[2] if job[0].deciding else 0,
+                                         order[job[0].name], job[2], job[0].kinds.index(job[1])))
+
+
+SIZES = ("full", "smoke")
+"""`full`: the arms as listed; `smoke`: every arm and job at test size (40 episodes, seed 0, 4 test episodes)."""
+
+
+def make_rules(results: str = "results", size: str = "full") -> str:
+    """The make rules of the ablation's jobs (receipts are the targets, as in the study)."""
+    if size not in SIZES:
+        raise SystemExit(f"unknown ablation size {size!r}; known: {', '.join(SIZES)}")
+    root = f"{results}/ablation"
+    smoke = size == "smoke"
+    lines = ["# Generated from study/ablation.py by `python3 study/ablation.py`; do not edit.", ""]
+    train_receipts, eval_receipts = [], []
+    for a, kind, seed in runs():
+        if smoke and seed != a.seeds[0]:
+            continue
+        name = f"{a.name}/{kind}-seed{seed}"
+        train = f"{root}/receipts/train/{name}.json"
+        evaluation = f"{root}/receipts/evaluate/{name}.json"
+        train_receipts.append(train)
+        eval_receipts.append(evaluation)
+        flags = " ".join(a.flags) + f" --episodes {40 if smoke else a.episodes} --variant {a.name}"
+        source = ""
+        if a.init_from is not None and kind != "nominal":
+            source = f"{root}/receipts/train/{a.init_from}/nominal-seed{seed}.json"
+            flags += f" --init-from-receipt {source}"
+        lines += [
+            f"{train}: {source} | $(ABLATION_STORE) $(NEED_PY)",
+            f"\t$(call ablation_train,{name},{kind},{seed},{flags})",
+            f"{evaluation}: {train} | $(ABLATION_STORE) $(NEED_PY)",
+            f"\t$(call ablation_evaluate,{name},{train})",
+            "",
+        ]
+    lines += ["ABLATION_TRAIN_RECEIPTS := " + " ".join(train_receipts),
+              "ABLATION_EVAL_RECEIPTS := " + " ".join(eval_receipts),
+              f"ABLATION_ENVIRONMENTS := {' '.join(ENVIRONMENTS)}",
+              f"ABLATION_EVAL_EPISODES := {4 if smoke else 100}", ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(make_rules(*sys.argv[1:3]))
