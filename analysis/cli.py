@@ -13,6 +13,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
   figures      convergence, histograms and controls figures
   table        results/<p>/summary.csv, summary.md, summary.tex, tests.csv, convergence.csv
   all          every output above
+  ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
+               <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
 """
 
 from __future__ import annotations
@@ -72,7 +74,40 @@ def make_parser() -> argparse.ArgumentParser:
                          help="a preliminary look at only these seeds of the profile, while the others train; "
                               "everything is written under <results>/partial/seeds-.../ and "
                               "<figures>/partial/seeds-.../, never over the full study's outputs")
+    sub = commands.add_parser("ablation", help="the ablation's tables, diagnostics and training curves")
+    sub.add_argument("--size", default="full", choices=("full", "smoke"), help="the ablation's size (default: full)")
+    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
+                     help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
+    sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
+                     help="folder of the figures (default: paper_figures)")
+    sub.add_argument("--rebuild-snapshot", action="store_true",
+                     help="rebuild the snapshot from the store before the analysis")
     return parser
+
+
+def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool) -> list[Path]:
+    """The ablation's outputs, from its snapshot (built from the store when missing or asked for)."""
+    from analysis import ablation
+
+    root = Path(results_dir) / "ablation"
+    paths = {"train": root / ablation.TRAIN_FILE, "eval": root / ablation.EVAL_FILE}
+    if rebuild or not all(path.exists() for path in paths.values()):
+        tables = ablation.load(results_dir, size)
+        for part, path in paths.items():
+            loader.write_parquet_atomic(tables[part], path)
+    tables = {part: pd.read_parquet(path) for part, path in paths.items()}
+    files: dict[Path, bytes] = {}
+    for name, product in ablation.outputs(tables, size).items():
+        if isinstance(product, pd.DataFrame):
+            files[root / name] = csv_bytes(product)
+        elif isinstance(product, str):
+            files[root / name] = product.encode()
+        else:
+            for fmt in FIGURE_FORMATS:
+                files[Path(figures_dir) / "ablation" / f"{name}.{fmt}"] = render_figure(product, fmt)
+    for path, data in files.items():
+        write_bytes_atomic(path, data)
+    return list(paths.values()) + list(files)
 
 
 # --------------------------------------------------------------------------- rendering and writing
@@ -205,6 +240,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     previous_uri = os.environ.get("MLFLOW_TRACKING_URI")
     try:
+        if args.command == "ablation":
+            for path in run_ablation(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot):
+                print(path)
+            return 0
         profile = get_profile(args.profile)
         if args.seeds:
             profile, args.results_dir, args.figures_dir = partial_view(profile, args.seeds, args.results_dir,

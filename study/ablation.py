@@ -39,6 +39,12 @@ class Arm:
     """arm whose nominal agent (same seed) robust training starts from; None: a fresh policy"""
     deciding: bool = False
     """one of the arms that decide the study: their jobs run first, seed by seed"""
+    reference: str | None = None
+    """arm whose nominal agents the robust ones are compared with; None: the arm's own"""
+
+    @property
+    def nominal_arm(self) -> str:
+        return self.reference or self.name
 
 
 ARMS = (
@@ -47,13 +53,16 @@ ARMS = (
     Arm("authors-head", "the authors' bounded tanh mean and softplus variance, nothing else",
         ("--recipe", "authors-head"), ("nominal", "robust-l1"), deciding=True),
     Arm("authors-head-finetune", "(authors-head) with robust training started from its nominal agent",
-        ("--recipe", "authors-head"), ("robust-l1",), episodes=SHORT_EPISODES, init_from="authors-head"),
+        ("--recipe", "authors-head"), ("robust-l1",), episodes=SHORT_EPISODES, init_from="authors-head",
+        reference="authors-head"),
     Arm("authors-head-noise", "(authors-head) trained under random noise of the full budget instead of MAS",
-        ("--recipe", "authors-head", "--adversary", "random-full"), ("robust-l1",), episodes=SHORT_EPISODES),
+        ("--recipe", "authors-head", "--adversary", "random-full"), ("robust-l1",), episodes=SHORT_EPISODES,
+        reference="authors-head"),
     Arm("authors-head-always25", "(authors-head) with the released code's always-25-iterations attack loop",
-        ("--recipe", "authors-head", "--attack.tolerance=-inf"), ("robust-l1",), episodes=SHORT_EPISODES),
+        ("--recipe", "authors-head", "--attack.tolerance=-inf"), ("robust-l1",), episodes=SHORT_EPISODES,
+        reference="authors-head"),
     Arm("authors-head-l2", "(authors-head) trained under the l2 attack",
-        ("--recipe", "authors-head"), ("robust-l2",), episodes=SHORT_EPISODES),
+        ("--recipe", "authors-head"), ("robust-l2",), episodes=SHORT_EPISODES, reference="authors-head"),
     Arm("authors", "the authors' whole agent: separate 3x128 networks, their PPO settings, time limit terminal",
         ("--recipe", "authors"), ("nominal", "robust-l1"), seeds=(0, 1), episodes=SHORT_EPISODES),
 )
@@ -78,6 +87,13 @@ SIZES = ("full", "smoke")
 """`full`: the arms as listed; `smoke`: every arm and job at test size (40 episodes, seed 0, 4 test episodes)."""
 
 
+def jobs(size: str = "full") -> list[tuple[Arm, str, int]]:
+    """The training jobs of one size of the ablation, in the order make runs them."""
+    if size not in SIZES:
+        raise ValueError(f"unknown ablation size {size!r}; known: {', '.join(SIZES)}")
+    return [(a, kind, seed) for a, kind, seed in runs() if size == "full" or seed == a.seeds[0]]
+
+
 def make_rules(results: str = "results", size: str = "full") -> str:
     """The make rules of the ablation's jobs (receipts are the targets, as in the study)."""
     if size not in SIZES:
@@ -86,9 +102,7 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     smoke = size == "smoke"
     lines = ["# Generated from study/ablation.py by `python3 study/ablation.py`; do not edit.", ""]
     train_receipts, eval_receipts = [], []
-    for a, kind, seed in runs():
-        if smoke and seed != a.seeds[0]:
-            continue
+    for a, kind, seed in jobs(size):
         name = f"{a.name}/{kind}-seed{seed}"
         train = f"{root}/receipts/train/{name}.json"
         evaluation = f"{root}/receipts/evaluate/{name}.json"
