@@ -17,6 +17,7 @@ import pandas as pd
 from study import tracking
 from study.config import RunConfig, config_hash
 from study.diagnostics import OUTCOMES
+from study.optim import detached_state
 
 RECENT = 100  # episodes in the "recent mean return" of progress bars and receipts
 
@@ -110,7 +111,7 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
                           "steps_per_second": result.env_steps / result.seconds}], [len(result.episodes)])
         log_table(run, episodes_frame(result.episodes), "episodes.parquet")
         log_table(run, pd.DataFrame(result.updates), "updates.parquet")
-        tracking.save_weights(run, result.agent.state_dict())
+        tracking.save_weights(run, detached_state(result.agent))
 
     receipt = {
         "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,

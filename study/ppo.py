@@ -10,6 +10,7 @@ import torch
 
 from study.agent import ActorCritic, gaussian_entropy, gaussian_log_prob
 from study.config import PPOConfig
+from study.optim import FlatAdam
 
 
 def compute_gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_values: np.ndarray,
@@ -44,7 +45,7 @@ class Batch(NamedTuple):
     returns: torch.Tensor
 
 
-def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, batch: Batch, config: PPOConfig,
+def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PPOConfig,
                generator: torch.Generator) -> dict[str, float]:
     """`update_epochs` passes of minibatch Adam steps on clipped surrogate + value loss - entropy bonus.
 
@@ -57,7 +58,6 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, batch: Batc
         advantages_all = (advantages_all - advantages_all.mean()) / (advantages_all.std() + 1e-8)
     per_minibatch = config.advantage_normalization == "minibatch"
     clip_grad = math.isfinite(config.max_grad_norm)
-    parameters = [p for p in agent.parameters() if p.requires_grad]
     sums = torch.zeros(4)  # policy loss, value loss, approx KL, clip fraction
     n_steps = 0
     for _ in range(config.update_epochs):
@@ -79,10 +79,10 @@ def ppo_update(agent: ActorCritic, optimizer: torch.optim.Optimizer, batch: Batc
             if config.entropy_coef:
                 loss = loss - config.entropy_coef * gaussian_entropy(log_std)
 
-            optimizer.zero_grad(set_to_none=True)
+            optimizer.zero_grad()
             loss.backward()
             if clip_grad:
-                torch.nn.utils.clip_grad_norm_(parameters, config.max_grad_norm)
+                optimizer.clip_grad_norm_(config.max_grad_norm)
             optimizer.step()
 
             with torch.no_grad():  # summed as tensors: one float() per update, not four per step

@@ -21,6 +21,7 @@ from study.agent import ActorCritic, gaussian_log_prob
 from study.config import RunConfig
 from study.diagnostics import EpisodeDiagnostics
 from study.envs import make_vector_env
+from study.optim import FlatAdam
 from study.ppo import Batch, compute_gae, ppo_update
 
 @dataclass(frozen=True)
@@ -88,7 +89,7 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
     agent = ActorCritic.from_config(config)
     if initial_state is not None:
         agent.load_state_dict(initial_state)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=ppo.learning_rate, eps=1e-5)
+    optimizer = FlatAdam(agent.parameters(), lr=ppo.learning_rate, eps=1e-5)
     envs = build_envs(config, agent)
     attacked = config.attack_norm is not None
     store_executed = attacked and config.attack.buffer_action == "executed"
@@ -194,7 +195,7 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
             returns=torch.from_numpy(returns.reshape(-1)),
         )
         if ppo.anneal_learning_rate:
-            optimizer.param_groups[0]["lr"] = ppo.learning_rate * (1.0 - len(episodes) / config.episodes)
+            optimizer.lr = ppo.learning_rate * (1.0 - len(episodes) / config.episodes)
         stats = ppo_update(agent, optimizer, batch, ppo, generator)
         if not normalize_every_step:  # the authors': the normaliser learns from the rollout at update time
             agent.normalizer.update(raw_obs_buf.reshape(horizon * n_envs, -1))
