@@ -30,11 +30,11 @@ class ObservationNormalizer(nn.Module):
     def _refresh(self) -> None:
         # float32 copies so the per-step normalisation is one subtract, one multiply, one clamp.
         self._mean32 = self.mean.float()
-        self._inv_std32 = (self.var + self.epsilon).rsqrt().float()
+        self._inv_std32 = torch.from_numpy((1.0 / np.sqrt(self.var.numpy() + self.epsilon)).astype(np.float32))
 
     @torch.no_grad()
     def update(self, batch: np.ndarray) -> None:
-        """batch: (n, size) raw observations."""
+        """batch: (n, size) raw observations. In numpy on the buffers' memory: this runs every step."""
         batch = np.asarray(batch, dtype=np.float64)
         n = batch.shape[0]
         batch_mean = batch.mean(axis=0)
@@ -42,10 +42,9 @@ class ObservationNormalizer(nn.Module):
         mean, var, count = self.mean.numpy(), self.var.numpy(), float(self.count)
         total = count + n
         delta = batch_mean - mean
-        new_mean = mean + delta * (n / total)
         m2 = var * count + batch_var * n + delta**2 * (count * n / total)
-        self.mean.copy_(torch.from_numpy(new_mean))
-        self.var.copy_(torch.from_numpy(m2 / total))
+        mean += delta * (n / total)
+        np.divide(m2, total, out=var)
         self.count.fill_(total)
         self._refresh()
 

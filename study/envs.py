@@ -1,24 +1,92 @@
-"""Vectorised LunarLanderContinuous, built the way the traps in DESIGN.md section 3 require."""
+"""Vectorised LunarLanderContinuous, built the way the traps in docs/method.md require."""
 
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
+from gymnasium.vector.utils import batch_space
 
 from study.config import EnvConfig
 
 
 def make_vector_env(config: EnvConfig, num_envs: int | None = None) -> gym.vector.VectorEnv:
-    """A synchronous vector of `num_envs` environments (default: config.num_envs).
+    """A synchronous vector of `num_envs` environments (default: config.num_envs): `LanderVector`."""
+    return LanderVector(config.env_id, num_envs or config.num_envs)
 
-    `render_mode=None`: with any render mode LunarLander accumulates particles and slows down
-    50-fold within an episode. Same-step autoreset: the step that ends an episode returns the
-    next episode's first observation and keeps the true last one in `info["final_obs"]`, so every
-    transition of the batch is a real one and nothing has to be masked.
-    """
+
+def make_gymnasium_vector_env(config: EnvConfig, num_envs: int | None = None, **env_kwargs) -> gym.vector.VectorEnv:
+    """gymnasium's own SyncVectorEnv with the same semantics (the reference LanderVector is tested against)."""
     return gym.make_vec(
         config.env_id,
         num_envs=num_envs or config.num_envs,
         vectorization_mode="sync",
         render_mode=None,
         vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP},
+        **env_kwargs,
     )
+
+
+class LanderVector(gym.vector.VectorEnv):
+    """N environments stepped in one loop, exactly as gymnasium's SyncVectorEnv in same-step autoreset.
+
+    `render_mode=None`: with any render mode LunarLander accumulates particles and slows down
+    50-fold within an episode. Same-step autoreset: the step that ends an episode returns the
+    next episode's first observation and keeps the true last one in `info["final_obs"]`, so every
+    transition of the batch is a real one and nothing has to be masked. The time limit of the
+    environment's spec (1000 steps) truncates.
+
+    Why not gymnasium's SyncVectorEnv: its generic per-step machinery (action iteration, info
+    merging, observation concatenation and copies, three wrappers per environment) costs about a
+    fifth of the stepping time; here each environment is the bare Box2D environment and the loop
+    does only what this study needs. Observations, rewards, terminations, truncations and final
+    observations are identical to SyncVectorEnv's, seed for seed (tests/test_envs.py).
+    """
+
+    def __init__(self, env_id: str, num_envs: int, max_episode_steps: int | None = None):
+        spec = gym.spec(env_id)
+        self.envs = [gym.make(env_id, render_mode=None, disable_env_checker=True).unwrapped for _ in range(num_envs)]
+        self.max_episode_steps = max_episode_steps or spec.max_episode_steps
+        self.num_envs = num_envs
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.metadata = dict(self.envs[0].metadata, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        self.render_mode = None
+        self.spec = spec
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._obs = np.zeros((num_envs,) + self.single_observation_space.shape, dtype=np.float32)
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        """seed: an int (environment i gets seed + i, as SyncVectorEnv), a list of seeds, or None."""
+        if seed is None or isinstance(seed, int):
+            seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+        for i, env in enumerate(self.envs):
+            self._obs[i], _ = env.reset(seed=seeds[i], options=options)
+        self._elapsed[:] = 0
+        return self._obs.copy(), {}
+
+    def step(self, actions):
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        self._elapsed += 1
+        final_obs = None
+        for i, env in enumerate(self.envs):
+            obs, rewards[i], terminated[i], _, _ = env.step(actions[i])
+            truncated[i] = self._elapsed[i] >= self.max_episode_steps
+            if terminated[i] or truncated[i]:
+                if final_obs is None:
+                    final_obs = np.full(self.num_envs, None, dtype=object)
+                final_obs[i] = obs
+                obs, _ = env.reset()
+                self._elapsed[i] = 0
+            self._obs[i] = obs
+        infos = {} if final_obs is None else {"final_obs": final_obs}
+        return self._obs.copy(), rewards, terminated, truncated, infos
+
+    def close_extras(self, **kwargs) -> None:
+        for env in self.envs:
+            env.close()
