@@ -1,21 +1,25 @@
 """Throughput in environment steps per second, measured in one process on this machine.
 
 Raw stepping with random actions is the ceiling; training (rollout, attack, PPO update, logging
-excluded) is reported against it. Results merge into `<results>/bench.json`.
+excluded) is reported against it. Measurements are interleaved in several short rounds (raw,
+nominal, robust, authors' recipe, raw, ...) so that a drift of the machine's speed hits every
+figure alike; each ratio is taken within a round and reported as its median and range over the
+rounds. Results merge into `<results>/bench.json`.
 """
 
 from __future__ import annotations
 
 import json
 import platform
+import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from study.config import RunConfig
-from study.envs import make_vector_env
+from study.config import RECIPES, RunConfig
+from study.envs import make_gymnasium_vector_env, make_vector_env
 from study.tracking import write_json_atomic
 
 
@@ -23,8 +27,9 @@ class _Enough(Exception):
     pass
 
 
-def raw_env_steps_per_s(config: RunConfig, steps: int) -> float:
-    envs = make_vector_env(config.env)
+def raw_env_steps_per_s(config: RunConfig, steps: int, gymnasium: bool = False) -> float:
+    """Random actions through the study's vector (LanderVector) or gymnasium's SyncVectorEnv."""
+    envs = (make_gymnasium_vector_env if gymnasium else make_vector_env)(config.env)
     envs.reset(seed=0)
     rng = np.random.default_rng(0)
     n = config.env.num_envs
@@ -56,26 +61,47 @@ def training_steps_per_s(config: RunConfig, steps: int) -> float:
     return (last_steps - first_steps) / (last_time - first_time)
 
 
-def run_bench(steps: int, results_dir: Path) -> dict:
+def _recipe(name: str, agent: str) -> RunConfig:
+    from study.cli import build_config, with_recipe
+
+    return build_config(RunConfig, with_recipe({"recipe": name, "agent": agent, "episodes": 10**9}))
+
+
+def _spread(values: list[float], digits: int = 3) -> dict:
+    return {"median": round(statistics.median(values), digits), "min": round(min(values), digits),
+            "max": round(max(values), digits)}
+
+
+def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
+    """`rounds` interleaved rounds of every measurement, `steps` environment steps each."""
     torch.set_num_threads(1)
-    nominal = RunConfig(agent="nominal", episodes=10**9)
-    robust = RunConfig(agent="robust-l2", episodes=10**9)
-    raw = raw_env_steps_per_s(nominal, steps)
-    train_nominal = training_steps_per_s(nominal, steps)
-    train_robust = training_steps_per_s(robust, steps)
+    configs = {"nominal": RunConfig(agent="nominal", episodes=10**9),
+               "robust_l2": RunConfig(agent="robust-l2", episodes=10**9),
+               "authors_nominal": _recipe("authors", "nominal")}
+    assert "authors" in RECIPES
+    measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium", *configs)}
+    for _ in range(rounds):
+        measured["raw"].append(raw_env_steps_per_s(configs["nominal"], steps))
+        measured["raw_gymnasium"].append(raw_env_steps_per_s(configs["nominal"], steps, gymnasium=True))
+        for key, config in configs.items():
+            measured[key].append(training_steps_per_s(config, steps))
+    per_round = list(zip(*measured.values()))
+    keys = list(measured)
+    ratio = lambda a, b: [r[keys.index(a)] / r[keys.index(b)] for r in per_round]  # noqa: E731
     numbers = {
-        "raw_env_steps_per_s": round(raw),
-        "train_nominal_steps_per_s": round(train_nominal),
-        "train_nominal_vs_raw_env": round(train_nominal / raw, 3),
-        "train_robust_l2_steps_per_s": round(train_robust),
-        "train_robust_vs_nominal": round(train_nominal / train_robust, 3),
+        "raw_env_steps_per_s": _spread(measured["raw"], 0),
+        "raw_gymnasium_sync_env_steps_per_s": _spread(measured["raw_gymnasium"], 0),
+        "train_nominal_steps_per_s": _spread(measured["nominal"], 0),
+        "train_robust_l2_steps_per_s": _spread(measured["robust_l2"], 0),
+        "train_authors_nominal_steps_per_s": _spread(measured["authors_nominal"], 0),
+        "train_nominal_vs_raw_env": _spread(ratio("nominal", "raw")),
+        "train_nominal_vs_raw_gymnasium_env": _spread(ratio("nominal", "raw_gymnasium")),
+        "train_robust_vs_nominal_cost": _spread(ratio("nominal", "robust_l2")),
     }
     path = Path(results_dir) / "bench.json"
-    previous = json.loads(path.read_text()) if path.exists() else {}
-    write_json_atomic(path, {**previous, **numbers, "num_envs": nominal.env.num_envs, "steps": steps,
-                             "machine": platform.machine(), "torch_threads": 1})
-    print(f"raw env stepping        {raw:10,.0f} steps/s  ({nominal.env.num_envs} envs, random actions)")
-    print(f"nominal training        {train_nominal:10,.0f} steps/s  = {train_nominal / raw:.0%} of raw")
-    print(f"robust-l2 training      {train_robust:10,.0f} steps/s  (cost {train_nominal / train_robust:.2f}x nominal per step)")
+    write_json_atomic(path, {**numbers, "num_envs": configs["nominal"].env.num_envs, "steps_per_measurement": steps,
+                             "rounds": rounds, "machine": platform.machine(), "torch_threads": 1})
+    for key, value in numbers.items():
+        print(f"{key:38s} median {value['median']:>10,}  range [{value['min']:,} .. {value['max']:,}]")
     print(f"written to {path}")
     return numbers

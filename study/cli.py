@@ -121,7 +121,8 @@ def make_parser() -> argparse.ArgumentParser:
     common(evaluate)
 
     bench = commands.add_parser("bench", help="environment and training throughput, to results/bench.json")
-    bench.add_argument("--steps", type=int, default=200_000, help="environment steps per measurement")
+    bench.add_argument("--steps", type=int, default=60_000, help="environment steps per measurement")
+    bench.add_argument("--rounds", type=int, default=5, help="interleaved rounds of every measurement")
     common(bench)
     return parser
 
@@ -169,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "bench":
             from study.bench import run_bench
 
-            run_bench(args.steps, args.results_dir)
+            run_bench(args.steps, args.results_dir, args.rounds)
             return 0
     except (ConfigError, StoreError) as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
