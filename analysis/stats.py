@@ -7,7 +7,7 @@ explicit ``seed`` (an int, a ``numpy.random.SeedSequence`` or a
 With 7 seeds per agent kind, the seed is the unit of replication: seed-level
 comparisons use Welch's t-test, Mann-Whitney U and the exact permutation test
 (C(14, 7) = 3432 splits); the percentile bootstrap gives intervals, not tests
-(see DESIGN.md section 6), and ``minimum_detectable_effect`` states what 7 vs 7
+(see docs/method.md, "Statistics"), and ``minimum_detectable_effect`` states what 7 vs 7
 can resolve at all.
 """
 
@@ -198,7 +198,7 @@ def bootstrap_ci(
     Resamples x with replacement n_resamples times. ``statistic`` is called as
     statistic(samples, axis=-1) on a (rows, n) block when it accepts ``axis`` (numpy reductions,
     ``iqm``), otherwise once per resample on shape (n,). Deterministic given ``seed``.
-    An interval, not a test: "the CI excludes 0" over-rejects at 7 seeds (DESIGN.md section 6).
+    An interval, not a test: "the CI excludes 0" over-rejects at 7 seeds (docs/method.md, "Statistics").
     """
     a = _sample(x)
     q = _check_confidence(confidence)

@@ -6,7 +6,7 @@ them. Every bootstrap is seeded from the cell's name, so reruns give identical n
 
 Units. Episodes of one seed share a policy, so episode-level tests (Welch, Mann-Whitney) speak
 about these trained agents; the seed is the unit of replication for "agents trained this way",
-and the seed-level test is the exact permutation test of the per-seed means (DESIGN.md sec. 6).
+and the seed-level test is the exact permutation test of the per-seed means (docs/method.md, "Statistics").
 """
 
 from __future__ import annotations

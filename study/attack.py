@@ -6,7 +6,7 @@ The attacker sees the agent's Gaussian policy at the current state, mean ``mu`` 
 deviation ``s`` (per action dimension), and the action ``a_t`` the agent sampled from it. It
 moves the action away from where the policy puts its probability mass and executes the moved
 action instead. As in the authors' released code (ChainerRL ``ppo_inference.py`` / ``norms.py``,
-see DESIGN.md section 2):
+see docs/method.md, "The MAS attack"):
 
 1. Start point: ``a0 = clip(a_t, low, high)``.
 2. Objective: the policy **density** (not its log), one action dimension at a time. Its gradient
@@ -269,7 +269,7 @@ def mas_attack(
     "until the adversarial actions saturate", stop once no coordinate moves by more than 0.1).
     ``tolerance=float("-inf")`` is the faithful-to-code option: the released code evaluates
     ``.any()`` before comparing with epsilon, so its test is a boolean against 0.1 and in
-    practice never stops early (DESIGN.md section 2); every sample then takes all
+    practice never stops early (docs/method.md, "The MAS attack"); every sample then takes all
     ``2 + max_iterations`` steps (this path needs no mask and no host sync).
     ``tolerance=inf`` gives exactly two steps.
 

@@ -45,7 +45,7 @@ def test_wrapper_executes_clipped_start_plus_projected_delta(norm):
 
 
 def test_l1_attack_mostly_moves_one_actuator():
-    # DESIGN.md section 2: with alpha = 3 the raw displacement is far outside the unit ball, and
+    # docs/method.md, "The MAS attack": with alpha = 3 the raw displacement is far outside the unit ball, and
     # the l1 projection of a long 2-D vector often zeroes its smaller coordinate.
     delta = project_l1(torch.tensor([[3.0, 1.5], [-4.0, 0.5]]), 1.0)
     torch.testing.assert_close(delta, torch.tensor([[1.0, 0.0], [-1.0, 0.0]]))
