@@ -64,7 +64,7 @@ seed_of = $(word 2,$(subst -seed, ,$(1)))
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile ablation ablation-jobs
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status
 
 help: ## this list
 	@echo "Usage: make <target> [PROFILE=paper|quick|smoke] [-j N]"
@@ -180,7 +180,7 @@ ABLATION_STORE := $(AR)/store.json
 ABLATION_RULES := $(AR)/rules-$(ABLATION_SIZE).mk
 ABLATION_OUTPUTS := $(AR)/ablation.md $(AR)/ablation.csv $(AR)/diagnostics.csv $(AF)/training-curves.png $(AF)/training-curves.pdf
 
-ifneq ($(filter ablation ablation-%,$(MAKECMDGOALS)),)
+ifneq ($(findstring ablation,$(MAKECMDGOALS)),)
 include $(ABLATION_RULES)
 endif
 
@@ -223,6 +223,20 @@ $(ABLATION_OUTPUTS) &: $(ABLATION_EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 
 ablation: $(ABLATION_OUTPUTS) ## the ablation: arms x kinds x seeds, tables and training curves (ABLATION_SIZE=smoke for a test)
 	@echo "done: $(AR)/ablation.md, $(AF)/training-curves.png"
+
+EXPORT_PROFILES := $(PROFILES) ablation
+
+export: | $(NEED_PY) ## copy PROFILE's finished runs into results/PROFILE/exported-runs/ (to commit; PROFILE=ablation too)
+	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
+	$(PY) -m study export --profile $(PROFILE) --results-dir $(RESULTS)
+
+import: | $(NEED_PY) ## load results/PROFILE/exported-runs/ into the store (a fresh clone's agents, no retraining)
+	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
+	$(PY) -m study import --profile $(PROFILE) --results-dir $(RESULTS)
+
+status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE, time spent and an estimate of the time left
+	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
+	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS)
 
 # The runs stay in MLflow: retraining then adds a second FINISHED run of the same config, which
 # the analysis refuses as a duplicate until one of them is deleted (in the UI).

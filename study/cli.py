@@ -1,4 +1,4 @@
-"""Command line: `python -m study {init-store,train,evaluate,bench}`.
+"""Command line: `python -m study {init-store,train,evaluate,export,import,bench}`.
 
 Every config field becomes a flag whose help is the field's docstring (`--ppo.gamma 0.99`).
 Bad input prints one line naming the value and exits with status 2 before the store is touched.
@@ -120,6 +120,19 @@ def make_parser() -> argparse.ArgumentParser:
     add_config_flags(evaluate, EvalConfig, skip=("environment",))
     common(evaluate)
 
+    export = commands.add_parser("export", help="write the profile's finished runs to <results>/<profile>/exported-runs/")
+    export.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
+    common(export)
+    imports = commands.add_parser("import", help="import exported runs into the current store")
+    imports.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
+    imports.add_argument("--from", dest="source", type=Path,
+                         help="folder of exported runs (default: <results>/<profile>/exported-runs)")
+    common(imports)
+
+    status = commands.add_parser("status", help="jobs done, running and missing, time spent and left")
+    status.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}, or ablation")
+    common(status)
+
     bench = commands.add_parser("bench", help="environment and training throughput, to results/bench.json")
     bench.add_argument("--steps", type=int, default=60_000, help="environment steps per measurement")
     bench.add_argument("--rounds", type=int, default=5, help="interleaved rounds of every measurement")
@@ -166,6 +179,26 @@ def main(argv: list[str] | None = None) -> int:
                        for env in args.environments]
             evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
                          run_id=run_id, progress=not args.no_progress, command=command)
+            return 0
+        if args.command == "export":
+            from study.transfer import export_dir, export_runs
+
+            written = export_runs(get_profile(args.profile).name, args.results_dir)
+            print(f"exported {len(written)} new runs to {export_dir(args.results_dir, args.profile)}")
+            return 0
+        if args.command == "import":
+            from study.transfer import export_dir, import_runs
+
+            source = args.source or export_dir(args.results_dir, args.profile)
+            mapping = import_runs(get_profile(args.profile).name, source, args.results_dir)
+            print(f"{len(mapping)} runs of {source} are in the store (experiment of profile {args.profile})")
+            return 0
+        if args.command == "status":
+            from study.status import report
+
+            if args.profile != "ablation":
+                get_profile(args.profile)
+            print(report(args.profile, args.results_dir))
             return 0
         if args.command == "bench":
             from study.bench import run_bench

@@ -207,12 +207,13 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
                 run.log_metrics([{"mean_return": mean_return}], [len(episodes)])
                 log_table(run, episodes_frame(episodes), "episodes.parquet")
             summary[config.environment] = {"run_id": run.run_id, "mean_return": round(mean_return, 3),
-                                           "episodes": len(episodes)}
+                                           "episodes": len(episodes), "seconds": time.perf_counter() - start}
             if progress:
                 print(f"  {name} in {config.environment}: mean return {mean_return:.1f} over {len(episodes)} "
-                      f"episodes ({time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
+                      f"episodes ({summary[config.environment]['seconds']:.1f} s)", file=sys.stderr, flush=True)
         receipt = {
             "stage": "evaluate", "profile": profile, "training_run_id": training_run.info.run_id,
+            "seconds": round(sum(cell.pop("seconds") for cell in summary.values()), 1),
             "run_name": name, "git_commit": tracking.git_commit(),
             "config_hashes": {config.environment: config_hash(config) for config in configs},
             "environments": summary,

@@ -1,0 +1,95 @@
+"""Progress of a whole study: jobs done, running and missing per stage, time spent, time left.
+
+A job is done when its receipt exists, running when its log changed in the last two minutes
+(a killed job's log goes quiet), missing otherwise. The estimate of the time left sums the
+expected duration of every job not done (the median of the finished jobs of the same stage and
+kind, else of the stage), minus what the running ones already spent, over the cores make uses.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from study.config import AGENT_KINDS, get_profile
+
+RUNNING_WINDOW = 120.0  # seconds since a log last changed for its job to count as running
+STAGES = ("train", "evaluate")
+
+
+@dataclass(frozen=True)
+class Job:
+    name: str
+    """run name: kind-seedN, or arm/kind-seedN in the ablation"""
+    kind: str
+    stage: str
+    receipt: Path
+    log: Path
+
+
+def jobs(profile: str, results_dir: Path) -> list[Job]:
+    root = Path(results_dir) / profile
+    if profile == "ablation":
+        from study import ablation
+
+        names = [(f"{a.name}/{kind}-seed{seed}", kind) for a, kind, seed in ablation.jobs()]
+        log = lambda name, stage: root / "logs" / f"{name}.{stage}.log"  # noqa: E731
+    else:
+        names = [(f"{kind}-seed{seed}", kind) for kind in AGENT_KINDS for seed in get_profile(profile).seeds]
+        log = lambda name, stage: root / "logs" / f"{stage}-{name}.log"  # noqa: E731
+    return [Job(name, kind, stage, root / "receipts" / stage / f"{name}.json", log(name, stage))
+            for stage in STAGES for name, kind in names]
+
+
+def _state(job: Job, now: float) -> str:
+    if job.receipt.exists():
+        return "done"
+    if job.log.exists() and now - job.log.stat().st_mtime < RUNNING_WINDOW:
+        return "running"
+    return "missing"
+
+
+def _duration(job: Job) -> float | None:
+    try:
+        return float(json.loads(job.receipt.read_text())["seconds"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def report(profile: str, results_dir: Path, cores: int | None = None, now: float | None = None) -> str:
+    """The status text of a profile (or the ablation)."""
+    now = time.time() if now is None else now
+    cores = cores or len(os.sched_getaffinity(0))
+    all_jobs = jobs(profile, results_dir)
+    states = {job: _state(job, now) for job in all_jobs}
+    durations = {job: _duration(job) for job in all_jobs if states[job] == "done"}
+    lines = [f"{profile}: {sum(s == 'done' for s in states.values())} of {len(all_jobs)} jobs done"]
+    left = 0.0
+    for stage in STAGES:
+        stage_jobs = [job for job in all_jobs if job.stage == stage]
+        counts = {state: sum(states[job] == state for job in stage_jobs) for state in ("done", "running", "missing")}
+        spent = sum(d for job, d in durations.items() if job.stage == stage and d is not None)
+        lines.append(f"  {stage:9s} done {counts['done']:3d}   running {counts['running']:3d}   "
+                     f"missing {counts['missing']:3d}   time spent {spent / 60:7.1f} min")
+        for job in stage_jobs:
+            if states[job] == "running":
+                lines.append(f"    running: {job.name} (log {job.log})")
+        finished = [d for job, d in durations.items() if job.stage == stage and d is not None]
+        for job in stage_jobs:
+            if states[job] == "done":
+                continue
+            same_kind = [d for j, d in durations.items() if j.stage == stage and j.kind == job.kind and d is not None]
+            expected = statistics.median(same_kind or finished) if (same_kind or finished) else None
+            if expected is None:
+                continue
+            if states[job] == "running":
+                expected = max(expected - (now - job.log.stat().st_ctime), 0.0)
+            left += expected
+    if any(states[job] != "done" for job in all_jobs):
+        lines.append(f"  time left: about {left / cores / 60:.0f} min on {cores} cores "
+                     "(median duration of the finished jobs of each stage and kind)")
+    return "\n".join(lines)

@@ -1,0 +1,146 @@
+"""Finished runs that travel: export a profile's runs into plain files, import them into any store.
+
+Export (`python -m study export --profile P`): every run a receipt of the profile names (the
+runs the pipeline made; stray or unfinished runs are left out) becomes a folder
+`<results>/<profile>/exported-runs/<run id>/` holding `run.json` (name, status, times, params,
+tags), `metrics.parquet` (every metric point: key, step, value, timestamp) and `artifacts/` (the
+config, the episode tables, the weights as a tensors-only state dict, loaded with
+`weights_only=True`). The receipts are exported beside them. Nothing needs unpickling.
+
+Import (`python -m study import --profile P --from DIR`): each exported run becomes a run of the
+profile's experiment in the current store (local SQLite or a server), with its params, tags,
+metrics, artifacts and status; the tag `study.original_run_id` keeps the exported id, and tags
+that name another exported run (`study.training_run_id`) are mapped to the imported ids. The
+receipts are written again with the new ids, so make sees the jobs as done and a study moves to
+a new machine mid-way. Importing twice imports nothing the second time.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from study import tracking
+from study.tracking import StoreError, write_bytes_atomic, write_json_atomic
+
+TAG_ORIGINAL = "study.original_run_id"
+RUN_ID_TAGS = (tracking.TAG_TRAINING_RUN,)
+"""tags whose value is the id of another run of the study"""
+RUN_ID_RECEIPT_KEYS = ("run_id", "training_run_id")
+
+
+def export_dir(results_dir: Path, profile: str) -> Path:
+    return Path(results_dir) / profile / "exported-runs"
+
+
+def _receipts(results_dir: Path, profile: str) -> list[Path]:
+    return sorted((Path(results_dir) / profile / "receipts").rglob("*.json"))
+
+
+def _receipt_run_ids(receipt: dict) -> list[str]:
+    ids = [receipt[key] for key in ("run_id",) if key in receipt]
+    ids += [cell["run_id"] for cell in receipt.get("environments", {}).values()]
+    return ids
+
+
+def export_runs(profile: str, results_dir: Path) -> list[str]:
+    """Export every run the profile's receipts name; returns the run ids written (new ones only)."""
+    store = tracking.client(results_dir)
+    target = export_dir(results_dir, profile)
+    receipts = _receipts(results_dir, profile)
+    if not receipts:
+        raise StoreError(f"no receipts under {Path(results_dir) / profile / 'receipts'}: nothing to export")
+    written = []
+    for receipt_path in receipts:
+        receipt = json.loads(receipt_path.read_text())
+        relative = receipt_path.relative_to(Path(results_dir) / profile / "receipts")
+        write_bytes_atomic(target / "receipts" / relative, receipt_path.read_bytes())
+        for run_id in _receipt_run_ids(receipt):
+            if (target / run_id / "run.json").exists():
+                continue
+            _export_run(store, run_id, target / run_id)
+            written.append(run_id)
+    return written
+
+
+def _export_run(store, run_id: str, folder: Path) -> None:
+    run = store.get_run(run_id)
+    if run.info.status != "FINISHED":
+        raise StoreError(f"run {run_id} is {run.info.status}; only FINISHED runs are exported")
+    with tempfile.TemporaryDirectory(dir=folder.parent if folder.parent.exists() else None) as tmp:
+        staging = Path(tmp) / run_id
+        (staging / "artifacts").mkdir(parents=True)
+        rows = []
+        for key in run.data.metrics:
+            rows += [(key, m.step, m.value, m.timestamp) for m in store.get_metric_history(run_id, key)]
+        metrics = pd.DataFrame(rows, columns=["key", "step", "value", "timestamp"])
+        metrics.sort_values(["key", "step", "timestamp"], kind="stable").to_parquet(
+            staging / "metrics.parquet", index=False)
+        for item in store.list_artifacts(run_id):
+            store.download_artifacts(run_id, item.path, str(staging / "artifacts"))
+        info = {"run_id": run_id, "run_name": run.info.run_name, "status": run.info.status,
+                "start_time": run.info.start_time, "end_time": run.info.end_time,
+                "experiment": store.get_experiment(run.info.experiment_id).name,
+                "params": dict(sorted(run.data.params.items())), "tags": dict(sorted(
+                    (k, v) for k, v in run.data.tags.items() if not k.startswith("mlflow.") or k == "mlflow.runName"))}
+        (staging / "run.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(staging), str(folder))  # a whole folder or none
+
+
+def import_runs(profile: str, source: Path, results_dir: Path) -> dict[str, str]:
+    """Import every exported run under `source` into the profile's experiment; returns {old id: new id}."""
+    from mlflow.entities import Metric, Param, RunTag
+
+    source = Path(source)
+    folders = sorted(p.parent for p in source.glob("*/run.json"))
+    if not folders:
+        raise StoreError(f"no exported runs under {source}")
+    experiment_id = tracking.ensure_experiment(profile, results_dir)
+    store = tracking.client(results_dir)
+    existing = {run.data.tags[TAG_ORIGINAL]: run.info.run_id for run in store.search_runs(
+        [experiment_id], f"tags.`{TAG_ORIGINAL}` != ''", max_results=50_000) if TAG_ORIGINAL in run.data.tags}
+    mapping = dict(existing)
+    infos = [json.loads((folder / "run.json").read_text()) for folder in folders]
+    # training runs first, so that evaluations can name their imported training run
+    order = sorted(range(len(infos)), key=lambda i: infos[i]["tags"].get(tracking.TAG_STAGE) != "train")
+    for i in order:
+        info, folder = infos[i], folders[i]
+        if info["run_id"] in mapping:
+            continue
+        tags = {k: v for k, v in info["tags"].items() if k != "mlflow.runName"}
+        tags = {k: mapping.get(v, v) if k in RUN_ID_TAGS else v for k, v in tags.items()}
+        tags[TAG_ORIGINAL] = info["run_id"]
+        run = store.create_run(experiment_id, start_time=info["start_time"], run_name=info["run_name"],
+                               tags=tags)
+        new_id = run.info.run_id
+        params = [Param(k, v) for k, v in info["params"].items()]
+        for start in range(0, len(params), 100):
+            store.log_batch(new_id, params=params[start:start + 100])
+        metrics = pd.read_parquet(folder / "metrics.parquet")
+        points = [Metric(k, float(v), int(ts), int(s)) for k, s, v, ts in
+                  metrics[["key", "step", "value", "timestamp"]].itertuples(index=False)]
+        for start in range(0, len(points), tracking.METRIC_BATCH):
+            store.log_batch(new_id, metrics=points[start:start + tracking.METRIC_BATCH])
+        store.log_artifacts(new_id, str(folder / "artifacts"))
+        store.set_terminated(new_id, info["status"], end_time=info["end_time"])
+        mapping[info["run_id"]] = new_id
+    _write_receipts(source / "receipts", Path(results_dir) / profile / "receipts", mapping)
+    return mapping
+
+
+def _write_receipts(source: Path, target: Path, mapping: dict[str, str]) -> None:
+    for path in sorted(source.rglob("*.json")):
+        receipt = json.loads(path.read_text())
+        for key in RUN_ID_RECEIPT_KEYS:
+            if key in receipt:
+                receipt[key] = mapping.get(receipt[key], receipt[key])
+        for cell in receipt.get("environments", {}).values():
+            cell["run_id"] = mapping.get(cell["run_id"], cell["run_id"])
+        destination = target / path.relative_to(source)
+        if not destination.exists():
+            write_json_atomic(destination, receipt)

@@ -1,0 +1,48 @@
+"""Export of finished runs to files and import into a fresh store: the agents act exactly as before."""
+
+import json
+
+import numpy as np
+import torch
+
+from study import tracking
+from study.cli import main
+from study.transfer import TAG_ORIGINAL, export_dir
+
+
+def test_export_import_round_trip_on_a_fresh_store(tmp_path):
+    source, fresh = tmp_path / "source", tmp_path / "fresh"
+    common = ["--profile", "smoke", "--no-progress"]
+    assert main(["train", "--agent", "nominal", "--seed", "0", "--results-dir", str(source), *common]) == 0
+    receipt = source / "smoke/receipts/train/nominal-seed0.json"
+    assert main(["evaluate", "--train-receipt", str(receipt), "--environments", "nominal", "mas-l1",
+                 "--results-dir", str(source), *common]) == 0
+    assert main(["export", "--profile", "smoke", "--results-dir", str(source)]) == 0
+    exported = export_dir(source, "smoke")
+    assert len(list(exported.glob("*/run.json"))) == 3  # one training and two evaluation runs
+    # a store that is not the source's: the runs arrive under new ids with the old ones as tags
+    assert main(["import", "--profile", "smoke", "--from", str(exported), "--results-dir", str(fresh)]) == 0
+    original_id = json.loads(receipt.read_text())["run_id"]
+    imported_receipt = json.loads((fresh / "smoke/receipts/train/nominal-seed0.json").read_text())
+    new_id = imported_receipt["run_id"]
+    assert new_id != original_id
+    store = tracking.client(fresh)
+    run = store.get_run(new_id)
+    assert run.info.status == "FINISHED" and run.data.tags[TAG_ORIGINAL] == original_id
+    assert run.data.params == tracking.client(source).get_run(original_id).data.params
+    history = [m.value for m in store.get_metric_history(new_id, "episode_return")]
+    assert history == [m.value for m in tracking.client(source).get_metric_history(original_id, "episode_return")]
+    # the imported agent acts exactly like the original one
+    original, copy = tracking.load_agent(original_id, source), tracking.load_agent(new_id, fresh)
+    obs = np.random.default_rng(0).normal(size=(32, 8)).astype(np.float32)
+    a = original.act(obs, generator=torch.Generator().manual_seed(5))
+    b = copy.act(obs, generator=torch.Generator().manual_seed(5))
+    np.testing.assert_array_equal(a, b)
+    # evaluations point at the imported training run, in their tags and their receipt
+    evaluations = tracking.finished_runs("smoke", "evaluate", fresh)
+    assert {r.data.tags[tracking.TAG_TRAINING_RUN] for r in evaluations} == {new_id}
+    eval_receipt = json.loads((fresh / "smoke/receipts/evaluate/nominal-seed0.json").read_text())
+    assert eval_receipt["training_run_id"] == new_id
+    # a second import adds nothing
+    assert main(["import", "--profile", "smoke", "--from", str(exported), "--results-dir", str(fresh)]) == 0
+    assert len(store.search_runs([tracking.require_experiment("smoke", fresh)])) == 3
