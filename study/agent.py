@@ -125,6 +125,11 @@ class ActorCritic(nn.Module):
         mean = self._mean(self.policy_net(normalized_obs))
         return mean, self.gaussian_log_std(), self.value_head(self.value_net(normalized_obs)).squeeze(-1)
 
+    def policy(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """normalized_obs (n, obs) -> Gaussian mean (n, act), log std (act,)."""
+        hidden = self.trunk(normalized_obs) if self.architecture == "shared" else self.policy_net(normalized_obs)
+        return self._mean(hidden), self.gaussian_log_std()
+
     def value(self, normalized_obs: torch.Tensor) -> torch.Tensor:
         """normalized_obs (n, obs) -> V (n,)."""
         if self.architecture == "shared":
@@ -134,9 +139,8 @@ class ActorCritic(nn.Module):
     @torch.no_grad()
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw observations (n, obs) -> Gaussian mean (n, act) and std (act,): what an attacker needs."""
-        normalized = self.normalizer(obs)
-        hidden = self.trunk(normalized) if self.architecture == "shared" else self.policy_net(normalized)
-        return self._mean(hidden), self.gaussian_log_std().exp()
+        mean, log_std = self.policy(self.normalizer(obs))
+        return mean, log_std.exp()
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, *, deterministic: bool = False,

@@ -62,19 +62,22 @@ def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PP
     n_steps = 0
     for _ in range(config.update_epochs):
         order = torch.randperm(size, generator=generator)
+        # one gather per epoch; the minibatches are then slices (views), not gathers
+        obs, actions, old_log_probs = batch.obs[order], batch.actions[order], batch.log_probs[order]
+        epoch_advantages, returns = advantages_all[order], batch.returns[order]
         for start in range(0, size - config.minibatch_size + 1, config.minibatch_size):
-            index = order[start:start + config.minibatch_size]
-            mean, log_std, value = agent.heads(batch.obs[index])
-            log_ratio = gaussian_log_prob(batch.actions[index], mean, log_std) - batch.log_probs[index]
+            index = slice(start, start + config.minibatch_size)
+            mean, log_std, value = agent.heads(obs[index])
+            log_ratio = gaussian_log_prob(actions[index], mean, log_std) - old_log_probs[index]
             ratio = log_ratio.exp()
-            advantages = advantages_all[index]
+            advantages = epoch_advantages[index]
             if per_minibatch:
                 advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
             policy_loss = torch.max(
                 -advantages * ratio,
                 -advantages * ratio.clamp(1.0 - config.clip_coef, 1.0 + config.clip_coef),
             ).mean()
-            value_loss = 0.5 * (value - batch.returns[index]).square().mean()
+            value_loss = 0.5 * (value - returns[index]).square().mean()
             loss = policy_loss + config.value_coef * value_loss
             if config.entropy_coef:
                 loss = loss - config.entropy_coef * gaussian_entropy(log_std)

@@ -100,8 +100,11 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
     obs_buf = torch.zeros((horizon, n_envs, obs_size))
     raw_obs_buf = np.zeros((horizon, n_envs, obs_size))
     action_buf = torch.zeros((horizon, n_envs, action_size))
-    log_prob_buf = torch.zeros((horizon, n_envs))
+    mean_buf = torch.zeros((horizon, n_envs, action_size))
     value_buf = np.zeros((horizon, n_envs), dtype=np.float32)
+    # Separate value networks are not needed to act: their values are computed for the whole
+    # rollout at once after it (one batched forward pass instead of one per step).
+    values_after_rollout = agent.architecture == "separate"
     reward_buf = np.zeros((horizon, n_envs), dtype=np.float32)
     done_buf = np.zeros((horizon, n_envs), dtype=np.float32)
 
@@ -125,7 +128,11 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
                 raw_obs_buf[t] = obs
             normalized = agent.normalizer(torch.from_numpy(obs))
             with torch.no_grad():
-                mean, log_std, value = agent.heads(normalized)
+                if values_after_rollout:
+                    mean, log_std = agent.policy(normalized)
+                else:
+                    mean, log_std, value = agent.heads(normalized)
+                    value_buf[t] = value.numpy()
                 std = log_std.exp()
                 action = mean + std * torch.randn(mean.shape, generator=generator)
 
@@ -137,13 +144,9 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
                 executed = np.clip(action.numpy(), -1.0, 1.0)  # what the environment applies
             env_steps += n_envs
 
-            # PPO's ratio needs the log-probability of the very action the buffer holds.
-            stored = torch.from_numpy(executed) if store_executed else action
             obs_buf[t] = normalized
-            action_buf[t] = stored
-            with torch.no_grad():
-                log_prob_buf[t] = gaussian_log_prob(stored, mean, log_std)
-            value_buf[t] = value.numpy()
+            action_buf[t] = torch.from_numpy(executed) if store_executed else action
+            mean_buf[t] = mean
             learn_reward = reward * ppo.reward_scale
             cut = np.flatnonzero(truncated & ~terminated) if bootstrap_time_limit else ()
             if len(cut):
@@ -185,6 +188,11 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
 
         with torch.no_grad():
             last_value = agent.value(agent.normalizer(torch.from_numpy(obs)))
+            if values_after_rollout:
+                value_buf[:] = agent.value(obs_buf.reshape(horizon * n_envs, -1)).reshape(horizon, n_envs).numpy()
+            # PPO's ratio needs the log-probability of the very action the buffer holds
+            # (log_std is the same for every step of a rollout).
+            log_prob_buf = gaussian_log_prob(action_buf, mean_buf, agent.gaussian_log_std())
         advantages, returns = compute_gae(reward_buf, value_buf, done_buf, last_value.numpy(),
                                           ppo.gamma, ppo.gae_lambda)
         batch = Batch(
