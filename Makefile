@@ -164,9 +164,11 @@ analysis: table figures ## every analysis output from the finished runs
 UI_DB := $(if $(filter sqlite:///%,$(MLFLOW_TRACKING_URI)),$(patsubst sqlite:///%,%,$(MLFLOW_TRACKING_URI)),$(abspath $(RESULTS))/mlflow.db)
 
 ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (PORT=5000 by default)
-	@$(if $(filter-out sqlite:///%,$(MLFLOW_TRACKING_URI)),{ echo "runs go to MLFLOW_TRACKING_URI=$(MLFLOW_TRACKING_URI): open its own UI" >&2; exit 1; })
+	@$(if $(filter-out sqlite:///%,$(MLFLOW_TRACKING_URI)),{ echo "runs go to the server MLFLOW_TRACKING_URI=$(MLFLOW_TRACKING_URI): open that server's own UI" >&2; exit 1; })
 	@test -f $(UI_DB) || { echo "no store at $(UI_DB): create one with 'make train PROFILE=smoke' (or quick, paper)" >&2; exit 1; }
-	@echo "MLflow UI on http://127.0.0.1:$(PORT) for $(UI_DB) (Ctrl-C stops it)"
+	@echo "MLflow UI on http://127.0.0.1:$(PORT) for $(UI_DB) (Ctrl-C stops it); the study's runs tables:"
+	@$(PY) -c "import sys; from study.tracking import runs_table_links; print('\n'.join('  ' + l for l in runs_table_links(sys.argv[1], sys.argv[2])))" \
+	  http://127.0.0.1:$(PORT) $(RESULTS) 2>/dev/null || true
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(PY) -m mlflow server --backend-store-uri sqlite:///$(UI_DB) \
 	  --host 127.0.0.1 --port $(PORT) --workers 1
 

@@ -196,6 +196,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
             tags = tracking.run_tags(config, "evaluate", command or tracking.command_line(), profile=profile, **{
                 tracking.TAG_AGENT: train_tags[tracking.TAG_AGENT], tracking.TAG_SEED: train_tags[tracking.TAG_SEED],
                 tracking.TAG_ENVIRONMENT: config.environment, tracking.TAG_TRAINING_RUN: training_run.info.run_id,
+                tracking.TAG_PARENT: training_run.info.run_id,
                 "study.training_config_hash": train_tags.get(tracking.TAG_HASH, ""),
             })
             start = time.perf_counter()

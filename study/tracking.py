@@ -37,6 +37,8 @@ TAG_COMMIT = "study.git_commit"
 TAG_COMMAND = "study.command"
 TAG_ENVIRONMENT = "study.environment"
 TAG_TRAINING_RUN = "study.training_run_id"
+TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run they evaluated
+EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 
 
 class StoreError(RuntimeError):
@@ -78,17 +80,29 @@ def ensure_experiment(profile: str, results_dir: Path = DEFAULT_RESULTS) -> str:
         raise StoreError(f"cannot read the tracking store at {tracking_uri(results_dir)}: "
                          f"{_first_line(error)}") from error
     if experiment is not None:
+        if EXPERIMENT_KIND_TAG not in experiment.tags:  # made by an older version of the study
+            store.set_experiment_tag(experiment.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
         return experiment.experiment_id
     artifact_location = None
     if tracking_uri(results_dir).startswith("sqlite:"):
         artifact_location = (Path(results_dir).resolve() / "artifacts" / profile).as_uri()
     try:
-        return store.create_experiment(name, artifact_location=artifact_location)
+        # Tagged as model development: MLflow 3's UI otherwise opens on its GenAI pages.
+        return store.create_experiment(name, artifact_location=artifact_location,
+                                       tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})
     except Exception:
         experiment = store.get_experiment_by_name(name)  # another process won the race
         if experiment is None:
             raise
         return experiment.experiment_id
+
+
+def runs_table_links(base_url: str, results_dir: Path = DEFAULT_RESULTS) -> list[str]:
+    """'<experiment>: <base_url>/#/experiments/<id>/runs' for every experiment of the study in the store."""
+    store = client(results_dir)
+    experiments = store.search_experiments(filter_string=f"name LIKE '{experiment_name('')}%'")
+    return [f"{e.name}: {base_url}/#/experiments/{e.experiment_id}/runs" for e in
+            sorted(experiments, key=lambda e: e.name)]
 
 
 def _first_line(error: Exception) -> str:

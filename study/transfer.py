@@ -28,9 +28,10 @@ from study import tracking
 from study.tracking import StoreError, write_bytes_atomic, write_json_atomic
 
 TAG_ORIGINAL = "study.original_run_id"
-RUN_ID_TAGS = (tracking.TAG_TRAINING_RUN,)
+RUN_ID_TAGS = (tracking.TAG_TRAINING_RUN, tracking.TAG_PARENT)
 """tags whose value is the id of another run of the study"""
 RUN_ID_RECEIPT_KEYS = ("run_id", "training_run_id")
+KEPT_MLFLOW_TAGS = ("mlflow.runName", tracking.TAG_PARENT)
 
 
 def export_dir(results_dir: Path, profile: str) -> Path:
@@ -86,7 +87,7 @@ def _export_run(store, run_id: str, folder: Path) -> None:
                 "start_time": run.info.start_time, "end_time": run.info.end_time,
                 "experiment": store.get_experiment(run.info.experiment_id).name,
                 "params": dict(sorted(run.data.params.items())), "tags": dict(sorted(
-                    (k, v) for k, v in run.data.tags.items() if not k.startswith("mlflow.") or k == "mlflow.runName"))}
+                    (k, v) for k, v in run.data.tags.items() if not k.startswith("mlflow.") or k in KEPT_MLFLOW_TAGS))}
         (staging / "run.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
         folder.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(staging), str(folder))  # a whole folder or none
