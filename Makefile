@@ -79,7 +79,7 @@ define install_venv
 test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 $(VENV)/bin/python -m pip install --quiet --upgrade pip
 $(VENV)/bin/python -m pip install --quiet -c constraints.txt torch==2.13.0
-$(VENV)/bin/python -m pip install --quiet -c constraints.txt -e '.[test]'
+$(VENV)/bin/python -m pip install --quiet -c constraints.txt -e '.[test,sb3]'
 touch $(STAMP)
 endef
 

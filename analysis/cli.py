@@ -13,6 +13,7 @@ without writing anything. Reruns on the same runs give byte-identical files.
   figures      convergence, histograms and controls figures
   table        results/<p>/summary.csv, summary.md, summary.tex, tests.csv, convergence.csv
   all          every output above
+  rollouts     <figures>/<p>/rollouts-l1.gif, rollouts-l2.gif (2 x 2 animations; needs the store's agents)
   ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
                <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
 """
@@ -74,6 +75,14 @@ def make_parser() -> argparse.ArgumentParser:
                          help="a preliminary look at only these seeds of the profile, while the others train; "
                               "everything is written under <results>/partial/seeds-.../ and "
                               "<figures>/partial/seeds-.../, never over the full study's outputs")
+    sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
+    sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
+    sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
+    sub.add_argument("--env-seed", type=int, default=10_000, help="environment seed of every panel (default: 10000)")
+    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
+                     help="folder of the tracking store (default: $STUDY_RESULTS_DIR or results)")
+    sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
+                     help="folder of the figures (default: paper_figures)")
     sub = commands.add_parser("ablation", help="the ablation's tables, diagnostics and training curves")
     sub.add_argument("--size", default="full", choices=("full", "smoke"), help="the ablation's size (default: full)")
     sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
@@ -235,11 +244,36 @@ def partial_view(profile: Profile, seeds: list[int], results_dir: Path, figures_
             Path(figures_dir) / label)
 
 
+def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path) -> list[Path]:
+    """rollouts-l1.gif and rollouts-l2.gif of the profile's agents of one seed, from the store."""
+    from analysis.rollouts import rollout_gif
+    from study import tracking
+
+    seed = profile.seeds[0] if seed is None else seed
+    agents = {}
+    for kind in ("nominal", "robust-l1", "robust-l2"):
+        runs = tracking.finished_runs(profile.name, "train", results_dir, agent_kind=kind, seed=str(seed))
+        if not runs:
+            raise StoreError(f"no FINISHED {kind}-seed{seed} training run in profile {profile.name!r}; train it first")
+        agents[kind] = tracking.load_agent(runs[0].info.run_id, results_dir)
+    files = {Path(figures_dir) / profile.name / f"rollouts-{norm}.gif":
+             rollout_gif(agents["nominal"], agents[f"robust-{norm}"], norm, env_seed=env_seed)
+             for norm in ("l1", "l2")}
+    for path, data in files.items():
+        write_bytes_atomic(path, data)
+    return list(files)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
     previous_uri = os.environ.get("MLFLOW_TRACKING_URI")
     try:
+        if args.command == "rollouts":
+            for path in run_rollouts(get_profile(args.profile), args.seed, args.env_seed, args.results_dir,
+                                     args.figures_dir):
+                print(path)
+            return 0
         if args.command == "ablation":
             for path in run_ablation(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot):
                 print(path)

@@ -93,7 +93,7 @@ def test_evaluation_runs_cover_every_environment_with_paired_seeds(smoke_store):
     assert len(seeds) == 1  # every agent and environment saw the same environment seeds
     for name in ("nominal-seed0", "robust-l2-seed0"):
         receipt = json.loads((smoke_store / f"smoke/receipts/evaluate/{name}.json").read_text())
-        assert set(receipt["environments"]) == {"nominal", "mas-l1", "mas-l2", "random-l1", "random-l2"}
+        assert set(receipt["environments"]) == set(EVAL_ENVIRONMENTS)
 
 
 def test_attacked_environments_really_differ(smoke_store):
