@@ -55,7 +55,7 @@ TRAIN_RECEIPTS := $(RUNS:%=$(R)/receipts/train/%.json)
 EVAL_RECEIPTS := $(RUNS:%=$(R)/receipts/evaluate/%.json)
 SNAPSHOT := $(R)/train_episodes.parquet $(R)/eval_episodes.parquet
 # `analysis figures` rewrites convergence.csv too (same bytes); it is listed once, here.
-TABLES := $(R)/summary.csv $(R)/summary.md $(R)/summary.tex $(R)/tests.csv $(R)/convergence.csv
+TABLES := $(R)/summary.csv $(R)/summary.md $(R)/summary.tex $(R)/tests.csv $(R)/convergence.csv $(R)/findings.md
 FIGURE_FILES := $(foreach name,convergence histograms-l1 histograms-l2 controls,$(F)/$(name).png $(F)/$(name).pdf)
 
 kind_of = $(word 1,$(subst -seed, ,$(1)))

@@ -196,7 +196,8 @@ class Outputs:
         per_cell = eval_df.groupby(["kind", "seed", "environment"])["episode"].nunique()
         episodes = int(per_cell.iloc[0]) if per_cell.nunique() == 1 else None
         markdown = table.summary_markdown(summary, tests, self.profile.name, episodes_per_cell=episodes,
-                                          mde=table.minimum_detectable_effects(eval_df))
+                                          mde=table.minimum_detectable_effects(eval_df),
+                                          notes=table.budget_mismatches(eval_df))
         self.files[self.results / "summary.csv"] = csv_bytes(summary)
         self.files[self.results / "tests.csv"] = csv_bytes(tests)
         full_seeds = get_profile(self.profile.name).seeds
@@ -207,6 +208,11 @@ class Outputs:
         self.files[self.results / "summary.md"] = markdown.encode()
         self.files[self.results / "summary.tex"] = table.summary_latex(summary).encode()
         self.convergence(with_figure=False)
+        from analysis import figures, findings
+
+        convergence = figures.convergence_table(figures.convergence_curves(self.tables["train"]))
+        self.files[self.results / "findings.md"] = findings.findings_markdown(
+            summary, tests, convergence, self.profile.name).encode()
 
 
 def run(command: str, profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool = False) -> list[Path]:

@@ -42,8 +42,8 @@ ZONES = (
 
 KIND_COLORS = {"nominal": "#555555", "robust-l1": "#1f77b4", "robust-l2": "#d95f02"}
 ENV_COLORS = {"nominal": "#333333", "mas-l1": "#c0392b", "mas-l2": "#c0392b", "random-l1": "#7f8c8d",
-              "random-l2": "#7f8c8d"}
-CONTROL_ORDER = ("nominal", "mas-l1", "random-l1", "mas-l2", "random-l2")
+              "random-l2": "#7f8c8d", "random-full-l1": "#8e44ad", "random-full-l2": "#8e44ad"}
+CONTROL_ORDER = ("nominal", "mas-l1", "random-full-l1", "random-l1", "mas-l2", "random-full-l2", "random-l2")
 
 RC = {
     "font.family": "DejaVu Sans",

@@ -43,7 +43,8 @@ EPISODES_ARTIFACT = "episodes.parquet"
 
 TRAIN_COLUMNS = ["kind", "seed", "episode", "return", "return_scaled", "length", "run_id"]
 EVAL_COLUMNS = ["kind", "seed", "environment", "episode", "env_seed", "return", "return_scaled", "length",
-                "attack_delta_norm", "attack_iterations", "run_id", "training_run_id"]
+                "attack_delta_norm", "attack_iterations", "run_id", "training_run_id", "training_budget",
+                "eval_budget"]
 
 
 class LoaderError(StoreError):
@@ -70,6 +71,10 @@ class RunRecord:
     config_hash: str
     training_run_id: str | None
     start_time: int
+    training_budget: str = ""
+    """budget of the attack the evaluated agent was trained under ('' for nominal agents)"""
+    eval_budget: str = ""
+    """budget of the attack in this evaluation"""
 
     @property
     def cell(self) -> tuple:
@@ -104,6 +109,8 @@ def _records(profile: str, stage: str, results_dir: Path) -> list[RunRecord]:
             config_hash=tags.get(tracking.TAG_HASH, ""),
             training_run_id=tags.get(tracking.TAG_TRAINING_RUN) if stage == "evaluate" else None,
             start_time=int(run.info.start_time or 0),
+            training_budget=tags.get(tracking.TAG_TRAINING_BUDGET, ""),
+            eval_budget=tags.get(tracking.TAG_EVAL_BUDGET, ""),
         ))
     out.sort(key=lambda r: (-r.start_time, r.run_id))
     return out
@@ -285,6 +292,8 @@ def _eval_frame(store, selection: Selection, tmp: str) -> pd.DataFrame:
                 frame[column] = float("nan")
         frame["run_id"] = record.run_id
         frame["training_run_id"] = record.training_run_id
+        frame["training_budget"] = record.training_budget
+        frame["eval_budget"] = record.eval_budget
         frames.append(frame[EVAL_COLUMNS])
     out = pd.concat(frames, ignore_index=True)
     order = ["kind", "seed", "environment", "episode"]
@@ -302,7 +311,8 @@ def _sort_key(column: pd.Series) -> pd.Series:
 def _typed(frame: pd.DataFrame) -> pd.DataFrame:
     types = {"kind": str, "seed": "int64", "environment": str, "episode": "int64", "env_seed": "int64",
              "return": "float64", "return_scaled": "float64", "length": "int64", "attack_delta_norm": "float64",
-             "attack_iterations": "float64", "run_id": str, "training_run_id": str}
+             "attack_iterations": "float64", "run_id": str, "training_run_id": str,
+             "training_budget": str, "eval_budget": str}
     return frame.astype({column: kind for column, kind in types.items() if column in frame})
 
 

@@ -141,9 +141,11 @@ def comparisons() -> list[dict]:
                         "a": (agent, mas), "b": (agent, "nominal")})
     for p in PROJECTIONS:
         for agent in AGENT_KINDS:
-            out.append({"family": "controls", "projection": p, "comparison": "mas-vs-random",
-                        "question": f"{agent} agent: mas-{p} vs random-{p} env",
-                        "a": (agent, f"mas-{p}"), "b": (agent, f"random-{p}")})
+            # the authors' control (a random fraction of the budget) and the size-matched one (all of it)
+            for control in (f"random-{p}", f"random-full-{p}"):
+                out.append({"family": "controls", "projection": p, "comparison": "mas-vs-random",
+                            "question": f"{agent} agent: mas-{p} vs {control} env",
+                            "a": (agent, f"mas-{p}"), "b": (agent, control)})
     return out
 
 
@@ -245,10 +247,23 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines
 
 
+def budget_mismatches(eval_df: pd.DataFrame) -> list[str]:
+    """'robust-l1 in mas-l1: trained at budget 0.5, evaluated at 1.0' for every attacked cell of a
+    robust agent whose training and evaluation budgets differ."""
+    if "training_budget" not in eval_df:
+        return []
+    attacked = eval_df[(eval_df["training_budget"] != "") & (eval_df["environment"] != "nominal")]
+    cells = attacked[attacked["training_budget"] != attacked["eval_budget"]]
+    pairs = cells.groupby(["kind", "environment", "training_budget", "eval_budget"], sort=False).size().index
+    return [f"{kind} in {env}: trained at budget {train}, evaluated at {test}" for kind, env, train, test in pairs]
+
+
 def summary_markdown(summary: pd.DataFrame, tests: pd.DataFrame, profile: str, *, episodes_per_cell: int | None = None,
-                     mde: dict | None = None) -> str:
+                     mde: dict | None = None, notes: list[str] | None = None) -> str:
     """Readable report: a Table-I-like table per projection, the controls, the tests, and what 7 seeds can see."""
     lines = [f"# Evaluation summary, profile `{profile}`", ""]
+    if notes:
+        lines += ["> Training and evaluation attacks differ: " + "; ".join(notes) + ".", ""]
     lines.append("Rewards are returns / 100 (the paper's scale); a landing that shuts the engine off scores 2.5 "
                  "to 3.0. Each cell pools the evaluation episodes of all seeds of an agent kind"
                  + (f" ({episodes_per_cell} episodes per seed)" if episodes_per_cell else "") + ". "
@@ -276,7 +291,9 @@ def summary_markdown(summary: pd.DataFrame, tests: pd.DataFrame, profile: str, *
     controls = summary[summary["section"] == "controls"]
     environments = [env for env in _control_environments() if env in set(controls["environment"])]
     lines += ["## Controls: the MAS attack beside random perturbations of the same budget", "",
-              "Mean \u00b1 std [95% CI over episodes]. If an agent loses about as much under random-l1/l2 as "
+              "Mean \u00b1 std [95% CI over episodes]. random-l1/l2 spend a uniformly random fraction of the budget "
+              "(the authors' control), random-full-l1/l2 all of it (size-matched to MAS). If an agent loses about "
+              "as much under random-full-l1/l2 as "
               "under mas-l1/l2, the drop comes from perturbing the actions at all, not from the adversary.", ""]
     body = []
     for agent in AGENT_KINDS:

@@ -175,7 +175,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
 
     if run_id is not None:
         training_runs = [tracking.get_run(run_id, results_dir)]
-        if training_runs[0].info.experiment_id != tracking.require_experiment(profile, results_dir):
+        if training_runs[0].info.experiment_id != tracking.require_experiment(profile, results_dir):  # noqa: E501
             raise tracking.StoreError(f"run {run_id} is not in the experiment of profile {profile!r}")
         if training_runs[0].data.tags.get(tracking.TAG_STAGE) != "train":
             raise tracking.StoreError(f"run {run_id} is not a training run")
@@ -197,6 +197,10 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
                 tracking.TAG_AGENT: train_tags[tracking.TAG_AGENT], tracking.TAG_SEED: train_tags[tracking.TAG_SEED],
                 tracking.TAG_ENVIRONMENT: config.environment, tracking.TAG_TRAINING_RUN: training_run.info.run_id,
                 tracking.TAG_PARENT: training_run.info.run_id,
+                # what the agent was trained under, so that a table can say when it differs from the test
+                tracking.TAG_TRAINING_ATTACK: train_config.attack_norm and f"{train_config.adversary}-{train_config.attack_norm}" or "none",
+                tracking.TAG_TRAINING_BUDGET: str(train_config.attack.budget) if train_config.attack_norm else "",
+                tracking.TAG_EVAL_BUDGET: str(config.attack.budget),
                 "study.training_config_hash": train_tags.get(tracking.TAG_HASH, ""),
             })
             start = time.perf_counter()

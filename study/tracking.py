@@ -37,6 +37,9 @@ TAG_COMMIT = "study.git_commit"
 TAG_COMMAND = "study.command"
 TAG_ENVIRONMENT = "study.environment"
 TAG_TRAINING_RUN = "study.training_run_id"
+TAG_TRAINING_ATTACK = "study.training_attack"  # on evaluation runs: 'none', 'mas-l1', 'random-full-l2', ...
+TAG_TRAINING_BUDGET = "study.training_budget"
+TAG_EVAL_BUDGET = "study.eval_budget"
 TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run they evaluated
 EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 

@@ -261,3 +261,37 @@ def test_a_preliminary_look_at_some_seeds_writes_apart_from_the_study(tmp_path, 
     assert (figures / "partial" / "seeds-0" / "quick" / "histograms-l1.png").exists()
     assert not (results / "quick" / "summary.md").exists()  # the full study's place stays empty
     assert "MLFLOW_TRACKING_URI" not in os.environ
+
+
+def test_findings_page_on_a_synthetic_seven_seed_table():
+    from analysis import findings
+
+    eval_df = _synthetic_eval()
+    # the robust-l2 agents lose 1.5 in the nominal environment: that claim must come out as not holding
+    worse = (eval_df["kind"] == "robust-l2") & (eval_df["environment"] == "nominal")
+    eval_df.loc[worse, "return_scaled"] -= 1.5
+    summary = table.summary_table(eval_df, n_resamples=200)
+    tests = table.tests_table(eval_df)
+    convergence = pd.DataFrame({"kind": ["nominal", "robust-l1", "robust-l2"], "convergence_episode": [1000, 4000, 8000],
+                                "final_level": [2.2, 2.1, 1.9]})
+    page = findings.findings_markdown(summary, tests, convergence, "paper")
+    rows = {tuple(cell.strip() for cell in line.split("|")[1:3]): line.split("|")[-2].strip()
+            for line in page.splitlines() if line.startswith("| ") and "claim" not in line}
+    assert rows[("the attack hurts the nominal agent", "l1")] == "holds"
+    assert rows[("the attack hurts the nominal agent", "l2")] == "holds"
+    assert rows[("adversarial training makes the agent robust to the attack", "l1")] == "holds"
+    assert rows[("robust agents keep their nominal performance", "l1")].startswith("cannot tell at 7 seeds")
+    assert rows[("robust agents keep their nominal performance", "l2")] == "does not hold"
+    assert rows[("l1-robust training converges before l2", "both")].startswith("holds")
+    assert "0.74" in page and "[" in page  # the paper's value and our CI stand beside each other
+
+
+def test_budget_mismatch_is_noted():
+    eval_df = _synthetic_eval(n_seeds=2, episodes=3)
+    eval_df["training_budget"] = np.where(eval_df["kind"] == "nominal", "", "0.5")
+    eval_df["eval_budget"] = "1.0"
+    notes = table.budget_mismatches(eval_df)
+    assert "robust-l1 in mas-l1: trained at budget 0.5, evaluated at 1.0" in notes
+    assert not any(note.startswith("nominal") for note in notes)
+    eval_df["training_budget"] = np.where(eval_df["kind"] == "nominal", "", "1.0")
+    assert table.budget_mismatches(eval_df) == []
