@@ -39,7 +39,7 @@ STAMP := $(VENV)/.installed
 # With PY set to another interpreter (PY=python) no venv is made.
 NEED_PY := $(if $(filter $(VENV)/bin/python,$(PY)),$(PY))
 
-ifneq ($(filter reproduce train train-% evaluate analysis figures table snapshot clean-profile,$(MAKECMDGOALS)),)
+ifneq ($(filter reproduce train train-% evaluate analysis figures table snapshot clean-profile sweep sweep-jobs,$(MAKECMDGOALS)),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
 $(error unknown PROFILE '$(PROFILE)'; known: $(PROFILES))
 endif
@@ -64,7 +64,7 @@ seed_of = $(word 2,$(subst -seed, ,$(1)))
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs
 
 help: ## this list
 	@echo "Usage: make <target> [PROFILE=paper|quick|smoke] [-j N]"
@@ -171,6 +171,34 @@ ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (POR
 	  http://127.0.0.1:$(PORT) $(RESULTS) 2>/dev/null || true
 	MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false $(PY) -m mlflow server --backend-store-uri sqlite:///$(UI_DB) \
 	  --host 127.0.0.1 --port $(PORT) --workers 1
+
+# ---- The budget sweep: every trained agent of PROFILE under MAS and the size-matched random control,
+# l1 and l2, at each budget; 100 (the profile's) episodes per cell on the paired environment seeds.
+SWEEP_BUDGETS := 0 0.1 0.25 0.5 0.75 1 1.5 2
+SWEEP_ENVIRONMENTS := mas-l1 mas-l2 random-full-l1 random-full-l2
+SWEEP_RECEIPTS := $(foreach run,$(RUNS),$(foreach b,$(SWEEP_BUDGETS),$(R)/receipts/sweep/$(run)/b$(b).json))
+SWEEP_OUTPUTS := $(R)/sweep.csv $(R)/sweep.md $(R)/sweep_episodes.parquet $(F)/robustness-curves.png $(F)/robustness-curves.pdf
+
+# $(1) run name, $(2) budget; budget 0 is the unattacked environment
+define sweep_rule
+$(R)/receipts/sweep/$(1)/b$(2).json: $(R)/receipts/train/$(1).json | $(STORE) $(NEED_PY)
+	@mkdir -p $(R)/logs/sweep
+	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $$< --sweep --attack.budget $(2) \
+	  --environments $(if $(filter 0,$(2)),nominal,$(SWEEP_ENVIRONMENTS)) --results-dir $(RESULTS) $(EVAL_FLAGS) \
+	  > $(R)/logs/sweep/$(1)-b$(2).log 2>&1 || $$(call show_failure,sweep $(1) b$(2),$(R)/logs/sweep/$(1)-b$(2).log)
+	@tail -n 1 $(R)/logs/sweep/$(1)-b$(2).log
+endef
+ifneq ($(filter sweep sweep-jobs,$(MAKECMDGOALS)),)
+$(foreach run,$(RUNS),$(foreach b,$(SWEEP_BUDGETS),$(eval $(call sweep_rule,$(run),$(b)))))
+endif
+
+sweep-jobs: $(SWEEP_RECEIPTS) ## evaluate every trained agent of PROFILE at every budget of the sweep (resumable)
+
+$(SWEEP_OUTPUTS) &: $(SWEEP_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
+	$(call run_analysis,sweep)
+
+sweep: $(SWEEP_OUTPUTS) ## the budget sweep: robustness curves and the budgets where each agent kind falls below 2.0 and 1.0
+	@echo "done: $(R)/sweep.md, $(F)/robustness-curves.png"
 
 # ---- The ablation (study/ablation.py): which difference from the authors' agent decides the verdict.
 # Its own experiment and receipts under $(RESULTS)/ablation/; the rules of its jobs are generated

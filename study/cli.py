@@ -117,6 +117,8 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--run-id", help="only this training run")
     evaluate.add_argument("--environments", nargs="+", choices=EVAL_ENVIRONMENTS, default=list(EVAL_ENVIRONMENTS),
                           help="environments to evaluate in (default: all)")
+    evaluate.add_argument("--sweep", action="store_true",
+                          help="a cell of the budget sweep (make sweep): stage 'sweep', receipt per budget")
     add_config_flags(evaluate, EvalConfig, skip=("environment",))
     common(evaluate)
 
@@ -174,11 +176,11 @@ def main(argv: list[str] | None = None) -> int:
             if args.train_receipt is not None:
                 run_id = read_receipt(args.train_receipt)["run_id"]
             eval_values = {k: v for k, v in values.items()
-                           if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id")}
+                           if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id", "sweep")}
             configs = [build_config(EvalConfig, eval_values, {"environment": env, "episodes": profile.eval_episodes})
                        for env in args.environments]
             evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
-                         run_id=run_id, progress=not args.no_progress, command=command)
+                         run_id=run_id, progress=not args.no_progress, command=command, sweep=args.sweep)
             return 0
         if args.command == "export":
             from study.transfer import export_dir, export_runs

@@ -169,8 +169,14 @@ def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None
 
 def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
                  seed: int | None = None, run_id: str | None = None, progress: bool = True,
-                 command: str | None = None) -> list[dict]:
-    """Evaluate training runs in every environment of `configs`; one MLflow run per environment."""
+                 command: str | None = None, sweep: bool = False) -> list[dict]:
+    """Evaluate training runs in every environment of `configs`; one MLflow run per environment.
+
+    sweep: a cell of the budget sweep: its runs have stage 'sweep' (the study's tables never
+    count them), their names and receipts carry the budget (receipts/sweep/<run>/b<budget>.json).
+    """
+    stage = "sweep" if sweep else "evaluate"
+    suffix = f"-b{configs[0].attack.budget:g}" if sweep else ""
     from study.evaluate import evaluate
 
     if run_id is not None:
@@ -193,7 +199,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
         train_config = tracking.load_training_config(training_run.info.run_id, results_dir)
         summary = {}
         for config in configs:
-            tags = tracking.run_tags(config, "evaluate", command or tracking.command_line(), profile=profile, **{
+            tags = tracking.run_tags(config, stage, command or tracking.command_line(), profile=profile, **{
                 tracking.TAG_AGENT: train_tags[tracking.TAG_AGENT], tracking.TAG_SEED: train_tags[tracking.TAG_SEED],
                 tracking.TAG_ENVIRONMENT: config.environment, tracking.TAG_TRAINING_RUN: training_run.info.run_id,
                 tracking.TAG_PARENT: training_run.info.run_id,
@@ -204,7 +210,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
                 "study.training_config_hash": train_tags.get(tracking.TAG_HASH, ""),
             })
             start = time.perf_counter()
-            with tracking.TrackedRun(store, experiment_id, f"eval-{name}-{config.environment}", tags) as run:
+            with tracking.TrackedRun(store, experiment_id, f"eval-{name}-{config.environment}{suffix}", tags) as run:
                 tracking.log_config(run, config)
                 episodes = evaluate(policy, config, train_config.env)
                 run.log_metrics(*episode_metrics(episodes))
@@ -217,13 +223,16 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
                 print(f"  {name} in {config.environment}: mean return {mean_return:.1f} over {len(episodes)} "
                       f"episodes ({summary[config.environment]['seconds']:.1f} s)", file=sys.stderr, flush=True)
         receipt = {
-            "stage": "evaluate", "profile": profile, "training_run_id": training_run.info.run_id,
+            "stage": stage, "profile": profile, "training_run_id": training_run.info.run_id,
             "seconds": round(sum(cell.pop("seconds") for cell in summary.values()), 1),
             "run_name": name, "git_commit": tracking.git_commit(),
             "config_hashes": {config.environment: config_hash(config) for config in configs},
             "environments": summary,
         }
-        tracking.write_json_atomic(tracking.receipt_path(results_dir, profile, "evaluate", name), receipt)
+        receipt_name = f"{name}/b{configs[0].attack.budget:g}" if sweep else name
+        if sweep:
+            receipt["budget"] = configs[0].attack.budget
+        tracking.write_json_atomic(tracking.receipt_path(results_dir, profile, stage, receipt_name), receipt)
         print(f"eval {name}: " + ", ".join(f"{env} {cell['mean_return']:.1f}" for env, cell in summary.items()),
               flush=True)
         receipts.append(receipt)

@@ -66,9 +66,11 @@ def test_help_lists_every_target_on_one_line():
 
 
 def test_seeds_and_profiles_agree_with_the_config():
-    assert make_var("$(PROFILES)").split() == list(PROFILES)
+    # the ablation is a profile of its own experiment with its own targets (make ablation)
+    assert make_var("$(PROFILES)").split() == [p for p in PROFILES if p != "ablation"]
     for name, profile in PROFILES.items():
-        assert [int(s) for s in make_var(f"$(SEEDS_{name})").split()] == list(profile.seeds), name
+        if name != "ablation":
+            assert [int(s) for s in make_var(f"$(SEEDS_{name})").split()] == list(profile.seeds), name
     assert make_var("$(KINDS)").split() == list(AGENT_KINDS)
 
 

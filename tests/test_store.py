@@ -23,15 +23,20 @@ from pathlib import Path
 import pytest
 
 from study import tracking
+from study.diagnostics import STEP_FEATURES
 from study.config import RunConfig, flat_params
 
 ROOT = Path(__file__).resolve().parent.parent
 PROFILE = "smoke"
 EPISODES = 60
 JOBS = [("nominal", 0), ("robust-l1", 1), ("robust-l2", 2), ("nominal", 3)]
-PER_EPISODE = {"nominal": ["episode_return", "episode_return_scaled", "episode_length"]}
+PER_EPISODE = {"nominal": ["episode_return", "episode_return_scaled", "episode_length", *STEP_FEATURES,
+                           "outcome_code"]}
 PER_EPISODE["robust-l1"] = PER_EPISODE["robust-l2"] = PER_EPISODE["nominal"] + ["attack_delta_norm",
                                                                                 "attack_iterations"]
+PER_UPDATE = ["update_env_steps", "update_policy_loss", "update_value_loss", "update_approx_kl",
+              "update_clip_fraction", "update_entropy", "update_policy_std_0", "update_policy_std_1"]
+"""logged at step = update number, once per PPO update"""
 SUMMARY = ["final_mean_return", "env_steps", "train_seconds", "steps_per_second"]
 
 
@@ -100,7 +105,9 @@ def test_every_run_param_and_metric_point_landed(concurrent_store):
             assert sorted(m.step for m in history) == list(range(1, EPISODES + 1)), (name, key)
         for key in SUMMARY:
             assert [m.step for m in store.get_metric_history(run.info.run_id, key)] == [EPISODES], (name, key)
-        assert set(run.data.metrics) == set(PER_EPISODE[kind] + SUMMARY)
+        assert set(run.data.metrics) == set(PER_EPISODE[kind] + SUMMARY + PER_UPDATE)
+        updates = store.get_metric_history(run.info.run_id, "update_approx_kl")
+        assert updates and sorted(m.step for m in updates) == list(range(1, len(updates) + 1))
 
 
 # --------------------------------------------------------------------------- the UI
