@@ -195,7 +195,9 @@ endif
 sweep-jobs: $(SWEEP_RECEIPTS) ## evaluate every trained agent of PROFILE at every budget of the sweep (resumable)
 
 $(SWEEP_OUTPUTS) &: $(SWEEP_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
-	$(call run_analysis,sweep)
+	@mkdir -p $(R)/logs; echo "analysis sweep ($(PROFILE)): log in $(R)/logs/analysis-sweep.log"
+	@$(call ANALYSIS,sweep) --rebuild-snapshot > $(R)/logs/analysis-sweep.log 2>&1 \
+	  || $(call show_failure,analysis sweep,$(R)/logs/analysis-sweep.log)
 
 sweep: $(SWEEP_OUTPUTS) ## the budget sweep: robustness curves and the budgets where each agent kind falls below 2.0 and 1.0
 	@echo "done: $(R)/sweep.md, $(F)/robustness-curves.png"

@@ -13,6 +13,7 @@ without writing anything. Reruns on the same runs give byte-identical files.
   figures      convergence, histograms and controls figures
   table        results/<p>/summary.csv, summary.md, summary.tex, tests.csv, convergence.csv
   all          every output above
+  sweep        results/<p>/sweep.{md,csv}, sweep_episodes.parquet, <figures>/<p>/robustness-curves.{png,pdf}
   rollouts     <figures>/<p>/rollouts-l1.gif, rollouts-l2.gif (2 x 2 animations; needs the store's agents)
   ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
                <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
@@ -75,6 +76,13 @@ def make_parser() -> argparse.ArgumentParser:
                          help="a preliminary look at only these seeds of the profile, while the others train; "
                               "everything is written under <results>/partial/seeds-.../ and "
                               "<figures>/partial/seeds-.../, never over the full study's outputs")
+    sub = commands.add_parser("sweep", help="robustness curves of the budget sweep and the budgets where agents fail")
+    sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
+    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
+                     help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
+    sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
+                     help="folder of the figures (default: paper_figures)")
+    sub.add_argument("--rebuild-snapshot", action="store_true", help="rebuild the sweep's snapshot from the store")
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
     sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
@@ -250,6 +258,27 @@ def partial_view(profile: Profile, seeds: list[int], results_dir: Path, figures_
             Path(figures_dir) / label)
 
 
+def run_sweep(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool) -> list[Path]:
+    """The sweep's outputs from its snapshot (built from the store when missing or asked for)."""
+    from analysis import sweep
+
+    snapshot = Path(results_dir) / profile.name / sweep.SNAPSHOT
+    if rebuild or not snapshot.exists():
+        loader.write_parquet_atomic(sweep.load(profile, results_dir), snapshot)
+    files: dict[Path, bytes] = {}
+    for name, product in sweep.outputs(pd.read_parquet(snapshot), profile.name).items():
+        if isinstance(product, pd.DataFrame):
+            files[Path(results_dir) / profile.name / name] = csv_bytes(product)
+        elif isinstance(product, str):
+            files[Path(results_dir) / profile.name / name] = product.encode()
+        else:
+            for fmt in FIGURE_FORMATS:
+                files[Path(figures_dir) / profile.name / f"{name}.{fmt}"] = render_figure(product, fmt)
+    for path, data in files.items():
+        write_bytes_atomic(path, data)
+    return [snapshot, *files]
+
+
 def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path) -> list[Path]:
     """rollouts-l1.gif and rollouts-l2.gif of the profile's agents of one seed, from the store."""
     from analysis.rollouts import rollout_gif
@@ -275,6 +304,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     previous_uri = os.environ.get("MLFLOW_TRACKING_URI")
     try:
+        if args.command == "sweep":
+            for path in run_sweep(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot):
+                print(path)
+            return 0
         if args.command == "rollouts":
             for path in run_rollouts(get_profile(args.profile), args.seed, args.env_seed, args.results_dir,
                                      args.figures_dir):

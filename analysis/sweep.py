@@ -1,0 +1,160 @@
+"""The budget sweep: is a robust agent more robust at smaller budgets, or at none?
+
+Every trained agent of a profile is evaluated under MAS and under the size-matched random control
+(`random-full`), l1 and l2, at each budget of BUDGETS (`make sweep`; budget 0 is the unattacked
+environment). IO (`load`) reads the runs the sweep receipts name; the rest is pure over the tidy
+table (kind, seed, budget, attack, norm, episode, return_scaled).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+from matplotlib.figure import Figure
+
+from analysis import stats
+from analysis.figures import KIND_COLORS, stable_seed, style
+from analysis.loader import LoaderError, MissingRunsError
+from study import tracking
+from study.config import AGENT_KINDS, Profile
+
+BUDGETS = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
+"""the sweep's budgets (the Makefile's SWEEP_BUDGETS; tests check they agree)"""
+ATTACKS = ("mas", "random-full")
+NORMS = ("l1", "l2")
+THRESHOLDS = (2.0, 1.0)
+SNAPSHOT = "sweep_episodes.parquet"
+
+
+def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
+    """Episodes of every sweep cell of the profile, from the runs its receipts name."""
+    root = Path(results_dir) / profile.name / "receipts" / "sweep"
+    wanted = [(kind, seed, budget) for kind in AGENT_KINDS for seed in profile.seeds for budget in BUDGETS]
+    paths = {cell: root / f"{cell[0]}-seed{cell[1]}" / f"b{cell[2]:g}.json" for cell in wanted}
+    missing = [f"{k}-seed{s} at budget {b:g}" for (k, s, b), path in paths.items() if not path.exists()]
+    if missing:
+        raise MissingRunsError(f"{len(missing)} of {len(wanted)} sweep cells are missing: "
+                               + ", ".join(missing[:12]) + (" ..." if len(missing) > 12 else "")
+                               + f"; run `make sweep PROFILE={profile.name}`")
+    store = tracking.client(results_dir)
+    parts = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for (kind, seed, budget), path in paths.items():
+            receipt = json.loads(path.read_text())
+            for environment, cell in receipt["environments"].items():
+                run = store.get_run(cell["run_id"])
+                if run.info.status != "FINISHED":
+                    raise LoaderError(f"sweep run {cell['run_id']} is {run.info.status}, not FINISHED")
+                target = Path(tmp) / cell["run_id"]
+                target.mkdir()
+                frame = pd.read_parquet(store.download_artifacts(cell["run_id"], "episodes.parquet", str(target)))
+                attack, norm = ("none", "") if environment == "nominal" else tuple(environment.rsplit("-", 1))
+                parts.append(frame[["episode", "env_seed", "return_scaled"]].assign(
+                    kind=kind, seed=seed, budget=budget, attack=attack, norm=norm))
+    frame = pd.concat(parts, ignore_index=True)
+    return frame[["kind", "seed", "budget", "attack", "norm", "episode", "env_seed", "return_scaled"]]
+
+
+def curves(episodes: pd.DataFrame, n_resamples: int = 2000) -> pd.DataFrame:
+    """Per (kind, attack, norm, budget): mean over all episodes, mean of seed means and its 95% CI.
+
+    Budget 0 (the unattacked environment) is the first point of every (attack, norm) curve.
+    """
+    rows = []
+    for kind in [k for k in AGENT_KINDS if k in set(episodes["kind"])]:
+        for attack in ATTACKS:
+            for norm in NORMS:
+                for budget in BUDGETS:
+                    if budget == 0:
+                        cell = episodes[(episodes["kind"] == kind) & (episodes["budget"] == 0)]
+                    else:
+                        cell = episodes[(episodes["kind"] == kind) & (episodes["budget"] == budget)
+                                        & (episodes["attack"] == attack) & (episodes["norm"] == norm)]
+                    if cell.empty:
+                        continue
+                    seed_means = cell.groupby("seed")["return_scaled"].mean().to_numpy()
+                    low, high = (stats.bootstrap_ci(seed_means, n_resamples=n_resamples,
+                                                    seed=stable_seed("sweep", kind, attack, norm, budget))
+                                 if len(seed_means) > 1 else (math.nan, math.nan))
+                    rows.append({"kind": kind, "attack": attack, "norm": norm, "budget": budget,
+                                 "n_seeds": len(seed_means), "n_episodes": len(cell),
+                                 "mean": float(seed_means.mean()), "seed_ci_low": low, "seed_ci_high": high})
+    return pd.DataFrame(rows)
+
+
+def thresholds(curve_table: pd.DataFrame) -> pd.DataFrame:
+    """Per (kind, attack, norm): the smallest budget of the grid at which the mean falls below each threshold."""
+    rows = []
+    for (kind, attack, norm), part in curve_table.groupby(["kind", "attack", "norm"], sort=False):
+        row = {"kind": kind, "attack": attack, "norm": norm}
+        for level in THRESHOLDS:
+            below = part[part["mean"] < level]["budget"]
+            row[f"budget_below_{level:g}"] = float(below.min()) if not below.empty else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def plot_robustness_curves(curve_table: pd.DataFrame) -> Figure:
+    """Mean scaled return against budget, a line per agent kind with its 95% band over seed means;
+    one panel per (attack, norm)."""
+    with style():
+        fig = Figure(figsize=(9.0, 6.0))
+        axes = fig.subplots(len(ATTACKS), len(NORMS), sharex=True, sharey=True, squeeze=False)
+        for i, attack in enumerate(ATTACKS):
+            for j, norm in enumerate(NORMS):
+                ax = axes[i][j]
+                part = curve_table[(curve_table["attack"] == attack) & (curve_table["norm"] == norm)]
+                for kind, rows in part.groupby("kind", sort=False):
+                    color = KIND_COLORS.get(kind, "black")
+                    ax.fill_between(rows["budget"], rows["seed_ci_low"], rows["seed_ci_high"], color=color,
+                                    alpha=0.18, linewidth=0)
+                    ax.plot(rows["budget"], rows["mean"], marker="o", markersize=3, color=color,
+                            label=f"{kind} ({int(rows['n_seeds'].max())} seeds)")
+                for level in THRESHOLDS:
+                    ax.axhline(level, color="grey", linewidth=0.6, linestyle=":")
+                ax.axvline(1.0, color="grey", linewidth=0.6, linestyle="--")
+                ax.set_title(f"{attack} attack, {norm} ball", fontsize=9)
+                if i == len(ATTACKS) - 1:
+                    ax.set_xlabel("budget B (the paper: 1)")
+                if j == 0:
+                    ax.set_ylabel("reward / 100")
+                ax.legend(loc="lower left", fontsize=7)
+        fig.suptitle("Robustness curves: mean of seed means, 95% bootstrap band over seeds", fontsize=9)
+    return fig
+
+
+def markdown(curve_table: pd.DataFrame, threshold_table: pd.DataFrame, profile: str) -> str:
+    lines = [f"# Budget sweep, profile `{profile}`", "",
+             "Generated by `make sweep` from the runs its receipts name. Reward / 100, mean of seed means "
+             "[95% bootstrap CI over seeds]; budget 0 is the unattacked environment. Figure: "
+             f"`paper_figures/{profile}/robustness-curves.png`.", "",
+             "## Where each agent kind falls below 2.0 and 1.0", "",
+             "The smallest budget of the grid at which the mean is below the level (- : not up to budget 2).", "",
+             "| agent | attack | norm | below 2.0 at | below 1.0 at |", "|---|---|---|---|---|"]
+    for row in threshold_table.itertuples():
+        cells = ["-" if math.isnan(v) else f"{v:g}" for v in (row.budget_below_2, row.budget_below_1)]
+        lines.append(f"| {row.kind} | {row.attack} | {row.norm} | {cells[0]} | {cells[1]} |")
+    lines += ["", "## Every point", "", "| agent | attack | norm | " + " | ".join(f"B={b:g}" for b in BUDGETS) + " |",
+              "|---|---|---|" + "---|" * len(BUDGETS)]
+    for (kind, attack, norm), part in curve_table.groupby(["kind", "attack", "norm"], sort=False):
+        values = {r.budget: r for r in part.itertuples()}
+        cells = []
+        for b in BUDGETS:
+            r = values.get(b)
+            cells.append("" if r is None else (f"{r.mean:.2f}" if math.isnan(r.seed_ci_low)
+                                                else f"{r.mean:.2f} [{r.seed_ci_low:.2f}, {r.seed_ci_high:.2f}]"))
+        lines.append(f"| {kind} | {attack} | {norm} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def outputs(episodes: pd.DataFrame, profile: str) -> dict[str, object]:
+    curve_table = curves(episodes)
+    threshold_table = thresholds(curve_table)
+    return {"sweep.csv": curve_table.merge(threshold_table, on=["kind", "attack", "norm"]),
+            "sweep.md": markdown(curve_table, threshold_table, profile),
+            "robustness-curves": plot_robustness_curves(curve_table)}
+

@@ -1,0 +1,54 @@
+"""The budget sweep on a smoke store: every (agent, budget) cell, the thresholds, the figure; the Makefile's budgets."""
+
+import json
+import subprocess
+from pathlib import Path
+
+import pandas as pd
+
+from analysis import sweep
+from analysis.cli import main as analysis_main
+from study import tracking
+from study.cli import main
+from study.config import AGENT_KINDS
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_makefile_budgets_are_the_analysis_budgets():
+    done = subprocess.run(["make", "-s", "--eval=print-it: ; @: $(info $(SWEEP_BUDGETS))", "print-it"], cwd=ROOT,
+                          capture_output=True, text=True, check=True)
+    assert [float(b) for b in done.stdout.split()] == list(sweep.BUDGETS)
+
+
+def test_sweep_on_a_smoke_store(tmp_path):
+    results, figures = tmp_path / "results", tmp_path / "figures"
+    for kind in AGENT_KINDS:
+        assert main(["train", "--agent", kind, "--profile", "smoke", "--episodes", "4", "--results-dir", str(results),
+                     "--no-progress"]) == 0
+    assert analysis_main(["sweep", "--profile", "smoke", "--results-dir", str(results),
+                          "--figures-dir", str(figures)]) == 2  # nothing swept yet: one clear line, nothing written
+    assert not (results / "smoke" / "sweep.md").exists()
+    for kind in AGENT_KINDS:
+        receipt = results / "smoke" / "receipts" / "train" / f"{kind}-seed0.json"
+        for budget in sweep.BUDGETS:
+            environments = ["nominal"] if budget == 0 else ["mas-l1", "mas-l2", "random-full-l1", "random-full-l2"]
+            assert main(["evaluate", "--profile", "smoke", "--train-receipt", str(receipt), "--sweep",
+                         "--attack.budget", str(budget), "--environments", *environments, "--episodes", "2",
+                         "--results-dir", str(results), "--no-progress"]) == 0
+    # sweep runs never enter the study's own evaluation cells
+    assert not tracking.finished_runs("smoke", "evaluate", results)
+    receipt = json.loads((results / "smoke/receipts/sweep/nominal-seed0/b0.5.json").read_text())
+    assert receipt["budget"] == 0.5 and set(receipt["environments"]) == {"mas-l1", "mas-l2", "random-full-l1",
+                                                                         "random-full-l2"}
+    assert analysis_main(["sweep", "--profile", "smoke", "--results-dir", str(results),
+                          "--figures-dir", str(figures)]) == 0
+    table = pd.read_csv(results / "smoke" / "sweep.csv")
+    assert len(table) == len(AGENT_KINDS) * 2 * 2 * len(sweep.BUDGETS)  # kinds x attacks x norms x budgets
+    untrained = table[(table["kind"] == "nominal") & (table["budget"] == 0)]
+    assert (untrained["mean"] < 1.0).all() and (untrained["budget_below_1"] == 0).all()  # 4 episodes of training
+    assert (figures / "smoke" / "robustness-curves.png").stat().st_size > 10_000
+    first = (results / "smoke" / "sweep.md").read_bytes()
+    assert analysis_main(["sweep", "--profile", "smoke", "--results-dir", str(results),
+                          "--figures-dir", str(figures)]) == 0
+    assert (results / "smoke" / "sweep.md").read_bytes() == first  # from the snapshot, byte for byte
