@@ -99,29 +99,42 @@ def make_parser() -> argparse.ArgumentParser:
                      help="folder of the figures (default: paper_figures)")
     sub.add_argument("--rebuild-snapshot", action="store_true",
                      help="rebuild the snapshot from the store before the analysis")
+    sub.add_argument("--available", action="store_true",
+                     help="a preliminary look at the jobs evaluated so far, written under "
+                          "<results>/partial/ablation/ and <figures>/partial/ablation/")
     return parser
 
 
-def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool) -> list[Path]:
-    """The ablation's outputs, from its snapshot (built from the store when missing or asked for)."""
+def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
+    """The ablation's outputs, from its snapshot (built from the store when missing or asked for).
+
+    available: only the jobs evaluated so far, always from the store, written apart under partial/.
+    """
     from analysis import ablation
 
-    root = Path(results_dir) / "ablation"
+    root = Path(results_dir) / ("partial/ablation" if available else "ablation")
+    figures_root = Path(figures_dir) / ("partial/ablation" if available else "ablation")
     paths = {"train": root / ablation.TRAIN_FILE, "eval": root / ablation.EVAL_FILE}
-    if rebuild or not all(path.exists() for path in paths.values()):
-        tables = ablation.load(results_dir, size)
+    if available or rebuild or not all(path.exists() for path in paths.values()):
+        tables = ablation.load(results_dir, size, available_only=available)
         for part, path in paths.items():
             loader.write_parquet_atomic(tables[part], path)
     tables = {part: pd.read_parquet(path) for part, path in paths.items()}
+    preliminary = ""
+    if available:
+        done = ablation.evaluated_jobs(results_dir, size)
+        preliminary = (f"{len(done)} of {len(ablation.ablation_jobs(size))} jobs of the ablation, those evaluated "
+                       "so far (`python -m analysis ablation --available`); `make ablation` writes the full one "
+                       "under results/ablation/.")
     files: dict[Path, bytes] = {}
-    for name, product in ablation.outputs(tables, size).items():
+    for name, product in ablation.outputs(tables, size, preliminary).items():
         if isinstance(product, pd.DataFrame):
             files[root / name] = csv_bytes(product)
         elif isinstance(product, str):
             files[root / name] = product.encode()
         else:
             for fmt in FIGURE_FORMATS:
-                files[Path(figures_dir) / "ablation" / f"{name}.{fmt}"] = render_figure(product, fmt)
+                files[figures_root / f"{name}.{fmt}"] = render_figure(product, fmt)
     for path, data in files.items():
         write_bytes_atomic(path, data)
     return list(paths.values()) + list(files)
@@ -314,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(path)
             return 0
         if args.command == "ablation":
-            for path in run_ablation(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot):
+            for path in run_ablation(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
+                                     args.available):
                 print(path)
             return 0
         profile = get_profile(args.profile)
