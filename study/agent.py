@@ -11,6 +11,7 @@ import math
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -114,27 +115,29 @@ class ActorCritic(nn.Module):
         return 0.5 * torch.log(nn.functional.softplus(self.var_param))
 
     def _mean(self, hidden: torch.Tensor) -> torch.Tensor:
-        mean = self.mean_head(hidden)
+        mean = F.linear(hidden, self.mean_head.weight, self.mean_head.bias)
         return torch.tanh(mean) if self.policy_head == "tanh-softplus" else mean
 
     def heads(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """normalized_obs (n, obs) -> Gaussian mean (n, act), log std (act,), value (n,)."""
         if self.architecture == "shared":
-            hidden = self.trunk(normalized_obs)
-            return self._mean(hidden), self.gaussian_log_std(), self.value_head(hidden).squeeze(-1)
-        mean = self._mean(self.policy_net(normalized_obs))
-        return mean, self.gaussian_log_std(), self.value_head(self.value_net(normalized_obs)).squeeze(-1)
+            hidden = _forward(self.trunk, normalized_obs)
+            return self._mean(hidden), self.gaussian_log_std(), self._value(hidden)
+        mean = self._mean(_forward(self.policy_net, normalized_obs))
+        return mean, self.gaussian_log_std(), self._value(_forward(self.value_net, normalized_obs))
 
     def policy(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """normalized_obs (n, obs) -> Gaussian mean (n, act), log std (act,)."""
-        hidden = self.trunk(normalized_obs) if self.architecture == "shared" else self.policy_net(normalized_obs)
-        return self._mean(hidden), self.gaussian_log_std()
+        net = self.trunk if self.architecture == "shared" else self.policy_net
+        return self._mean(_forward(net, normalized_obs)), self.gaussian_log_std()
 
     def value(self, normalized_obs: torch.Tensor) -> torch.Tensor:
         """normalized_obs (n, obs) -> V (n,)."""
-        if self.architecture == "shared":
-            return self.value_head(self.trunk(normalized_obs)).squeeze(-1)
-        return self.value_head(self.value_net(normalized_obs)).squeeze(-1)
+        net = self.trunk if self.architecture == "shared" else self.value_net
+        return self._value(_forward(net, normalized_obs))
+
+    def _value(self, hidden: torch.Tensor) -> torch.Tensor:
+        return F.linear(hidden, self.value_head.weight, self.value_head.bias).squeeze(-1)
 
     @torch.no_grad()
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -150,6 +153,17 @@ class ActorCritic(nn.Module):
         if deterministic:
             return mean.numpy()
         return (mean + std * torch.randn(mean.shape, generator=generator)).numpy()
+
+
+_ACTIVATIONS = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu}
+
+
+def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """net(x) for an MLP of Linear and activation modules, without the module-call overhead
+    (this runs 320 times per 2,048 samples in the authors' recipe); the same operations."""
+    for layer in net:
+        x = F.linear(x, layer.weight, layer.bias) if isinstance(layer, nn.Linear) else _ACTIVATIONS[type(layer)](x)
+    return x
 
 
 def _mlp(inputs: int, hidden_sizes: tuple[int, ...], activation, init: str) -> nn.Sequential:
