@@ -121,6 +121,7 @@ $(R)/receipts/train/%.json: | $(STORE) $(NEED_PY)
 	  --results-dir $(RESULTS) $(TRAIN_FLAGS) > $(R)/logs/train-$*.log 2>&1 \
 	  || $(call show_failure,train $*,$(R)/logs/train-$*.log)
 	@tail -n 1 $(R)/logs/train-$*.log
+	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS) --line 2>/dev/null || true
 
 evaluate: $(EVAL_RECEIPTS) ## evaluate every trained agent in every environment
 
@@ -130,6 +131,7 @@ $(R)/receipts/evaluate/%.json: $(R)/receipts/train/%.json | $(STORE) $(NEED_PY)
 	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $< --results-dir $(RESULTS) $(EVAL_FLAGS) \
 	  > $(R)/logs/evaluate-$*.log 2>&1 || $(call show_failure,evaluate $*,$(R)/logs/evaluate-$*.log)
 	@tail -n 1 $(R)/logs/evaluate-$*.log
+	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS) --line 2>/dev/null || true
 
 snapshot: $(SNAPSHOT) ## pull every finished run of the profile from the store into parquet tables
 
@@ -233,6 +235,7 @@ define ablation_train
 @$(PY) -m study train --agent $(2) --seed $(3) --profile ablation --results-dir $(RESULTS) $(4) $(TRAIN_FLAGS) \
   > $(AR)/logs/$(1).train.log 2>&1 || $(call show_failure,train $(1),$(AR)/logs/$(1).train.log)
 @tail -n 1 $(AR)/logs/$(1).train.log
+@$(PY) -m study status --profile ablation --results-dir $(RESULTS) --line 2>/dev/null || true
 endef
 
 # $(1) arm/kind-seedN, $(2) its training receipt
@@ -243,6 +246,7 @@ define ablation_evaluate
   --episodes $(ABLATION_EVAL_EPISODES) --results-dir $(RESULTS) $(EVAL_FLAGS) \
   > $(AR)/logs/$(1).evaluate.log 2>&1 || $(call show_failure,evaluate $(1),$(AR)/logs/$(1).evaluate.log)
 @tail -n 1 $(AR)/logs/$(1).evaluate.log
+@$(PY) -m study status --profile ablation --results-dir $(RESULTS) --line 2>/dev/null || true
 endef
 
 ablation-jobs: $(ABLATION_EVAL_RECEIPTS) ## train and evaluate every arm of the ablation (resumable)

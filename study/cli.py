@@ -133,6 +133,7 @@ def make_parser() -> argparse.ArgumentParser:
 
     status = commands.add_parser("status", help="jobs done, running and missing, time spent and left")
     status.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}, or ablation")
+    status.add_argument("--line", action="store_true", help="one line: jobs done and the time left")
     common(status)
 
     bench = commands.add_parser("bench", help="environment and training throughput, to results/bench.json")
@@ -200,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.profile != "ablation":
                 get_profile(args.profile)
-            print(report(args.profile, args.results_dir))
+            print(report(args.profile, args.results_dir, one_line=args.line))
             return 0
         if args.command == "bench":
             from study.bench import run_bench

@@ -60,8 +60,9 @@ def _duration(job: Job) -> float | None:
         return None
 
 
-def report(profile: str, results_dir: Path, cores: int | None = None, now: float | None = None) -> str:
-    """The status text of a profile (or the ablation)."""
+def report(profile: str, results_dir: Path, cores: int | None = None, now: float | None = None,
+           one_line: bool = False) -> str:
+    """The status text of a profile (or the ablation); one_line: its first and last lines, joined."""
     now = time.time() if now is None else now
     cores = cores or len(os.sched_getaffinity(0))
     all_jobs = jobs(profile, results_dir)
@@ -92,4 +93,6 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
     if any(states[job] != "done" for job in all_jobs):
         lines.append(f"  time left: about {left / cores / 60:.0f} min on {cores} cores "
                      "(median duration of the finished jobs of each stage and kind)")
+    if one_line:
+        return lines[0] + ("; " + lines[-1].strip() if len(lines) > 3 and "time left" in lines[-1] else "")
     return "\n".join(lines)

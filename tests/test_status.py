@@ -1,0 +1,36 @@
+"""make status on a smoke results folder: done, running (a log that just changed) and missing jobs, and the time left."""
+
+import json
+import os
+import time
+
+from study.cli import main
+from study.status import report
+
+
+def test_status_with_one_job_missing_and_one_running(tmp_path, capsys):
+    root = tmp_path / "smoke"
+    kinds = ["nominal", "robust-l1", "robust-l2"]
+    for kind in kinds[:2]:  # trained: two of three
+        path = root / "receipts" / "train" / f"{kind}-seed0.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"run_id": kind, "seconds": 600.0}))
+    log = root / "logs" / "train-robust-l2-seed0.log"  # the third is training: its log is fresh
+    log.parent.mkdir(parents=True)
+    log.write_text("robust-l2-seed0:  40%|####      | 16/40\n")
+    evaluated = root / "receipts" / "evaluate" / "nominal-seed0.json"
+    evaluated.parent.mkdir(parents=True)
+    evaluated.write_text(json.dumps({"training_run_id": "nominal", "seconds": 60.0}))
+    text = report("smoke", tmp_path, cores=2)
+    assert text.splitlines()[0] == "smoke: 3 of 6 jobs done"
+    assert "train     done   2   running   1   missing   0" in text
+    assert "evaluate  done   1   running   0   missing   2" in text
+    assert "running: robust-l2-seed0" in text
+    # left: the running training (600 s median, minus the ~0 s it has run) + 2 evaluations of 60 s, over 2 cores
+    assert "time left: about 6 min on 2 cores" in text
+    old = time.time() - 3600  # a log that went quiet an hour ago is a killed job, not a running one
+    os.utime(log, (old, old))
+    assert "train     done   2   running   0   missing   1" in report("smoke", tmp_path, cores=2)
+    assert main(["status", "--profile", "smoke", "--results-dir", str(tmp_path), "--line"]) == 0
+    assert capsys.readouterr().out.startswith("smoke: 3 of 6 jobs done; time left: about")
+    assert main(["status", "--profile", "nope", "--results-dir", str(tmp_path)]) == 2
