@@ -87,6 +87,7 @@ def make_parser() -> argparse.ArgumentParser:
     sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
     sub.add_argument("--env-seed", type=int, default=10_000, help="environment seed of every panel (default: 10000)")
+    sub.add_argument("--variant", default="", help="an ablation arm (with --profile ablation), e.g. authors-head")
     sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
                      help="folder of the tracking store (default: $STUDY_RESULTS_DIR or results)")
     sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
@@ -292,21 +293,33 @@ def run_sweep(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: b
     return [snapshot, *files]
 
 
-def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path) -> list[Path]:
-    """rollouts-l1.gif and rollouts-l2.gif of the profile's agents of one seed, from the store."""
+def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path,
+                 variant: str = "") -> list[Path]:
+    """rollouts-l1.gif and rollouts-l2.gif of the profile's agents of one seed (and ablation arm), from the store.
+
+    A norm whose robust agent was not trained (an ablation arm without robust-l2) is left out, with a note.
+    """
     from analysis.rollouts import rollout_gif
     from study import tracking
 
     seed = profile.seeds[0] if seed is None else seed
     agents = {}
     for kind in ("nominal", "robust-l1", "robust-l2"):
-        runs = tracking.finished_runs(profile.name, "train", results_dir, agent_kind=kind, seed=str(seed))
-        if not runs:
-            raise StoreError(f"no FINISHED {kind}-seed{seed} training run in profile {profile.name!r}; train it first")
-        agents[kind] = tracking.load_agent(runs[0].info.run_id, results_dir)
-    files = {Path(figures_dir) / profile.name / f"rollouts-{norm}.gif":
-             rollout_gif(agents["nominal"], agents[f"robust-{norm}"], norm, env_seed=env_seed)
-             for norm in ("l1", "l2")}
+        name = f"{variant}/{kind}-seed{seed}" if variant else f"{kind}-seed{seed}"
+        runs = [r for r in tracking.finished_runs(profile.name, "train", results_dir, agent_kind=kind, seed=str(seed))
+                if r.info.run_name == name]
+        if runs:
+            agents[kind] = tracking.load_agent(runs[0].info.run_id, results_dir)
+    norms = [norm for norm in ("l1", "l2") if f"robust-{norm}" in agents]
+    if "nominal" not in agents or not norms:
+        raise StoreError(f"profile {profile.name!r} has no FINISHED nominal and robust training runs named "
+                         f"{(variant + '/') if variant else ''}<kind>-seed{seed}; train them first")
+    for norm in ("l1", "l2"):
+        if norm not in norms:
+            print(f"note: no robust-{norm} agent of seed {seed}: rollouts-{norm}.gif not made", file=sys.stderr)
+    out_dir = Path(figures_dir) / profile.name / (variant or "")
+    files = {out_dir / f"rollouts-{norm}.gif": rollout_gif(agents["nominal"], agents[f"robust-{norm}"], norm,
+                                                          env_seed=env_seed) for norm in norms}
     for path, data in files.items():
         write_bytes_atomic(path, data)
     return list(files)
@@ -323,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "rollouts":
             for path in run_rollouts(get_profile(args.profile), args.seed, args.env_seed, args.results_dir,
-                                     args.figures_dir):
+                                     args.figures_dir, args.variant):
                 print(path)
             return 0
         if args.command == "ablation":

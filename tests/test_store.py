@@ -129,6 +129,12 @@ def http_json(url: str, body: dict | None = None, timeout: float = 5.0) -> dict:
 def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path):
     """`make ui` starts a real `mlflow server` (--workers 1) on 127.0.0.1:PORT for RESULTS/mlflow.db."""
     results, _ = concurrent_store
+    receipt_path = tracking.receipt_path(results, PROFILE, "train", "robust-l1-seed1")
+    evaluated = subprocess.run([sys.executable, "-m", "study", "evaluate", "--profile", PROFILE, "--train-receipt",
+                                str(receipt_path), "--environments", "nominal", "mas-l1", "--episodes", "2",
+                                "--no-progress", "--results-dir", str(results)], cwd=ROOT, env=clean_env(),
+                               capture_output=True, text=True, timeout=120)
+    assert evaluated.returncode == 0, evaluated.stderr
     port = free_port()
     log = (tmp_path / "ui.log").open("w+")
     proc = subprocess.Popen(["make", "-C", str(ROOT), "--no-print-directory", "ui", f"RESULTS={results}",
@@ -166,8 +172,20 @@ def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path):
             "experiment_ids": [experiment["experiment_id"]], "filter": f"tags.`{tracking.TAG_STAGE}` = 'train'",
         })["runs"]
         assert len(everything) == len(JOBS)
+        # the runs table reads as the study's tree: evaluations nest under the training run they used
+        evaluations = http_json(f"{base}/api/2.0/mlflow/runs/search", {
+            "experiment_ids": [experiment["experiment_id"]], "filter": f"tags.`{tracking.TAG_STAGE}` = 'evaluate'",
+        })["runs"]
+        assert len(evaluations) == 2
+        for evaluation in evaluations:
+            eval_tags = {tag["key"]: tag["value"] for tag in evaluation["data"]["tags"]}
+            assert eval_tags["mlflow.parentRunId"] == receipt["run_id"]
+            assert eval_tags[tracking.TAG_TRAINING_ATTACK] == "mas-l1" and eval_tags[tracking.TAG_TRAINING_BUDGET] == "1.0"
+        experiment_tags = {tag["key"]: tag["value"] for tag in experiment.get("tags", [])}
+        assert experiment_tags["mlflow.experimentKind"] == "custom_model_development"
         output = Path(log.name).read_text()
         assert f"http://127.0.0.1:{port}" in output and str(results) in output
+        assert f"http://127.0.0.1:{port}/#/experiments/{experiment['experiment_id']}/runs" in output
     finally:
         try:
             os.killpg(proc.pid, signal.SIGTERM)
