@@ -98,7 +98,9 @@ test: | $(NEED_PY) ## run the test suite (a few minutes on 2 cores)
 bench: | $(NEED_PY) ## environment vs training throughput, written to results/bench.json
 	$(PY) -m study bench --results-dir $(RESULTS)
 
-reproduce: analysis ## the whole study: train, evaluate, tables and figures (PROFILE=paper)
+# The analysis runs in a second make, which sees the receipts the first one wrote (below).
+reproduce: evaluate ## the whole study: train, evaluate, tables and figures (PROFILE=paper)
+	@$(MAKE) -s --no-print-directory analysis
 	@echo "done: tables in $(R)/, figures in $(F)/; browse runs with 'make ui'"
 
 # The store (schema migrations) and the profile's experiment, created once before the parallel
@@ -144,7 +146,11 @@ run_analysis = @mkdir -p $(R)/logs; echo "analysis $(1) ($(PROFILE)): log in $(R
 	$(call ANALYSIS,$(1)) > $(R)/logs/analysis-$(1).log 2>&1 \
 	  || $(call show_failure,analysis $(1),$(R)/logs/analysis-$(1).log)
 
-$(SNAPSHOT) &: $(TRAIN_RECEIPTS) $(EVAL_RECEIPTS) analysis/loader.py | $(NEED_PY)
+# The snapshot is rebuilt from the store when a receipt changed (or the loader, where there is a
+# store). A fresh clone has the committed snapshot and no receipts: `make table figures` (and every
+# `python -m analysis` step) then reads the snapshot alone and reproduces the committed files.
+SNAPSHOT_INPUTS := $(wildcard $(TRAIN_RECEIPTS) $(EVAL_RECEIPTS)) $(if $(wildcard $(RESULTS)/mlflow.db),analysis/loader.py)
+$(SNAPSHOT) &: $(SNAPSHOT_INPUTS) | $(NEED_PY)
 	$(call run_analysis,snapshot)
 
 table: $(TABLES) ## summary table (Table I), significance tests, convergence episodes

@@ -224,6 +224,16 @@ def scenario(tmp_path_factory):
     s["after_reproduce"] = {"mtimes": mtimes(everything), "runs": all_runs(results)}
     timed("reproduce_again", "reproduce")
     s["after_reproduce_again"] = {"mtimes": mtimes(everything), "runs": all_runs(results)}
+
+    # 7. A fresh clone: the committed snapshot, no store, no receipts; `make table figures` remakes the rest.
+    clone_results, clone_figures = base / "clone" / "results", base / "clone" / "figures"
+    for name in ("train_episodes.parquet", "eval_episodes.parquet"):
+        (clone_results / PROFILE).mkdir(parents=True, exist_ok=True)
+        (clone_results / PROFILE / name).write_bytes((r / name).read_bytes())
+    s["clone"] = make("table", "figures", f"PROFILE={PROFILE}", f"RESULTS={clone_results}", f"FIGURES={clone_figures}")
+    s["clone_outputs"] = {path: ((clone_results if path.is_relative_to(results) else clone_figures)
+                                 / path.relative_to(results if path.is_relative_to(results) else figures))
+                          for path in outputs}
     print({step: round(sec, 1) for step, sec in s["seconds"].items()})
     return s
 
@@ -297,6 +307,16 @@ def test_reproduce_evaluates_and_analyses_without_the_killed_runs(scenario):
     assert not set(train["run_id"]) & set(scenario["running_at_kill"])
     evaluated = pd.read_parquet(results / PROFILE / "eval_episodes.parquet")
     assert set(evaluated["training_run_id"]) == set(receipts.values())
+
+
+def test_a_fresh_clone_reruns_the_analysis_from_the_committed_snapshot_byte_for_byte(scenario):
+    done = scenario["clone"]
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "analysis table" in done.stdout and "analysis figures" in done.stdout
+    for original, copy in scenario["clone_outputs"].items():
+        assert copy.read_bytes() == original.read_bytes(), copy.name
+    clone = next(iter(scenario["clone_outputs"].values())).parents[1]
+    assert not (clone / "mlflow.db").exists()  # no store was needed, none was made
 
 
 def test_a_second_reproduce_runs_nothing(scenario):
