@@ -187,6 +187,26 @@ def _verdict(row) -> str:
     return better + ("" if row.seed_p_holm < 0.05 else " (these agents; not significant over seeds)")
 
 
+def moves_against_default(arms: pd.DataFrame, baseline: str = "default") -> pd.DataFrame:
+    """Per arm and Table I cell (agent x environment): its mean beside the baseline arm's same cell,
+    and whether it lies outside the baseline cell's 95% CI over seed means (the decision rule's
+    "moves a Table I cell by more than its confidence interval")."""
+    rows = []
+    base = arms[arms["arm"] == baseline]
+    for row in arms[arms["arm"] != baseline].itertuples():
+        role = "nominal" if row.agent == "nominal" else "robust"
+        match = base[(base["environment"] == row.environment)
+                     & ((base["agent"] == "nominal") if role == "nominal" else (base["agent"] == row.agent))]
+        if match.empty or (role == "nominal" and row.agent_arm != row.arm):
+            continue  # the reference nominal agent of another arm is not a new cell
+        ref = match.iloc[0]
+        outside = not (ref.seed_ci_low <= row.mean <= ref.seed_ci_high) if not math.isnan(ref.seed_ci_low) else None
+        rows.append({"arm": row.arm, "agent": row.agent, "environment": row.environment, "mean": row.mean,
+                     "baseline_mean": ref["mean"], "baseline_ci_low": ref.seed_ci_low,
+                     "baseline_ci_high": ref.seed_ci_high, "outside_baseline_ci": outside})
+    return pd.DataFrame(rows)
+
+
 def diagnostics_table(evaluation: pd.DataFrame) -> pd.DataFrame:
     """Per (arm, agent, environment): mean of each diagnostic over episodes, and the outcome shares."""
     rows = []
@@ -273,6 +293,16 @@ def markdown(arms: pd.DataFrame, tests: pd.DataFrame, diagnostics: pd.DataFrame,
         lines += ["", f"With {int(tests['n_seeds_robust'].max())} seed(s) per cell the exact seed-level "
                   f"permutation test cannot go below p = {tests['smallest_possible_seed_p'].min():.2g}: "
                   "the seed columns give a direction, the episode columns speak about these trained agents."]
+    moves = moves_against_default(arms)
+    if not moves.empty:
+        lines += ["", "## Does an arm move a Table I cell beyond the default agent's CI?", "",
+                  "| arm | agent | environment | mean | default's mean [95% CI over seeds] | outside? |",
+                  "|---|---|---|---|---|---|"]
+        for row in moves.itertuples():
+            ci = "" if math.isnan(row.baseline_ci_low) else f" [{row.baseline_ci_low:.2f}, {row.baseline_ci_high:.2f}]"
+            outside = "n/a (1 seed)" if row.outside_baseline_ci is None else ("yes" if row.outside_baseline_ci else "no")
+            lines.append(f"| {row.arm} | {row.agent} | {row.environment} | {row.mean:.2f} | "
+                         f"{row.baseline_mean:.2f}{ci} | {outside} |")
     lines += ["", "## Diagnostics per cell (evaluation episodes)", "",
               "Effective perturbation: executed action minus the clipped sampled action (what the environment "
               "felt). Mean outside: share of steps whose Gaussian mean lies outside [-1, 1]. "

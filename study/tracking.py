@@ -37,6 +37,8 @@ TAG_COMMIT = "study.git_commit"
 TAG_COMMAND = "study.command"
 TAG_ENVIRONMENT = "study.environment"
 TAG_TRAINING_RUN = "study.training_run_id"
+TAG_RECIPE = "study.recipe"
+TAG_VARIANT = "study.variant"  # the ablation arm ('' in the study itself)
 TAG_TRAINING_ATTACK = "study.training_attack"  # on evaluation runs: 'none', 'mas-l1', 'random-full-l2', ...
 TAG_TRAINING_BUDGET = "study.training_budget"
 TAG_EVAL_BUDGET = "study.eval_budget"
@@ -236,7 +238,8 @@ def run_tags(config, stage: str, command: str, **extra: str) -> dict[str, str]:
 
 
 def training_tags(config: RunConfig, command: str) -> dict[str, str]:
-    return run_tags(config, "train", command, **{TAG_AGENT: config.agent, TAG_SEED: str(config.seed)})
+    return run_tags(config, "train", command, **{TAG_AGENT: config.agent, TAG_SEED: str(config.seed),
+                                                 TAG_RECIPE: config.recipe, TAG_VARIANT: config.variant})
 
 
 def log_config(run: TrackedRun, config) -> None:
