@@ -30,8 +30,9 @@ class ObservationNormalizer(nn.Module):
 
     def _refresh(self) -> None:
         # float32 copies so the per-step normalisation is one subtract, one multiply, one clamp.
-        self._mean32 = self.mean.float()
-        self._inv_std32 = torch.from_numpy((1.0 / np.sqrt(self.var.numpy() + self.epsilon)).astype(np.float32))
+        # Stored past nn.Module.__setattr__ (slow, and these are not state: they follow the buffers).
+        self.__dict__["_mean32"] = torch.from_numpy(self.mean.numpy().astype(np.float32))
+        self.__dict__["_inv_std32"] = torch.from_numpy((1.0 / np.sqrt(self.var.numpy() + self.epsilon)).astype(np.float32))
 
     @torch.no_grad()
     def update(self, batch: np.ndarray) -> None:
@@ -40,13 +41,14 @@ class ObservationNormalizer(nn.Module):
         n = batch.shape[0]
         batch_mean = batch.mean(axis=0)
         batch_var = batch.var(axis=0)
-        mean, var, count = self.mean.numpy(), self.var.numpy(), float(self.count)
+        mean, var, count_view = self.mean.numpy(), self.var.numpy(), self.count.numpy()
+        count = float(count_view)
         total = count + n
         delta = batch_mean - mean
         m2 = var * count + batch_var * n + delta**2 * (count * n / total)
         mean += delta * (n / total)
         np.divide(m2, total, out=var)
-        self.count.fill_(total)
+        count_view[...] = total
         self._refresh()
 
     def _load_from_state_dict(self, *args, **kwargs):
@@ -115,7 +117,7 @@ class ActorCritic(nn.Module):
         return 0.5 * torch.log(nn.functional.softplus(self.var_param))
 
     def _mean(self, hidden: torch.Tensor) -> torch.Tensor:
-        mean = F.linear(hidden, self.mean_head.weight, self.mean_head.bias)
+        mean = F.linear(hidden, *_parameters(self.mean_head))
         return torch.tanh(mean) if self.policy_head == "tanh-softplus" else mean
 
     def heads(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -137,7 +139,7 @@ class ActorCritic(nn.Module):
         return self._value(_forward(net, normalized_obs))
 
     def _value(self, hidden: torch.Tensor) -> torch.Tensor:
-        return F.linear(hidden, self.value_head.weight, self.value_head.bias).squeeze(-1)
+        return F.linear(hidden, *_parameters(self.value_head)).squeeze(-1)
 
     @torch.no_grad()
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -160,10 +162,26 @@ _ACTIVATIONS = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu}
 
 def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     """net(x) for an MLP of Linear and activation modules, without the module-call overhead
-    (this runs 320 times per 2,048 samples in the authors' recipe); the same operations."""
-    for layer in net:
-        x = F.linear(x, layer.weight, layer.bias) if isinstance(layer, nn.Linear) else _ACTIVATIONS[type(layer)](x)
+    (this runs 320 times per 2,048 samples in the authors' recipe); the same operations.
+
+    The layer list (parameters and activation functions) is read once and kept on the net: the
+    parameters stay the same objects for the module's life (optimisers and load_state_dict
+    write into them)."""
+    steps = net.__dict__.get("_fast_steps")
+    if steps is None:
+        steps = [_parameters(layer) if isinstance(layer, nn.Linear) else _ACTIVATIONS[type(layer)] for layer in net]
+        net.__dict__["_fast_steps"] = steps
+    for step in steps:
+        x = F.linear(x, *step) if isinstance(step, tuple) else step(x)
     return x
+
+
+def _parameters(layer: nn.Linear) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weight, bias) of a Linear layer, read past nn.Module.__getattr__ once and kept on it."""
+    cached = layer.__dict__.get("_fast_parameters")
+    if cached is None:
+        cached = layer.__dict__["_fast_parameters"] = (layer.weight, layer.bias)
+    return cached
 
 
 def _mlp(inputs: int, hidden_sizes: tuple[int, ...], activation, init: str) -> nn.Sequential:
