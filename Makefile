@@ -218,7 +218,8 @@ AR := $(RESULTS)/ablation
 AF := $(FIGURES)/ablation
 ABLATION_STORE := $(AR)/store.json
 ABLATION_RULES := $(AR)/rules-$(ABLATION_SIZE).mk
-ABLATION_OUTPUTS := $(AR)/ablation.md $(AR)/ablation.csv $(AR)/diagnostics.csv $(AF)/training-curves.png $(AF)/training-curves.pdf
+ABLATION_OUTPUTS := $(AR)/ablation.md $(AR)/ablation.csv $(AR)/ablation_tests.csv $(AR)/diagnostics.csv \
+  $(AR)/train_episodes.parquet $(AR)/eval_episodes.parquet $(AF)/training-curves.png $(AF)/training-curves.pdf
 
 ifneq ($(findstring ablation,$(MAKECMDGOALS)),)
 include $(ABLATION_RULES)
@@ -261,7 +262,7 @@ $(ABLATION_OUTPUTS) &: $(ABLATION_EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 	@mkdir -p $(AR)/logs
 	@echo "analysis ablation: log in $(AR)/logs/analysis.log"
 	@$(PY) -m analysis ablation --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(ABLATION_SIZE) \
-	  > $(AR)/logs/analysis.log 2>&1 || $(call show_failure,analysis ablation,$(AR)/logs/analysis.log)
+	  --rebuild-snapshot > $(AR)/logs/analysis.log 2>&1 || $(call show_failure,analysis ablation,$(AR)/logs/analysis.log)
 
 ablation: $(ABLATION_OUTPUTS) ## the ablation: arms x kinds x seeds, tables and training curves (ABLATION_SIZE=smoke for a test)
 	@echo "done: $(AR)/ablation.md, $(AF)/training-curves.png"
