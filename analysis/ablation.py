@@ -20,7 +20,8 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from analysis import stats
-from analysis.figures import KIND_COLORS, convergence_curves, stable_seed, style
+from analysis.figures import KIND_COLORS, convergence_curves, style
+from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError
 from study import ablation, tracking
 from study.diagnostics import OUTCOMES, STEP_FEATURES

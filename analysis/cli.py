@@ -7,11 +7,11 @@ atomically (temporary file, then rename); bad input or missing runs print one li
 without writing anything. Reruns on the same runs give byte-identical files.
 
   snapshot     results/<p>/train_episodes.parquet, eval_episodes.parquet
-  convergence  results/<p>/convergence.csv, <figures>/<p>/convergence.{png,pdf}
+  convergence  <figures>/<p>/convergence.{png,pdf} (the table step writes convergence.csv)
   histograms   <figures>/<p>/histograms-l1.{png,pdf}, histograms-l2.{png,pdf}
   controls     <figures>/<p>/controls.{png,pdf}
   figures      convergence, histograms and controls figures
-  table        results/<p>/summary.csv, summary.md, summary.tex, tests.csv, convergence.csv
+  table        results/<p>/summary.csv, summary.md, summary.tex, tests.csv, convergence.csv, findings.md
   all          every output above
   sweep        results/<p>/sweep.{md,csv}, sweep_episodes.parquet, <figures>/<p>/robustness-curves.{png,pdf}
   rollouts     <figures>/<p>/rollouts-l1.gif, rollouts-l2.gif (2 x 2 animations; needs the store's agents)
@@ -55,7 +55,7 @@ def make_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     helps = {
         "snapshot": "rebuild the parquet snapshot from the tracking store",
-        "convergence": "training convergence plot (paper Fig. 3) and convergence.csv",
+        "convergence": "training convergence plot (paper Fig. 3)",
         "histograms": "2 x 2 reward histograms per projection (paper Fig. 4)",
         "controls": "supplementary figure: every agent in all five environments",
         "figures": "convergence, histograms and controls figures",
@@ -171,6 +171,7 @@ class Outputs:
         self.figures = Path(figures_dir) / profile.name
         self.files: dict[Path, bytes] = {}
         self._summary = None
+        self._curves = None
 
     def summary(self) -> pd.DataFrame:
         from analysis import table
@@ -186,21 +187,27 @@ class Outputs:
         for fmt in FIGURE_FORMATS:
             self.files[self.figures / f"{name}.{fmt}"] = render_figure(fig, fmt)
 
-    def convergence(self, with_figure: bool = True) -> None:
+    def curves(self) -> dict:
+        """The smoothed training curves (computed once: the convergence figure and table share them)."""
         from analysis import figures
 
-        curves = figures.convergence_curves(self.tables["train"])
-        self.files[self.results / "convergence.csv"] = csv_bytes(figures.convergence_table(curves))
-        if with_figure:
-            self.figure("convergence", figures.plot_convergence(curves))
+        if self._curves is None:
+            self._curves = figures.convergence_curves(self.tables["train"])
+        return self._curves
+
+    def convergence(self) -> None:
+        from analysis import figures
+
+        self.figure("convergence", figures.plot_convergence(self.curves()))
 
     def histograms(self) -> None:
-        from analysis import figures, table
+        from analysis import figures
+        from analysis.paper import PAPER_TABLE, PROJECTIONS
 
         eval_df = self.tables["eval"]
         bins = figures.histogram_bins(figures.histogram_values(eval_df))  # shared by both grids
-        for projection in figures.PROJECTIONS:
-            paper = {(agent, env): value for (p, agent, env), value in table.PAPER_TABLE.items() if p == projection}
+        for projection in PROJECTIONS:
+            paper = {(agent, env): value for (p, agent, env), value in PAPER_TABLE.items() if p == projection}
             self.figure(f"histograms-{projection}", figures.plot_histograms(eval_df, projection, bins=bins, paper=paper))
 
     def controls(self) -> None:
@@ -229,10 +236,10 @@ class Outputs:
                         + markdown)
         self.files[self.results / "summary.md"] = markdown.encode()
         self.files[self.results / "summary.tex"] = table.summary_latex(summary).encode()
-        self.convergence(with_figure=False)
         from analysis import figures, findings
 
-        convergence = figures.convergence_table(figures.convergence_curves(self.tables["train"]))
+        convergence = figures.convergence_table(self.curves())
+        self.files[self.results / "convergence.csv"] = csv_bytes(convergence)
         self.files[self.results / "findings.md"] = findings.findings_markdown(
             summary, tests, convergence, self.profile.name).encode()
 

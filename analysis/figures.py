@@ -8,7 +8,6 @@ rerun on the same data gives the same bytes.
 
 from __future__ import annotations
 
-import zlib
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -23,27 +22,19 @@ from matplotlib.patches import Patch  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from analysis import stats  # noqa: E402
+from analysis.paper import CONTROL_ORDER, PAPER_CONVERGENCE, PROJECTIONS, ZONES  # noqa: E402
+from analysis.stats import stable_seed  # noqa: E402
 from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS  # noqa: E402
 
 SMOOTHING_WINDOW = 100
 """episodes in the moving average of the training curves (the paper's 100)"""
 CONVERGENCE_TOLERANCE = 0.05
 """a curve has converged from the first episode after which it stays within 5% of its final level"""
-PAPER_CONVERGENCE = {"robust-l1": 4500, "robust-l2": 9000}
-"""convergence episodes read from the paper's text (Section V.B)"""
-PROJECTIONS = ("l1", "l2")
 
-ZONES = (
-    (-np.inf, 1.0, "below 1.0: crashed or flew away", "#d62728"),
-    (1.0, 2.5, "1.0 to 2.5: landed, engine kept on", "#ff7f0e"),
-    (2.5, 3.0, "2.5 to 3.0: landed and shut down", "#2ca02c"),
-)
-"""the paper's reading of scaled rewards (Section V.C)"""
 
 KIND_COLORS = {"nominal": "#555555", "robust-l1": "#1f77b4", "robust-l2": "#d95f02"}
 ENV_COLORS = {"nominal": "#333333", "mas-l1": "#c0392b", "mas-l2": "#c0392b", "random-l1": "#7f8c8d",
               "random-l2": "#7f8c8d", "random-full-l1": "#8e44ad", "random-full-l2": "#8e44ad"}
-CONTROL_ORDER = ("nominal", "mas-l1", "random-full-l1", "random-l1", "mas-l2", "random-full-l2", "random-l2")
 
 RC = {
     "font.family": "DejaVu Sans",
@@ -75,11 +66,6 @@ def style():
         matplotlib.rcdefaults()
         matplotlib.rcParams.update(RC)
         yield
-
-
-def stable_seed(*parts) -> int:
-    """A seed from names (crc32), the same in every process and independent of call order."""
-    return zlib.crc32("/".join(map(str, parts)).encode())
 
 
 def _kinds(frame: pd.DataFrame) -> list[str]:

@@ -18,8 +18,9 @@ import math
 
 import pandas as pd
 
+from analysis.paper import PAPER_TABLE, PROJECTIONS
+
 ALPHA = 0.05
-PROJECTIONS = ("l1", "l2")
 
 
 def _seed_test(tests: pd.DataFrame, question: str) -> pd.Series | None:
@@ -66,9 +67,7 @@ def findings_markdown(summary: pd.DataFrame, tests: pd.DataFrame, convergence: p
              "`docs/method.md`.", "",
              "| claim | projection | measured (ours) | paper | seed-level p (Holm) | verdict |",
              "|---|---|---|---|---|---|"]
-    paper = {("nominal", "nominal"): 2.21, ("nominal", "mas-l1"): 0.74, ("nominal", "mas-l2"): 0.60,
-             ("robust-l1", "mas-l1"): 2.39, ("robust-l2", "mas-l2"): 2.00, ("robust-l1", "nominal"): 2.21,
-             ("robust-l2", "nominal"): 1.74}
+    paper = {(agent, env): mean for (_, agent, env), (mean, _) in PAPER_TABLE.items()}
 
     def row(claim, p, a, b, question, sign, equivalence=False):
         test = _seed_test(tests, question)

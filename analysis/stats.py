@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import zlib
 from typing import Callable, NamedTuple, Union
 
 import numpy as np
@@ -372,3 +373,8 @@ def minimum_detectable_effect(n_x: int, n_y: int, *, alpha: float = 0.05, power:
     while gap(upper) < 0:
         upper *= 2.0
     return float(optimize.brentq(gap, 0.0, upper, xtol=1e-10))
+
+
+def stable_seed(*parts) -> int:
+    """A seed from names (crc32), the same in every process and independent of call order."""
+    return zlib.crc32("/".join(map(str, parts)).encode())

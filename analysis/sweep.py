@@ -17,7 +17,8 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from analysis import stats
-from analysis.figures import KIND_COLORS, stable_seed, style
+from analysis.figures import KIND_COLORS, style
+from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError
 from study import tracking
 from study.config import AGENT_KINDS, Profile

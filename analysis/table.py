@@ -17,24 +17,14 @@ import numpy as np
 import pandas as pd
 
 from analysis import stats
-from analysis.figures import CONTROL_ORDER, PROJECTIONS, ZONES, stable_seed
+from analysis.paper import CONTROL_ORDER, PAPER_TABLE, PROJECTIONS, ZONES
+from analysis.stats import stable_seed
 from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS
 
 ALPHA = 0.05
 N_RESAMPLES = 10_000
 """bootstrap resamples of every confidence interval"""
 
-PAPER_TABLE = {
-    ("l1", "nominal", "nominal"): (2.21, 0.74),
-    ("l1", "robust-l1", "nominal"): (2.21, 0.54),
-    ("l1", "nominal", "mas-l1"): (0.74, 1.33),
-    ("l1", "robust-l1", "mas-l1"): (2.39, 0.47),
-    ("l2", "nominal", "nominal"): (2.21, 0.74),
-    ("l2", "robust-l2", "nominal"): (1.74, 0.63),
-    ("l2", "nominal", "mas-l2"): (0.60, 1.10),
-    ("l2", "robust-l2", "mas-l2"): (2.00, 0.61),
-}
-"""Table I of the paper: (projection, agent, environment) -> (mean, std) of the scaled reward"""
 
 SUMMARY_COLUMNS = [
     "section", "projection", "agent", "environment", "n_episodes", "n_seeds", "mean", "std", "median", "iqm",
