@@ -235,10 +235,10 @@ def _ordered(frame: pd.DataFrame) -> pd.DataFrame:
 def plot_training_curves(train: pd.DataFrame) -> Figure:
     """One panel per arm: seed-mean training reward (100-episode moving average) per agent kind, 95% band."""
     arms = [a.name for a in ablation.ARMS if a.name in set(train["arm"])]
-    columns = 3
+    columns = min(3, len(arms))
     rows = math.ceil(len(arms) / columns)
     with style():
-        fig = Figure(figsize=(4.0 * columns, 2.8 * rows))
+        fig = Figure(figsize=(4.0 * columns, 2.8 * rows + 0.5), layout="constrained")
         axes = fig.subplots(rows, columns, squeeze=False, sharey=True)
         for ax, arm in zip(axes.flat, arms):
             for kind, curve in convergence_curves(train[train["arm"] == arm], n_resamples=500).items():
@@ -272,6 +272,8 @@ def markdown(arms: pd.DataFrame, tests: pd.DataFrame, diagnostics: pd.DataFrame,
              "CIs are 95% percentile bootstraps over seed means.", ""]
     lines += ["## Arms", "", "| arm | question | kinds | seeds | episodes |", "|---|---|---|---|---|"]
     for a in ablation.ARMS:
+        if size != "full" and a.name not in ablation.SMOKE_ARMS:
+            continue
         seeds = a.seeds if size == "full" else a.seeds[:1]
         lines.append(f"| {a.name} | {a.question} | {', '.join(a.kinds)} | {len(seeds)} | "
                      f"{a.episodes if size == 'full' else 40:,} |")

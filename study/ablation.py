@@ -89,14 +89,18 @@ def runs(selected: tuple[Arm, ...] = ARMS) -> list[tuple[Arm, str, int]]:
 
 
 SIZES = ("full", "smoke")
-"""`full`: the arms as listed; `smoke`: every arm and job at test size (40 episodes, seed 0, 4 test episodes)."""
+"""`full`: the arms as listed; `smoke`: test size (40 episodes, seed 0, 4 test episodes) of SMOKE_ARMS."""
+SMOKE_ARMS = ("default", "authors-head", "authors-head-finetune", "authors-head-noise", "authors")
+"""the arms a smoke ablation runs: every recipe, the fine-tuning dependency and the training adversary;
+the other arms differ from these by flags only"""
 
 
 def jobs(size: str = "full") -> list[tuple[Arm, str, int]]:
     """The training jobs of one size of the ablation, in the order make runs them."""
     if size not in SIZES:
         raise ValueError(f"unknown ablation size {size!r}; known: {', '.join(SIZES)}")
-    return [(a, kind, seed) for a, kind, seed in runs() if size == "full" or seed == a.seeds[0]]
+    return [(a, kind, seed) for a, kind, seed in runs()
+            if size == "full" or (seed == a.seeds[0] and a.name in SMOKE_ARMS)]
 
 
 def make_rules(results: str = "results", size: str = "full") -> str:

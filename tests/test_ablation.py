@@ -16,7 +16,7 @@ def test_smoke_make_ablation_into_a_temporary_store(tmp_path):
     done = make("ablation", "ABLATION_SIZE=smoke", f"RESULTS={results}", f"FIGURES={figures}", timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     jobs = ablation.jobs("smoke")
-    assert len(jobs) == sum(len(a.kinds) for a in ablation.ARMS)  # one seed of every arm and kind
+    assert len(jobs) == sum(len(ablation.arm(name).kinds) for name in ablation.SMOKE_ARMS)  # one seed each
     store = tracking.client(results)
     experiment = tracking.require_experiment("ablation", results)
     finished = [r for r in store.search_runs([experiment], "tags.`study.stage` = 'train'")
@@ -29,9 +29,9 @@ def test_smoke_make_ablation_into_a_temporary_store(tmp_path):
     noise = store.get_run(json.loads((receipts / "train/authors-head-noise/robust-l1-seed0.json").read_text())["run_id"])
     assert noise.data.params["adversary"] == "random-full"
     arms = pd.read_csv(results / "ablation" / "ablation.csv")
-    assert set(arms["arm"]) == {a.name for a in ablation.ARMS}
+    assert set(arms["arm"]) == set(ablation.SMOKE_ARMS)
     tests = pd.read_csv(results / "ablation" / "ablation_tests.csv")
-    assert len(tests) == sum(kind != "nominal" for a in ablation.ARMS for kind in a.kinds)
+    assert len(tests) == sum(kind != "nominal" for _, kind, _ in jobs)
     diagnostics = pd.read_csv(results / "ablation" / "diagnostics.csv")
     assert len(diagnostics) == len(jobs) * len(ablation.ENVIRONMENTS)
     assert (figures / "ablation" / "training-curves.png").exists()
