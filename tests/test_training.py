@@ -125,3 +125,13 @@ def test_a_broken_store_is_one_clear_line(tmp_path, capsys, command):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "cannot open the tracking store" in err
     assert (tmp_path / "mlflow.db").read_text() == "not a database"
+
+
+def test_evaluate_refuses_a_run_of_another_profile(smoke_run, capsys):
+    results, receipt = smoke_run
+    assert main(["init-store", "--profile", "quick", "--results-dir", str(results)]) == 0
+    code = main(["evaluate", "--profile", "quick", "--run-id", receipt["run_id"], "--results-dir", str(results),
+                 "--no-progress"])
+    assert code == 2
+    assert f"run {receipt['run_id']} is not in the experiment of profile 'quick'" in capsys.readouterr().err
+    assert not tracking.finished_runs("quick", "evaluate", results)
