@@ -1,10 +1,9 @@
 """The budget sweep on a smoke store: every (agent, budget) cell, the thresholds, the figure; the Makefile's budgets."""
 
 import json
-import subprocess
-from pathlib import Path
 
 import pandas as pd
+from test_make import make_var  # the Makefile as it defines the variable, without the user's make state
 
 from analysis import sweep
 from analysis.cli import main as analysis_main
@@ -12,13 +11,9 @@ from study import tracking
 from study.cli import main
 from study.config import AGENT_KINDS
 
-ROOT = Path(__file__).resolve().parent.parent
-
 
 def test_makefile_budgets_are_the_analysis_budgets():
-    done = subprocess.run(["make", "-s", "--eval=print-it: ; @: $(info $(SWEEP_BUDGETS))", "print-it"], cwd=ROOT,
-                          capture_output=True, text=True, check=True)
-    assert [float(b) for b in done.stdout.split()] == list(sweep.BUDGETS)
+    assert [float(b) for b in make_var("$(SWEEP_BUDGETS)").split()] == list(sweep.BUDGETS)
 
 
 def test_sweep_on_a_smoke_store(tmp_path):
