@@ -59,7 +59,7 @@ ARMS = (
         ("--recipe", "authors-head", "--adversary", "random-full"), ("robust-l1",), seeds=(0, 1),
         episodes=SHORT_EPISODES, reference="authors-head"),
     Arm("authors", "the authors' whole agent: separate 3x128 networks, their PPO settings, time limit terminal",
-        ("--recipe", "authors"), ("nominal", "robust-l1"), seeds=(0,), episodes=SHORT_EPISODES),
+        ("--recipe", "authors"), ("nominal", "robust-l1"), episodes=SHORT_EPISODES),
     Arm("authors-head-l2", "(authors-head) trained under the l2 attack",
         ("--recipe", "authors-head"), ("robust-l2",), seeds=(0, 1), episodes=SHORT_EPISODES,
         reference="authors-head"),
@@ -67,10 +67,11 @@ ARMS = (
         ("--recipe", "authors-head", "--attack.tolerance=-inf"), ("robust-l1",), seeds=(0,),
         episodes=SHORT_EPISODES, reference="authors-head"),
 )
-"""The arms, cheapest-to-most-informative first after the deciding ones. What was cut, and why:
-the secondary arms train 5,000 episodes (the deciding ones 10,000; the paper 15,000, its l1
-curves plateau by 4,500) on 1 to 3 seeds, so that the whole ablation fits in about 4 hours on
-2 cores; the authors' whole recipe is the slowest per step (320 Adam steps per 2,048 samples)."""
+"""The arms, in the order make runs them after the deciding ones. What was cut, and why: the
+secondary arms train 5,000 episodes (the deciding ones 10,000; the paper 15,000, its l1 curves
+plateau by 4,500) on 1 to 3 seeds, so that the ablation fits in a few sittings on 2 cores. The
+authors' whole recipe is the slowest per step (320 Adam steps per 2,048 samples) but its first
+seed reversed the authors-head arm's verdict, so it runs on 3 seeds like the deciding arms."""
 
 
 def arm(name: str) -> Arm:
