@@ -46,10 +46,6 @@ def _episodes(store, run_id: str, tmp: str) -> pd.DataFrame:
     return pd.read_parquet(store.download_artifacts(run_id, "episodes.parquet", str(target)))
 
 
-def ablation_jobs(size: str = "full") -> list[tuple[ablation.Arm, str, int]]:
-    return ablation.jobs(size)
-
-
 def evaluated_jobs(results_dir: Path, size: str = "full") -> list[tuple[ablation.Arm, str, int]]:
     """The jobs of the ablation whose evaluation receipt exists (for a preliminary look)."""
     root = Path(results_dir) / "ablation" / "receipts" / "evaluate"

@@ -112,6 +112,7 @@ def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     available: only the jobs evaluated so far, always from the store, written apart under partial/.
     """
     from analysis import ablation
+    from study import ablation as study_ablation
 
     root = Path(results_dir) / ("partial/ablation" if available else "ablation")
     figures_root = Path(figures_dir) / ("partial/ablation" if available else "ablation")
@@ -124,7 +125,7 @@ def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     preliminary = ""
     if available:
         done = ablation.evaluated_jobs(results_dir, size)
-        preliminary = (f"{len(done)} of {len(ablation.ablation_jobs(size))} jobs of the ablation, those evaluated "
+        preliminary = (f"{len(done)} of {len(study_ablation.jobs(size))} jobs of the ablation, those evaluated "
                        "so far (`python -m analysis ablation --available`); `make ablation` writes the full one "
                        "under results/ablation/.")
     files: dict[Path, bytes] = {}

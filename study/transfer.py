@@ -43,9 +43,9 @@ def _receipts(results_dir: Path, profile: str) -> list[Path]:
 
 
 def _receipt_run_ids(receipt: dict) -> list[str]:
-    ids = [receipt[key] for key in ("run_id",) if key in receipt]
-    ids += [cell["run_id"] for cell in receipt.get("environments", {}).values()]
-    return ids
+    """The run a training receipt names, or the runs of an evaluation receipt's environments."""
+    return ([receipt["run_id"]] if "run_id" in receipt else []) + [
+        cell["run_id"] for cell in receipt.get("environments", {}).values()]
 
 
 def export_runs(profile: str, results_dir: Path) -> list[str]:
