@@ -104,12 +104,15 @@ reproduce: evaluate ## the whole study: train, evaluate, tables and figures (PRO
 	@echo "done: tables in $(R)/, figures in $(F)/; browse runs with 'make ui'"
 
 # The store (schema migrations) and the profile's experiment, created once before the parallel
-# jobs start: every job has it as an order-only prerequisite.
+# jobs start: every job has it as an order-only prerequisite. PROFILE=ablation (export, import,
+# status) names files that the ablation's own rules build, below.
+ifneq ($(filter $(PROFILE),$(PROFILES)),)
 $(STORE): | $(NEED_PY)
 	@mkdir -p $(R)/logs
 	@$(PY) -m study init-store --profile $(PROFILE) --results-dir $(RESULTS) > $(R)/logs/init-store.log 2>&1 \
 	  || $(call show_failure,init-store,$(R)/logs/init-store.log)
 	@echo '{"profile": "$(PROFILE)"}' > $@.tmp && mv $@.tmp $@
+endif
 
 train: $(TRAIN_RECEIPTS) ## train 3 kinds x the profile's seeds
 train-nominal: $(foreach run,$(call runs_of,nominal),$(R)/receipts/train/$(run).json) ## train the nominal agents
@@ -150,8 +153,10 @@ run_analysis = @mkdir -p $(R)/logs; echo "analysis $(1) ($(PROFILE)): log in $(R
 # store). A fresh clone has the committed snapshot and no receipts: `make table figures` (and every
 # `python -m analysis` step) then reads the snapshot alone and reproduces the committed files.
 SNAPSHOT_INPUTS := $(wildcard $(TRAIN_RECEIPTS) $(EVAL_RECEIPTS)) $(if $(wildcard $(RESULTS)/mlflow.db),analysis/loader.py)
+ifneq ($(filter $(PROFILE),$(PROFILES)),)
 $(SNAPSHOT) &: $(SNAPSHOT_INPUTS) | $(NEED_PY)
 	$(call run_analysis,snapshot)
+endif
 
 table: $(TABLES) ## summary table (Table I), significance tests, convergence episodes
 
