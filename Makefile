@@ -19,6 +19,12 @@ SEEDS_paper := 0 1 2 3 4 5 6
 SEEDS_quick := 0 1
 SEEDS_smoke := 0
 PORT ?= 5000
+TRACKING_PORT ?= 5001
+# Where the jobs run: make (this machine's cores) or ray (study/cluster.py; RAY_ADDRESS names the cluster).
+EXECUTOR ?= make
+ifeq ($(filter $(EXECUTOR),make ray),)
+$(error unknown EXECUTOR '$(EXECUTOR)'; known: make ray)
+endif
 PYTHON ?= python3
 RESULTS ?= results
 FIGURES ?= paper_figures
@@ -64,7 +70,8 @@ seed_of = $(word 2,$(subst -seed, ,$(1)))
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs \
+        tracking-server
 
 help: ## this list
 	@echo "Usage: make <target> [PROFILE=paper|quick|smoke] [-j N]"
@@ -73,34 +80,45 @@ help: ## this list
 	@echo "Variables: PROFILE (default paper), RESULTS=$(RESULTS), FIGURES=$(FIGURES), PORT=$(PORT) (ui),"
 	@echo "  TRAIN_FLAGS / EVAL_FLAGS: extra flags of every train / evaluate job (python -m study train --help),"
 	@echo "  PY=python to use an interpreter of your own instead of $(VENV). Jobs run on all cores unless -j N."
+	@echo "  EXECUTOR=ray: jobs as Ray tasks on the cluster RAY_ADDRESS names (runs to MLFLOW_TRACKING_URI)."
 	@echo "Logs of every job: $(RESULTS)/<profile>/logs/. Rerunning a target redoes only the missing jobs."
 
+# $(1): the extras (pyproject.toml) beside the study's own packages
 define install_venv
 test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 $(VENV)/bin/python -m pip install --quiet --upgrade pip
 $(VENV)/bin/python -m pip install --quiet -c constraints.txt torch==2.13.0
-$(VENV)/bin/python -m pip install --quiet -c constraints.txt -e '.[test,sb3]'
-touch $(STAMP)
+$(VENV)/bin/python -m pip install --quiet -c constraints.txt -e '.$(1)'
+touch $@
 endef
 
 install: $(STAMP) ## create .venv with the pinned versions (done by every target on first use)
 
 $(STAMP): pyproject.toml constraints.txt
-	$(install_venv)
+	$(call install_venv,)
+
+# The tests need their own packages, the sb3 example's and the cluster's (Ray, PostgreSQL's driver);
+# EXECUTOR=ray needs the cluster's. Installed once when missing; a plain `make reproduce` needs neither.
+TEST_EXTRAS := [test,sb3,cluster]
+$(VENV)/.installed-test: | $(NEED_PY)
+	$(call install_venv,$(TEST_EXTRAS))
+$(VENV)/.installed-cluster: | $(NEED_PY)
+	$(call install_venv,[cluster])
+EXTRAS = $(if $(NEED_PY),$(VENV)/.installed-$(1))
 
 # First use only: the guard keeps `make -B` (rebuild everything) from reinstalling the venv.
 $(VENV)/bin/python:
 	@test -x $@ || $(MAKE) --no-print-directory install
 
-test: | $(NEED_PY) ## run the test suite (a few minutes on 2 cores)
+test: | $(NEED_PY) $(call EXTRAS,test) ## run the test suite (a few minutes on 2 cores)
 	$(PY) -m pytest
 
 bench: | $(NEED_PY) ## environment vs training throughput, written to results/bench.json
 	$(PY) -m study bench --results-dir $(RESULTS)
 
 # The analysis runs in a second make, which sees the receipts the first one wrote (below).
-reproduce: evaluate ## the whole study: train, evaluate, tables and figures (PROFILE=paper)
-	@$(MAKE) -s --no-print-directory analysis
+reproduce: evaluate ## the whole study: train, evaluate, tables and figures (PROFILE=paper; EXECUTOR=ray on a cluster)
+	@$(MAKE) -s --no-print-directory analysis EXECUTOR=make
 	@echo "done: tables in $(R)/, figures in $(F)/; browse runs with 'make ui'"
 
 # The store (schema migrations) and the profile's experiment, created once before the parallel
@@ -114,7 +132,9 @@ $(STORE): | $(NEED_PY)
 	@echo '{"profile": "$(PROFILE)"}' > $@.tmp && mv $@.tmp $@
 endif
 
+ifeq ($(EXECUTOR),make)
 train: $(TRAIN_RECEIPTS) ## train 3 kinds x the profile's seeds
+endif
 train-nominal: $(foreach run,$(call runs_of,nominal),$(R)/receipts/train/$(run).json) ## train the nominal agents
 train-robust-l1: $(foreach run,$(call runs_of,robust-l1),$(R)/receipts/train/$(run).json) ## train the l1-robust agents
 train-robust-l2: $(foreach run,$(call runs_of,robust-l2),$(R)/receipts/train/$(run).json) ## train the l2-robust agents
@@ -128,7 +148,9 @@ $(R)/receipts/train/%.json: | $(STORE) $(NEED_PY)
 	@tail -n 1 $(R)/logs/train-$*.log
 	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS) --line 2>/dev/null || true
 
+ifeq ($(EXECUTOR),make)
 evaluate: $(EVAL_RECEIPTS) ## evaluate every trained agent in every environment
+endif
 
 $(R)/receipts/evaluate/%.json: $(R)/receipts/train/%.json | $(STORE) $(NEED_PY)
 	@mkdir -p $(R)/logs
@@ -205,6 +227,7 @@ ifneq ($(filter sweep sweep-jobs,$(MAKECMDGOALS)),)
 $(foreach run,$(RUNS),$(foreach b,$(SWEEP_BUDGETS),$(eval $(call sweep_rule,$(run),$(b)))))
 endif
 
+ifeq ($(EXECUTOR),make)
 sweep-jobs: $(SWEEP_RECEIPTS) ## evaluate every trained agent of PROFILE at every budget of the sweep (resumable)
 
 $(SWEEP_OUTPUTS) &: $(SWEEP_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
@@ -214,6 +237,7 @@ $(SWEEP_OUTPUTS) &: $(SWEEP_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 
 sweep: $(SWEEP_OUTPUTS) ## the budget sweep: robustness curves and the budgets where each agent kind falls below 2.0 and 1.0
 	@echo "done: $(R)/sweep.md, $(F)/robustness-curves.png"
+endif
 
 # ---- The ablation (study/ablation.py): which difference from the authors' agent decides the verdict.
 # Its own experiment and receipts under $(RESULTS)/ablation/; the rules of its jobs are generated
@@ -261,6 +285,7 @@ define ablation_evaluate
 @$(PY) -m study status --profile ablation --results-dir $(RESULTS) --line 2>/dev/null || true
 endef
 
+ifeq ($(EXECUTOR),make)
 ablation-jobs: $(ABLATION_EVAL_RECEIPTS) ## train and evaluate every arm of the ablation (resumable)
 
 $(ABLATION_OUTPUTS) &: $(ABLATION_EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
@@ -271,6 +296,27 @@ $(ABLATION_OUTPUTS) &: $(ABLATION_EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 
 ablation: $(ABLATION_OUTPUTS) ## the ablation: arms x kinds x seeds, tables and training curves (ABLATION_SIZE=smoke for a test)
 	@echo "done: $(AR)/ablation.md, $(AF)/training-curves.png"
+endif
+
+# ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names
+# (without it, a local Ray instance), one driver on this machine writing the receipts; then the
+# analysis as above, with every receipt in place. See README, "On a cluster".
+ifeq ($(EXECUTOR),ray)
+CLUSTER = $(PY) -m study.cluster $(1) --profile $(PROFILE) --size $(ABLATION_SIZE) --results-dir $(RESULTS) \
+	  --train-flags '$(TRAIN_FLAGS)' --eval-flags '$(EVAL_FLAGS)'
+train evaluate: | $(NEED_PY) $(call EXTRAS,cluster)
+	$(call CLUSTER,$@)
+ablation-jobs sweep-jobs: | $(NEED_PY) $(call EXTRAS,cluster)
+	$(call CLUSTER,$(@:-jobs=))
+ablation sweep: %: %-jobs
+	@$(MAKE) -s --no-print-directory $@ EXECUTOR=make
+endif
+
+# A PostgreSQL-backed MLflow server on 127.0.0.1 (data under RESULTS/tracking-server/), for the
+# cluster's workers; it prints the MLFLOW_TRACKING_URI to export. Ctrl-C stops the server and the database.
+tracking-server: | $(NEED_PY) $(call EXTRAS,cluster) ## MLflow server on PostgreSQL at http://127.0.0.1:TRACKING_PORT (AUTH=1: basic-auth)
+	$(PY) -m study.server --data-dir $(RESULTS)/tracking-server --port $(TRACKING_PORT) $(if $(filter 1,$(AUTH)),--auth) \
+	  $(if $(HOST),--host $(HOST))
 
 EXPORT_PROFILES := $(PROFILES) ablation
 

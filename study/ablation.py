@@ -104,36 +104,64 @@ def jobs(size: str = "full") -> list[tuple[Arm, str, int]]:
             if size == "full" or (seed == a.seeds[0] and a.name in SMOKE_ARMS)]
 
 
-def make_rules(results: str = "results", size: str = "full") -> str:
-    """The make rules of the ablation's jobs (receipts are the targets, as in the study)."""
+@dataclass(frozen=True)
+class JobSpec:
+    """One (arm, kind, seed) of the ablation: its training and evaluation commands and receipts."""
+
+    name: str
+    """arm/kind-seedN"""
+    kind: str
+    episodes: int
+    train_receipt: str
+    eval_receipt: str
+    source: str
+    """training receipt of the nominal run robust training starts from ('' for a fresh policy)"""
+    train_argv: tuple[str, ...]
+    """`python -m study` arguments of the training job, without --results-dir"""
+    eval_argv: tuple[str, ...]
+
+
+def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
+    """The ablation's jobs, in the order make runs them (make_rules, study.plan and the Ray executor use these)."""
     if size not in SIZES:
         raise SystemExit(f"unknown ablation size {size!r}; known: {', '.join(SIZES)}")
     root = f"{results}/ablation"
     smoke = size == "smoke"
-    lines = ["# Generated from study/ablation.py by `python3 study/ablation.py`; do not edit.", ""]
-    train_receipts, eval_receipts = [], []
+    specs = []
     for a, kind, seed in jobs(size):
         name = f"{a.name}/{kind}-seed{seed}"
         train = f"{root}/receipts/train/{name}.json"
-        evaluation = f"{root}/receipts/evaluate/{name}.json"
-        train_receipts.append(train)
-        eval_receipts.append(evaluation)
-        flags = " ".join(a.flags) + f" --episodes {40 if smoke else a.episodes} --variant {a.name}"
+        episodes = 40 if smoke else a.episodes
+        train_argv = ["train", "--agent", kind, "--seed", str(seed), "--profile", "ablation", *a.flags,
+                      "--episodes", str(episodes), "--variant", a.name]
         source = ""
         if a.init_from is not None and kind != "nominal":
             source = f"{root}/receipts/train/{a.init_from}/nominal-seed{seed}.json"
-            flags += f" --init-from-receipt {source}"
+            train_argv += ["--init-from-receipt", source]
+        eval_argv = ("evaluate", "--profile", "ablation", "--train-receipt", train, "--environments", *ENVIRONMENTS,
+                     "--episodes", str(4 if smoke else 100))
+        specs.append(JobSpec(name, kind, episodes, train, f"{root}/receipts/evaluate/{name}.json", source,
+                             tuple(train_argv), eval_argv))
+    return specs
+
+
+def make_rules(results: str = "results", size: str = "full") -> str:
+    """The make rules of the ablation's jobs (receipts are the targets, as in the study)."""
+    specs = job_specs(results, size)
+    lines = ["# Generated from study/ablation.py by `python3 study/ablation.py`; do not edit.", ""]
+    for spec in specs:
+        flags = " ".join(spec.train_argv[7:])  # after: train --agent K --seed S --profile ablation
         lines += [
-            f"{train}: {source} | $(ABLATION_STORE) $(NEED_PY)",
-            f"\t$(call ablation_train,{name},{kind},{seed},{flags})",
-            f"{evaluation}: {train} | $(ABLATION_STORE) $(NEED_PY)",
-            f"\t$(call ablation_evaluate,{name},{train})",
+            f"{spec.train_receipt}: {spec.source} | $(ABLATION_STORE) $(NEED_PY)",
+            f"\t$(call ablation_train,{spec.name},{spec.kind},{spec.train_argv[4]},{flags})",
+            f"{spec.eval_receipt}: {spec.train_receipt} | $(ABLATION_STORE) $(NEED_PY)",
+            f"\t$(call ablation_evaluate,{spec.name},{spec.train_receipt})",
             "",
         ]
-    lines += ["ABLATION_TRAIN_RECEIPTS := " + " ".join(train_receipts),
-              "ABLATION_EVAL_RECEIPTS := " + " ".join(eval_receipts),
+    lines += ["ABLATION_TRAIN_RECEIPTS := " + " ".join(s.train_receipt for s in specs),
+              "ABLATION_EVAL_RECEIPTS := " + " ".join(s.eval_receipt for s in specs),
               f"ABLATION_ENVIRONMENTS := {' '.join(ENVIRONMENTS)}",
-              f"ABLATION_EVAL_EPISODES := {4 if smoke else 100}", ""]
+              f"ABLATION_EVAL_EPISODES := {4 if size == 'smoke' else 100}", ""]
     return "\n".join(lines)
 
 

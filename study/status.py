@@ -2,8 +2,9 @@
 
 A job is done when its receipt exists, running when its log changed in the last two minutes
 (a killed job's log goes quiet), missing otherwise. The estimate of the time left sums the
-expected duration of every job not done (the median of the finished jobs of the same stage and
-kind, else of the stage), minus what the running ones already spent, over the cores make uses.
+expected duration of every job not done (the median of the finished jobs of the same stage, arm
+and kind, else of the same stage and kind, else of the stage), minus what the running ones
+already spent, over the cores make uses.
 """
 
 from __future__ import annotations
@@ -12,37 +13,24 @@ import json
 import os
 import statistics
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
-from study.config import AGENT_KINDS, get_profile
+from study import plan
+from study.plan import Job
 
 RUNNING_WINDOW = 120.0  # seconds since a log last changed for its job to count as running
 STAGES = ("train", "evaluate")
 
 
-@dataclass(frozen=True)
-class Job:
-    name: str
-    """run name: kind-seedN, or arm/kind-seedN in the ablation"""
-    kind: str
-    stage: str
-    receipt: Path
-    log: Path
-
-
 def jobs(profile: str, results_dir: Path) -> list[Job]:
-    root = Path(results_dir) / profile
     if profile == "ablation":
-        from study import ablation
+        return plan.ablation_jobs(results_dir)
+    return plan.study_jobs(profile, results_dir)
 
-        names = [(f"{a.name}/{kind}-seed{seed}", kind) for a, kind, seed in ablation.jobs()]
-        log = lambda name, stage: root / "logs" / f"{name}.{stage}.log"  # noqa: E731
-    else:
-        names = [(f"{kind}-seed{seed}", kind) for kind in AGENT_KINDS for seed in get_profile(profile).seeds]
-        log = lambda name, stage: root / "logs" / f"{stage}-{name}.log"  # noqa: E731
-    return [Job(name, kind, stage, root / "receipts" / stage / f"{name}.json", log(name, stage))
-            for stage in STAGES for name, kind in names]
+
+def _arm(job: Job) -> str:
+    """the ablation arm of a job ('' in the study)"""
+    return job.name.split("/")[0] if job.profile == "ablation" else ""
 
 
 def _state(job: Job, now: float) -> str:
@@ -83,8 +71,10 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
         for job in stage_jobs:
             if states[job] == "done":
                 continue
-            same_kind = [d for j, d in durations.items() if j.stage == stage and j.kind == job.kind and d is not None]
-            expected = statistics.median(same_kind or finished) if (same_kind or finished) else None
+            alike = [d for j, d in durations.items() if j.stage == stage and _arm(j) == _arm(job) and j.kind == job.kind]
+            same_kind = [d for j, d in durations.items() if j.stage == stage and j.kind == job.kind]
+            known = [d for d in (alike or same_kind or finished) if d is not None]
+            expected = statistics.median(known) if known else None
             if expected is None:
                 continue
             if states[job] == "running":
@@ -92,7 +82,7 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             left += expected
     if any(states[job] != "done" for job in all_jobs):
         lines.append(f"  time left: about {left / cores / 60:.0f} min on {cores} cores "
-                     "(median duration of the finished jobs of each stage and kind)")
+                     "(median duration of the finished jobs of each stage, arm and kind)")
     if one_line:
         return lines[0] + ("; " + lines[-1].strip() if len(lines) > 3 and "time left" in lines[-1] else "")
     return "\n".join(lines)

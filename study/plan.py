@@ -1,0 +1,109 @@
+"""The study's jobs as data: the command each runs, the receipt it writes, the job it waits for.
+
+make holds the same jobs as rules (the Makefile's pattern rules, the ablation's rules generated from
+study/ablation.py); this list is what `make status` counts and what the Ray executor
+(study/cluster.py) runs. tests/test_cluster.py checks that both give the same commands.
+A job's command is `python -m study <argv> --results-dir R`; `needs` names the training receipt
+whose run the job reads, by `--train-receipt` or `--init-from-receipt` in its argv.
+"""
+
+from __future__ import annotations
+
+import shlex
+from dataclasses import dataclass
+from pathlib import Path
+
+from study import ablation
+from study.config import AGENT_KINDS, get_profile
+
+SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
+"""the budget sweep's budgets, spelled as the Makefile's SWEEP_BUDGETS (analysis.sweep.BUDGETS as floats)"""
+SWEEP_ENVIRONMENTS = ("mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
+TARGETS = ("train", "evaluate", "ablation", "sweep")
+"""what a plan can be of: the study's training jobs, the study (training and evaluation), the
+ablation, the budget sweep (which needs the study's training receipts)"""
+
+
+@dataclass(frozen=True)
+class Job:
+    """One training or evaluation job."""
+
+    name: str
+    """run name: kind-seedN; arm/kind-seedN in the ablation; kind-seedN/bB in the sweep"""
+    kind: str
+    stage: str
+    """train, evaluate or sweep"""
+    profile: str
+    receipt: Path
+    log: Path
+    argv: tuple[str, ...] = ()
+    """`python -m study` arguments, without --results-dir"""
+    needs: Path | None = None
+    """the training receipt this job reads (it must exist before the job starts)"""
+    episodes: int = 0
+    """training episodes (0 for an evaluation): the longest jobs start first"""
+
+
+def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flags: str = "",
+               stages: tuple[str, ...] = ("train", "evaluate")) -> list[Job]:
+    """Training and evaluation of 3 kinds x the profile's seeds, as `make reproduce` runs them."""
+    spec = get_profile(profile)
+    root = Path(results_dir) / profile
+    jobs = []
+    for stage in stages:
+        for kind in AGENT_KINDS:
+            for seed in spec.seeds:
+                name = f"{kind}-seed{seed}"
+                train_receipt = root / "receipts" / "train" / f"{name}.json"
+                if stage == "train":
+                    argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", profile, *shlex.split(train_flags))
+                    jobs.append(Job(name, kind, stage, profile, train_receipt, root / "logs" / f"train-{name}.log", argv,
+                                    episodes=spec.train_episodes))
+                else:
+                    argv = ("evaluate", "--profile", profile, "--train-receipt", str(train_receipt), *shlex.split(eval_flags))
+                    jobs.append(Job(name, kind, stage, profile, root / "receipts" / "evaluate" / f"{name}.json",
+                                    root / "logs" / f"evaluate-{name}.log", argv, needs=train_receipt))
+    return jobs
+
+
+def ablation_jobs(results_dir: Path, size: str = "full", train_flags: str = "") -> list[Job]:
+    """Every arm's training and evaluation jobs (study.ablation), as `make ablation` runs them."""
+    root = Path(results_dir) / "ablation"
+    jobs = []
+    for spec in ablation.job_specs(str(results_dir), size):
+        log = lambda stage: root / "logs" / f"{spec.name}.{stage}.log"  # noqa: E731
+        source = Path(spec.source) if spec.source else None
+        jobs.append(Job(spec.name, spec.kind, "train", "ablation", Path(spec.train_receipt), log("train"),
+                        (*spec.train_argv, *shlex.split(train_flags)), needs=source, episodes=spec.episodes))
+        jobs.append(Job(spec.name, spec.kind, "evaluate", "ablation", Path(spec.eval_receipt), log("evaluate"),
+                        spec.eval_argv, needs=Path(spec.train_receipt)))
+    return jobs
+
+
+def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:
+    """Every trained agent of the profile at every budget of the sweep, as `make sweep` runs them."""
+    root = Path(results_dir) / profile
+    jobs = []
+    for train in study_jobs(profile, results_dir, stages=("train",)):
+        for budget in SWEEP_BUDGETS:
+            environments = ("nominal",) if budget == "0" else SWEEP_ENVIRONMENTS
+            argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--sweep",
+                    "--attack.budget", budget, "--environments", *environments, *shlex.split(eval_flags))
+            jobs.append(Job(f"{train.name}/b{budget}", train.kind, "sweep", profile,
+                            root / "receipts" / "sweep" / train.name / f"b{budget}.json",
+                            root / "logs" / "sweep" / f"{train.name}-b{budget}.log", argv, needs=train.receipt))
+    return jobs
+
+
+def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", train_flags: str = "",
+         eval_flags: str = "") -> list[Job]:
+    """The jobs of a make target (TARGETS): `evaluate` is the study's training and evaluation."""
+    if target == "train":
+        return study_jobs(profile, results_dir, train_flags, stages=("train",))
+    if target == "evaluate":
+        return study_jobs(profile, results_dir, train_flags, eval_flags)
+    if target == "ablation":
+        return ablation_jobs(results_dir, size, train_flags)
+    if target == "sweep":
+        return sweep_jobs(profile, results_dir, eval_flags)
+    raise ValueError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
