@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import io
-import os
 import sys
 from pathlib import Path
 
@@ -33,7 +32,7 @@ import pandas as pd
 from analysis import loader
 from study.cli import OneLineParser
 from study.config import ConfigError, Profile, get_profile, PROFILES
-from study.tracking import DEFAULT_RESULTS, StoreError, tracking_uri, write_bytes_atomic
+from study.tracking import DEFAULT_RESULTS, StoreError, write_bytes_atomic
 
 DEFAULT_FIGURES = Path("paper_figures")
 COMMANDS = ("snapshot", "convergence", "histograms", "controls", "figures", "table", "all")
@@ -245,12 +244,15 @@ class Outputs:
             summary, tests, convergence, self.profile.name).encode()
 
 
-def run(command: str, profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool = False) -> list[Path]:
-    """Compute every output of a command, then write them; returns the paths written."""
+def run(command: str, profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool = False,
+        store_dir: Path | None = None) -> list[Path]:
+    """Compute every output of a command, then write them; returns the paths written.
+
+    store_dir: the results folder whose store the runs come from (default: results_dir's)."""
     if command == "snapshot":
-        loader.rebuild_snapshot(profile, results_dir)
+        loader.rebuild_snapshot(profile, results_dir, store_dir)
         return list(loader.snapshot_paths(profile.name, results_dir).values())
-    tables = loader.load_tables(profile, results_dir, NEEDS[command], rebuild=rebuild)
+    tables = loader.load_tables(profile, results_dir, NEEDS[command], store_dir=store_dir, rebuild=rebuild)
     outputs = Outputs(profile, tables, results_dir, figures_dir)
     if command in ("convergence", "figures", "all"):
         outputs.convergence()
@@ -266,15 +268,11 @@ def run(command: str, profile: Profile, results_dir: Path, figures_dir: Path, re
 
 
 def partial_view(profile: Profile, seeds: list[int], results_dir: Path, figures_dir: Path):
-    """The profile restricted to some of its seeds, with output folders of its own.
-
-    The runs still come from the profile's store: its URI is fixed through MLFLOW_TRACKING_URI
-    (the documented override) before the results folder moves.
-    """
+    """The profile restricted to some of its seeds, with output folders of its own (the runs still
+    come from the store of results_dir)."""
     unknown = sorted(set(seeds) - set(profile.seeds))
     if unknown:
         raise ConfigError(f"seeds {unknown} are not seeds of profile {profile.name!r} ({list(profile.seeds)})")
-    os.environ["MLFLOW_TRACKING_URI"] = tracking_uri(results_dir)
     label = Path("partial") / ("seeds-" + "-".join(str(seed) for seed in sorted(set(seeds))))
     return (dataclasses.replace(profile, seeds=tuple(sorted(set(seeds)))), Path(results_dir) / label,
             Path(figures_dir) / label)
@@ -336,7 +334,6 @@ def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir:
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
-    previous_uri = os.environ.get("MLFLOW_TRACKING_URI")
     try:
         if args.command == "sweep":
             for path in run_sweep(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot):
@@ -352,21 +349,15 @@ def main(argv: list[str] | None = None) -> int:
                                      args.available):
                 print(path)
             return 0
-        profile = get_profile(args.profile)
+        profile, results_dir, figures_dir = get_profile(args.profile), args.results_dir, args.figures_dir
         if args.seeds:
-            profile, args.results_dir, args.figures_dir = partial_view(profile, args.seeds, args.results_dir,
-                                                                       args.figures_dir)
-        written = run(args.command, profile, args.results_dir, args.figures_dir,
-                      rebuild=getattr(args, "rebuild_snapshot", False))
+            profile, results_dir, figures_dir = partial_view(profile, args.seeds, results_dir, figures_dir)
+        written = run(args.command, profile, results_dir, figures_dir,
+                      rebuild=getattr(args, "rebuild_snapshot", False), store_dir=args.results_dir)
     except (ConfigError, StoreError, FileNotFoundError) as error:
         message = " ".join(str(error).split())  # one line, whatever the exception carried
         print(f"{parser.prog}: error: {message}", file=sys.stderr)
         return 2
-    finally:  # main may run inside another program (the tests): leave its environment as it was
-        if previous_uri is None:
-            os.environ.pop("MLFLOW_TRACKING_URI", None)
-        else:
-            os.environ["MLFLOW_TRACKING_URI"] = previous_uri
     for path in written:
         print(path)
     return 0

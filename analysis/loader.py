@@ -33,7 +33,7 @@ from pathlib import Path
 import pandas as pd
 
 from study import tracking
-from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile, get_profile
+from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile
 from study.tracking import StoreError, write_bytes_atomic
 
 TRAIN_FILE = "train_episodes.parquet"
@@ -175,15 +175,14 @@ def _pick(cell_name: str, candidates: list[RunRecord], duplicates: list[str], no
     return newest
 
 
-def select_runs(profile: str | Profile, results_dir: Path = tracking.DEFAULT_RESULTS, *,
-                evaluations: bool = True) -> Selection:
-    """One FINISHED run per cell of the profile, or LoaderError naming every missing or duplicate cell.
+def select_runs(profile: Profile, store_dir: Path, *, evaluations: bool = True) -> Selection:
+    """One FINISHED run per cell of the profile in the store of `store_dir`, or LoaderError naming
+    every missing or duplicate cell.
 
     evaluations=False checks and selects the training cells only (enough for the convergence plot).
     """
-    profile = get_profile(profile) if isinstance(profile, str) else profile
-    train_runs = _records(profile.name, "train", results_dir)
-    eval_runs = _records(profile.name, "evaluate", results_dir) if evaluations else []
+    train_runs = _records(profile.name, "train", store_dir)
+    eval_runs = _records(profile.name, "evaluate", store_dir) if evaluations else []
     duplicates: list[str] = []
     notes: list[str] = []
     train_missing, eval_missing = [], []
@@ -316,15 +315,15 @@ def _typed(frame: pd.DataFrame) -> pd.DataFrame:
     return frame.astype({column: kind for column, kind in types.items() if column in frame})
 
 
-def build_tables(profile: str | Profile, results_dir: Path = tracking.DEFAULT_RESULTS, *,
-                 parts: tuple[str, ...] = ("train", "eval"), quiet: bool = False) -> dict[str, pd.DataFrame]:
-    """Select the runs and download their episode tables: {'train': ..., 'eval': ...} (the parts asked)."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
-    selection = select_runs(profile, results_dir, evaluations="eval" in parts)
+def build_tables(profile: Profile, store_dir: Path, *, parts: tuple[str, ...] = ("train", "eval"),
+                 quiet: bool = False) -> dict[str, pd.DataFrame]:
+    """Select the runs of the store of `store_dir` and download their episode tables:
+    {'train': ..., 'eval': ...} (the parts asked)."""
+    selection = select_runs(profile, store_dir, evaluations="eval" in parts)
     if not quiet:
         for note in selection.notes:
             print(f"note: {note}", file=sys.stderr)
-    store = tracking.client(results_dir)
+    store = tracking.client(store_dir)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         if "train" in parts:
@@ -379,10 +378,8 @@ def write_snapshot(tables: dict[str, pd.DataFrame], profile: str, results_dir: P
     return written
 
 
-def read_snapshot(profile: str | Profile, results_dir: Path = tracking.DEFAULT_RESULTS,
-                  parts: tuple[str, ...] = ("train", "eval")) -> dict[str, pd.DataFrame]:
+def read_snapshot(profile: Profile, results_dir: Path, parts: tuple[str, ...] = ("train", "eval")) -> dict[str, pd.DataFrame]:
     """The snapshot tables asked for; FileNotFoundError if one is missing, MissingRunsError if incomplete."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
     paths = snapshot_paths(profile.name, results_dir)
     out = {}
     for part in parts:
@@ -392,30 +389,29 @@ def read_snapshot(profile: str | Profile, results_dir: Path = tracking.DEFAULT_R
     return out
 
 
-def rebuild_snapshot(profile: str | Profile, results_dir: Path = tracking.DEFAULT_RESULTS,
+def rebuild_snapshot(profile: Profile, results_dir: Path, store_dir: Path | None = None,
                      quiet: bool = False) -> dict[str, pd.DataFrame]:
-    """Both tables from the store, written as the snapshot (nothing is written if any cell fails)."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
-    tables = build_tables(profile, results_dir, quiet=quiet)
+    """Both tables from the store of `store_dir` (default: results_dir's), written as the snapshot
+    in results_dir (nothing is written if any cell fails)."""
+    tables = build_tables(profile, store_dir or results_dir, quiet=quiet)
     write_snapshot(tables, profile.name, results_dir)
     return tables
 
 
-def load_tables(profile: str | Profile, results_dir: Path = tracking.DEFAULT_RESULTS,
-                parts: tuple[str, ...] = ("train", "eval"), *, rebuild: bool = False,
-                quiet: bool = False) -> dict[str, pd.DataFrame]:
-    """The tables asked for, from the snapshot; the missing parts are built from the store and saved.
+def load_tables(profile: Profile, results_dir: Path, parts: tuple[str, ...] = ("train", "eval"), *,
+                store_dir: Path | None = None, rebuild: bool = False, quiet: bool = False) -> dict[str, pd.DataFrame]:
+    """The tables asked for, from the snapshot in results_dir; the missing parts are built from the
+    store of `store_dir` (default: results_dir's) and saved.
 
     Everything missing is built in memory first and written only if all of it succeeded, so a
     failure (MissingRunsError, DuplicateRunsError, StoreError) writes nothing.
     """
-    profile = get_profile(profile) if isinstance(profile, str) else profile
     paths = snapshot_paths(profile.name, results_dir)
     missing = tuple(part for part in parts if rebuild or not paths[part].exists())
     present = tuple(part for part in parts if part not in missing)
     out = read_snapshot(profile, results_dir, present) if present else {}
     if missing:
-        built = build_tables(profile, results_dir, parts=missing, quiet=quiet)
+        built = build_tables(profile, store_dir or results_dir, parts=missing, quiet=quiet)
         write_snapshot(built, profile.name, results_dir)
         out.update(built)
     return {part: out[part] for part in parts}

@@ -71,7 +71,7 @@ def _files(*folders) -> dict[str, bytes]:
 
 
 def test_loader_builds_tidy_tables(store):
-    tables = loader.build_tables("smoke", store)
+    tables = loader.build_tables(PROFILES["smoke"], store)
     train, evaluation = tables["train"], tables["eval"]
     assert list(train.columns) == loader.TRAIN_COLUMNS
     assert list(evaluation.columns) == loader.EVAL_COLUMNS
@@ -99,12 +99,12 @@ def test_missing_cells_are_all_named_and_nothing_is_written(store_copy, tmp_path
     evaluation = _finished(store_copy, "evaluate", agent_kind="nominal", environment="mas-l1")[0]
     store.set_terminated(evaluation.info.run_id, "FAILED")  # a failed run never fills a cell
     with pytest.raises(loader.MissingRunsError) as error:
-        loader.select_runs("smoke", store_copy)
+        loader.select_runs(PROFILES["smoke"], store_copy)
     assert "evaluate nominal seed 0 in mas-l1" in str(error.value)
     training = _finished(store_copy, "train", agent_kind="robust-l2")[0]
     store.set_terminated(training.info.run_id, "KILLED")
     with pytest.raises(loader.MissingRunsError) as error:
-        loader.select_runs("smoke", store_copy)
+        loader.select_runs(PROFILES["smoke"], store_copy)
     message = str(error.value)
     assert "train robust-l2 seed 0" in message and "evaluate nominal seed 0 in mas-l1" in message
     assert "\n" not in message
@@ -122,7 +122,7 @@ def test_missing_cells_are_all_named_and_nothing_is_written(store_copy, tmp_path
 
 def test_a_profile_without_its_runs_is_refused(store, tmp_path, capsys):
     with pytest.raises(tracking.StoreError, match="mas-robust-rl-quick"):
-        loader.select_runs("quick", store)
+        loader.select_runs(PROFILES["quick"], store)
     assert cli.main(["histograms", "--profile", "quick", "--results-dir", str(store),
                      "--figures-dir", str(tmp_path / "f")]) == 2
     assert "mas-robust-rl-quick" in capsys.readouterr().err
@@ -137,7 +137,7 @@ def test_superseded_config_is_noted_and_duplicate_is_refused(store_copy, capsys)
     assert study_cli.main(["evaluate", "--profile", "smoke", "--results-dir", str(store_copy), "--agent", "robust-l1",
                            "--seed", "0", "--environments", "nominal", "--policy-seed", "1", "--no-progress"]) == 0
     capsys.readouterr()
-    tables = loader.build_tables("smoke", store_copy, parts=("eval",))
+    tables = loader.build_tables(PROFILES["smoke"], store_copy, parts=("eval",))
     note = capsys.readouterr().err
     assert older in note and "robust-l1-seed0 in nominal" in note
     newest = _finished(store_copy, "evaluate", agent_kind="robust-l1", environment="nominal")[0].info.run_id
@@ -149,7 +149,7 @@ def test_superseded_config_is_noted_and_duplicate_is_refused(store_copy, capsys)
     ids = [run.info.run_id for run in _finished(store_copy, "evaluate", agent_kind="nominal", environment="mas-l2")]
     assert len(ids) == 2
     with pytest.raises(loader.DuplicateRunsError) as error:
-        loader.select_runs("smoke", store_copy)
+        loader.select_runs(PROFILES["smoke"], store_copy)
     assert all(run_id in str(error.value) for run_id in ids)
     assert "nominal-seed0 in mas-l2" in str(error.value)
 

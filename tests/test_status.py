@@ -34,3 +34,17 @@ def test_status_with_one_job_missing_and_one_running(tmp_path, capsys):
     assert main(["status", "--profile", "smoke", "--results-dir", str(tmp_path), "--line"]) == 0
     assert capsys.readouterr().out.startswith("smoke: 3 of 6 jobs done; time left: about")
     assert main(["status", "--profile", "nope", "--results-dir", str(tmp_path)]) == 2
+
+
+def test_the_ablation_expects_a_job_to_last_as_long_as_its_arms_finished_ones(tmp_path):
+    from study import plan
+
+    jobs = plan.ablation_jobs(tmp_path)
+    left_out = next(job for job in jobs if job.name == "authors/robust-l1-seed1" and job.stage == "train")
+    for job in jobs:
+        if job is not left_out:
+            seconds = 3000.0 if job.name.startswith("authors/") and job.stage == "train" else 100.0
+            job.receipt.parent.mkdir(parents=True, exist_ok=True)
+            job.receipt.write_text(json.dumps({"run_id": job.name, "seconds": seconds}))
+    # the authors arm's robust jobs take 3,000 s; the other arms' robust-l1 jobs 100 s
+    assert "time left: about 25 min on 2 cores" in report("ablation", tmp_path, cores=2)
