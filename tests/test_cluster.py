@@ -227,7 +227,9 @@ def ray_worker_pids() -> list[int]:
 
 def test_a_killed_worker_is_retried_and_a_killed_driver_reruns_only_missing_jobs(tmp_path, ray_head):
     results = tmp_path / "r"
-    command = [sys.executable, "-m", "study.cluster", "evaluate", "--profile", "smoke", "--results-dir", str(results)]
+    # longer than smoke training (40 episodes take a second on a warm worker): time to kill one mid-run
+    command = [sys.executable, "-m", "study.cluster", "evaluate", "--profile", "smoke", "--results-dir", str(results),
+               "--train-flags", "--episodes 400"]
     env = clean_env(RAY_ADDRESS=ray_head)
     log = open(tmp_path / "driver.log", "w")
     driver = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)
@@ -235,13 +237,13 @@ def test_a_killed_worker_is_retried_and_a_killed_driver_reruns_only_missing_jobs
         # 1. a worker killed while its training run is RUNNING in the store
         deadline = time.monotonic() + 300
         killed = None
+        # the store is the driver's to create: reading it earlier would race its migrations
+        while time.monotonic() < deadline and "ray: " not in (tmp_path / "driver.log").read_text():
+            time.sleep(0.5)
         while time.monotonic() < deadline and killed is None and driver.poll() is None:
             time.sleep(0.5)
-            try:
-                running = tracking.client(results).search_runs(
-                    [tracking.require_experiment("smoke", results)], "attributes.status = 'RUNNING'")
-            except tracking.StoreError:  # the driver has not made the store yet
-                continue
+            running = tracking.client(results).search_runs(
+                [tracking.require_experiment("smoke", results)], "attributes.status = 'RUNNING'")
             pids = ray_worker_pids()
             if running and pids:
                 os.kill(pids[0], signal.SIGKILL)
