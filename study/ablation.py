@@ -48,8 +48,8 @@ class Arm:
 
 
 ARMS = (
-    Arm("default", "today's agent: shared trunk, unbounded mean, our PPO settings",
-        ("--recipe", "default"), ("nominal", "robust-l1"), deciding=True),
+    Arm("default", "the study's first agent (recipe ours): shared trunk, unbounded mean, our PPO settings",
+        ("--recipe", "ours"), ("nominal", "robust-l1"), deciding=True),
     Arm("authors-head", "the authors' bounded tanh mean and softplus variance, nothing else",
         ("--recipe", "authors-head"), ("nominal", "robust-l1"), deciding=True),
     Arm("authors-head-finetune", "(authors-head) with robust training started from its nominal agent",
@@ -64,14 +64,15 @@ ARMS = (
         ("--recipe", "authors-head"), ("robust-l2",), seeds=(0, 1), episodes=SHORT_EPISODES,
         reference="authors-head"),
     Arm("authors-head-always25", "(authors-head) with the released code's always-25-iterations attack loop",
-        ("--recipe", "authors-head", "--attack.tolerance=-inf"), ("robust-l1",), seeds=(0,),
+        ("--recipe", "authors-head", "--attack.tolerance=-inf"), ("robust-l1",),
         episodes=SHORT_EPISODES, reference="authors-head"),
 )
 """The arms, in the order make runs them after the deciding ones. What was cut, and why: the
 secondary arms train 5,000 episodes (the deciding ones 10,000; the paper 15,000, its l1 curves
-plateau by 4,500) on 1 to 3 seeds, so that the ablation fits in a few sittings on 2 cores. The
+plateau by 4,500) on 2 or 3 seeds, so that the ablation fits in a few sittings on 2 cores. The
 authors' whole recipe is the slowest per step (320 Adam steps per 2,048 samples) but its first
-seed reversed the authors-head arm's verdict, so it runs on 3 seeds like the deciding arms."""
+seed reversed the authors-head arm's verdict, so it runs on 3 seeds like the deciding arms; so
+does the always-25 loop, whose first seed moved the robust agent's cells beyond their CIs."""
 
 
 def arm(name: str) -> Arm:

@@ -239,7 +239,7 @@ def mas_attack(
     norm: str,
     budget: float,
     step_size: float = 3.0,
-    tolerance: float = 0.1,
+    tolerance: float = -math.inf,
     max_iterations: int = 25,
     low: float = -1.0,
     high: float = 1.0,
@@ -265,12 +265,13 @@ def mas_attack(
     4. ``delta = P_budget(a - a0)`` with the exact projection of ``norm`` (``PROJECTIONS``).
     5. Executed action ``clip(a0 + delta, low, high)``.
 
-    ``tolerance`` may be any non-NaN float. The default 0.1 follows the stated intent (iterate
-    "until the adversarial actions saturate", stop once no coordinate moves by more than 0.1).
-    ``tolerance=float("-inf")`` is the faithful-to-code option: the released code evaluates
-    ``.any()`` before comparing with epsilon, so its test is a boolean against 0.1 and in
-    practice never stops early (docs/method.md, "The MAS attack"); every sample then takes all
-    ``2 + max_iterations`` steps (this path needs no mask and no host sync).
+    ``tolerance`` may be any non-NaN float. The default ``-inf`` is the released code's loop:
+    it evaluates ``.any()`` before comparing with epsilon, so its test is a boolean against 0.1
+    and in practice never stops early (docs/method.md, "The MAS attack"); every sample then takes
+    all ``2 + max_iterations`` steps (this path needs no mask and no host sync). The ablation
+    chose it (a robust agent trained under it moves beyond the CIs of one trained with 0.1).
+    ``tolerance=0.1`` follows the paper's stated intent (iterate "until the adversarial actions
+    saturate", stop once no coordinate moves by more than 0.1).
     ``tolerance=inf`` gives exactly two steps.
 
     ``budget`` may be ``inf`` (no projection). Returns ``AttackResult(action, delta,

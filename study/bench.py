@@ -1,8 +1,9 @@
 """Throughput in environment steps per second, measured in one process on this machine.
 
 Raw stepping with random actions is the ceiling; training (rollout, attack, PPO update, logging
-excluded) is reported against it. Measurements are interleaved in several short rounds (raw,
-nominal, robust, authors' recipe, raw, ...) so that a drift of the machine's speed hits every
+excluded) is reported against it, for the study's agent (recipe authors) and the one it started
+with (recipe ours). Measurements are interleaved in several short rounds (raw, nominal, robust,
+ours nominal, ours robust, raw, ...) so that a drift of the machine's speed hits every
 figure alike; each ratio is taken within a round and reported as its median and range over the
 rounds. Results merge into `<results>/bench.json`.
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from study.config import RECIPES, RunConfig
+from study.config import RunConfig
 from study.envs import make_gymnasium_vector_env, make_vector_env
 from study.tracking import write_json_atomic
 
@@ -75,10 +76,11 @@ def _spread(values: list[float], digits: int = 3) -> dict:
 def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
     """`rounds` interleaved rounds of every measurement, `steps` environment steps each."""
     torch.set_num_threads(1)
+    # the study's agent (recipe authors, the defaults) and the agent it started with (recipe ours)
     configs = {"nominal": RunConfig(agent="nominal", episodes=10**9),
                "robust_l2": RunConfig(agent="robust-l2", episodes=10**9),
-               "authors_nominal": _recipe("authors", "nominal")}
-    assert "authors" in RECIPES
+               "ours_nominal": _recipe("ours", "nominal"),
+               "ours_robust_l2": _recipe("ours", "robust-l2")}
     measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium", *configs)}
     for _ in range(rounds):
         measured["raw"].append(raw_env_steps_per_s(configs["nominal"], steps))
@@ -93,10 +95,13 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         "raw_gymnasium_sync_env_steps_per_s": _spread(measured["raw_gymnasium"], 0),
         "train_nominal_steps_per_s": _spread(measured["nominal"], 0),
         "train_robust_l2_steps_per_s": _spread(measured["robust_l2"], 0),
-        "train_authors_nominal_steps_per_s": _spread(measured["authors_nominal"], 0),
         "train_nominal_vs_raw_env": _spread(ratio("nominal", "raw")),
-        "train_nominal_vs_raw_gymnasium_env": _spread(ratio("nominal", "raw_gymnasium")),
         "train_robust_vs_nominal_cost": _spread(ratio("nominal", "robust_l2")),
+        "train_ours_nominal_steps_per_s": _spread(measured["ours_nominal"], 0),
+        "train_ours_robust_l2_steps_per_s": _spread(measured["ours_robust_l2"], 0),
+        "train_ours_nominal_vs_raw_env": _spread(ratio("ours_nominal", "raw")),
+        "train_ours_nominal_vs_raw_gymnasium_env": _spread(ratio("ours_nominal", "raw_gymnasium")),
+        "train_ours_robust_vs_nominal_cost": _spread(ratio("ours_nominal", "ours_robust_l2")),
     }
     path = Path(results_dir) / "bench.json"
     write_json_atomic(path, {**numbers, "num_envs": configs["nominal"].env.num_envs, "steps_per_measurement": steps,

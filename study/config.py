@@ -43,35 +43,38 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """Proximal policy optimisation of a Gaussian actor-critic (docs/method.md, "Agent recipes")."""
+    """Proximal policy optimisation of a Gaussian actor-critic (docs/method.md, "Agent recipes").
 
-    architecture: str = "shared"
-    """'shared': one tanh trunk for policy and value (the paper); 'separate': tanh policy MLP, ReLU value MLP (the authors' code)"""
-    hidden_sizes: tuple[int, ...] = (64, 64)
+    The defaults are the authors' agent (recipe `authors`), which the ablation chose for the study;
+    recipe `ours` is the agent this study started with."""
+
+    architecture: str = "separate"
+    """'shared': one tanh trunk for policy and value (the paper's words); 'separate': tanh policy MLP, ReLU value MLP (the authors' code)"""
+    hidden_sizes: tuple[int, ...] = (128, 128, 128)
     """widths of the hidden layers (of each network when separate)"""
-    policy_head: str = "linear"
+    policy_head: str = "tanh-softplus"
     """'linear': unbounded mean, std = exp(param); 'tanh-softplus': mean = tanh(.) in the bounds, variance = softplus(param) (the authors')"""
-    rollout_steps: int = 256
-    """steps per environment between two updates (batch = rollout_steps * num_envs)"""
-    minibatch_size: int = 1024
+    rollout_steps: int = 128
+    """steps per environment between two updates (batch = rollout_steps * num_envs; the authors' 2,048 with 16)"""
+    minibatch_size: int = 64
     """samples per gradient step"""
     update_epochs: int = 10
     """passes over each batch"""
-    learning_rate: float = 1e-3
+    learning_rate: float = 3e-4
     """Adam learning rate at the first update"""
-    anneal_learning_rate: bool = True
+    anneal_learning_rate: bool = False
     """decay the learning rate linearly to zero over the training episodes"""
-    gamma: float = 0.999
+    gamma: float = 0.99
     """discount factor"""
-    gae_lambda: float = 0.98
+    gae_lambda: float = 0.95
     """GAE lambda"""
     clip_coef: float = 0.2
     """PPO surrogate clipping range"""
-    value_coef: float = 0.5
-    """weight of the value loss in the joint loss"""
+    value_coef: float = 2.0
+    """weight of the value loss (1/2 squared error) in the joint loss; ChainerRL's 1.0 on the plain squared error"""
     entropy_coef: float = 0.0
     """weight of the entropy bonus in the joint loss"""
-    max_grad_norm: float = 0.5
+    max_grad_norm: float = math.inf
     """global gradient-norm clip ("inf": none, as the authors)"""
     reward_scale: float = 0.01
     """rewards are multiplied by this before learning (the authors' 0.01)"""
@@ -79,11 +82,11 @@ class PPOConfig:
     """normalised observations are clipped to [-obs_clip, obs_clip]"""
     init_log_std: float = 0.0
     """initial log standard deviation of the Gaussian actor"""
-    advantage_normalization: str = "minibatch"
+    advantage_normalization: str = "batch"
     """standardise advantages per 'minibatch', over the whole 'batch' (the authors'), or 'none'"""
-    time_limit: str = "bootstrap"
-    """at the 1000-step limit: 'bootstrap' V(final observation), or treat it as 'terminal' (ChainerRL)"""
-    normalizer_update: str = "step"
+    time_limit: str = "terminal"
+    """at the 1000-step limit: 'bootstrap' V(final observation), or treat it as 'terminal' (ChainerRL, the authors')"""
+    normalizer_update: str = "rollout"
     """update the observation normaliser every 'step', or once per 'rollout' at update time (the authors')"""
 
 
@@ -95,8 +98,8 @@ class AttackConfig:
     """radius B of the l1 or l2 ball the perturbation is projected onto"""
     step_size: float = 3.0
     """gradient step size alpha"""
-    tolerance: float = 0.1
-    """per-sample convergence threshold epsilon on the change of the action ("-inf" runs every iteration, as the released code does)"""
+    tolerance: float = -math.inf
+    """per-sample convergence threshold epsilon on the change of the action: '-inf' runs every iteration (the released code; the ablation's choice), 0.1 stops early (our reading of the paper's "until the actions saturate")"""
     max_iterations: int = 25
     """gradient steps allowed after the first two"""
     buffer_action: str = "sampled"
@@ -115,8 +118,8 @@ class RunConfig:
     """seed of python, numpy, torch and the environments"""
     profile: str = "paper"
     """named size profile: paper, quick, smoke or ablation"""
-    recipe: str = "default"
-    """named bundle of agent settings applied before the other flags: default, authors-head or authors"""
+    recipe: str = "authors"
+    """named bundle of agent settings applied before the other flags: authors (the defaults), ours or authors-head"""
     variant: str = ""
     """arm of the ablation this run belongs to (empty for the study itself); prefixes the run name"""
     adversary: str = "mas"
@@ -193,33 +196,41 @@ PROFILES = {
     "ablation": Profile("ablation", 10_000, (0, 1, 2), 100, "hours on 2 cores (make ablation)"),
 }
 
-RECIPES: dict[str, dict[str, object]] = {
-    "default": {},
-    "authors-head": {"ppo.policy_head": "tanh-softplus"},
-    "authors": {
-        "ppo.policy_head": "tanh-softplus",
-        "ppo.architecture": "separate",
-        "ppo.hidden_sizes": (128, 128, 128),
-        # one update every 2048 samples: 16 environments x 128 steps (theirs: 1 x 2048)
-        "ppo.rollout_steps": 128,
-        "ppo.minibatch_size": 64,
-        "ppo.update_epochs": 10,
-        "ppo.learning_rate": 3e-4,
-        "ppo.anneal_learning_rate": False,
-        "ppo.gamma": 0.99,
-        "ppo.gae_lambda": 0.95,
-        # ChainerRL's value loss is the plain mean squared error; ours carries a 1/2, hence 2.0.
-        "ppo.value_coef": 2.0,
-        "ppo.entropy_coef": 0.0,
-        "ppo.max_grad_norm": float("inf"),
-        "ppo.advantage_normalization": "batch",
-        "ppo.time_limit": "terminal",
-        "ppo.normalizer_update": "rollout",
-    },
+OURS = {
+    "ppo.architecture": "shared",
+    "ppo.hidden_sizes": (64, 64),
+    "ppo.policy_head": "linear",
+    "ppo.rollout_steps": 256,
+    "ppo.minibatch_size": 1024,
+    "ppo.update_epochs": 10,
+    "ppo.learning_rate": 1e-3,
+    "ppo.anneal_learning_rate": True,
+    "ppo.gamma": 0.999,
+    "ppo.gae_lambda": 0.98,
+    "ppo.value_coef": 0.5,
+    "ppo.entropy_coef": 0.0,
+    "ppo.max_grad_norm": 0.5,
+    "ppo.advantage_normalization": "minibatch",
+    "ppo.time_limit": "bootstrap",
+    "ppo.normalizer_update": "step",
 }
-"""Named bundles of agent settings (dotted field -> value). `default` is this study's own agent;
-`authors-head` swaps in the authors' bounded policy head alone; `authors` is the whole agent of
-the authors' code as docs/method.md describes it. Flags given beside a recipe override it."""
+"""The agent this study started with (shared 2 x 64 trunk, unbounded mean, 16 x 256 samples per
+update, minibatch 1,024, ...): the ablation's `default` arm, and the field defaults before the
+study switched to the authors' agent."""
+
+RECIPES: dict[str, dict[str, object]] = {
+    "authors": {},
+    "ours": OURS,
+    "authors-head": {**OURS, "ppo.policy_head": "tanh-softplus"},
+}
+"""Named bundles of agent settings (dotted field -> value) on top of the field defaults.
+`authors` is the whole agent of the authors' code as docs/method.md describes it (the defaults:
+one update every 2,048 samples as 16 environments x 128 steps, minibatch 64, lr 3e-4, ...);
+`ours` is the agent this study started with; `authors-head` is `ours` with the authors' bounded
+policy head alone. Flags given beside a recipe override it."""
+
+LEGACY_RECIPE_NAMES = {"default": "ours"}
+"""recipe names that configs written before the switch to the authors' agent carry"""
 
 
 def get_profile(name: str) -> Profile:
@@ -324,20 +335,37 @@ def config_hash(config) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def from_dict(cls, data: dict):
-    """Rebuild a (nested) config dataclass from `to_dict` output."""
+def from_dict(cls, data: dict, missing: dict | None = None):
+    """Rebuild a (nested) config dataclass from `to_dict` output.
+
+    missing: dotted field -> value for fields the data lacks (else the field's default). A RunConfig
+    written before a field existed behaved as recipe `ours` does: its fields are filled from it."""
+    if cls is RunConfig and missing is None:
+        missing = OURS
+        if data.get("recipe") in LEGACY_RECIPE_NAMES:
+            data = {**data, "recipe": LEGACY_RECIPE_NAMES[data["recipe"]]}
+    missing = missing or {}
     kwargs = {}
     for f in dataclasses.fields(cls):
+        factory = f.default_factory
+        nested = factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory)
         if f.name not in data:
+            if f.name in missing:
+                kwargs[f.name] = missing[f.name]
+            elif nested and any(key.startswith(f"{f.name}.") for key in missing):
+                kwargs[f.name] = from_dict(factory, {}, _inner(missing, f.name))
             continue
         value = data[f.name]
-        factory = f.default_factory
-        if factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory):
-            value = from_dict(factory, value)
+        if nested:
+            value = from_dict(factory, value, _inner(missing, f.name))
         elif isinstance(value, list):
             value = tuple(value)
         kwargs[f.name] = value
     return cls(**kwargs)
+
+
+def _inner(dotted: dict, prefix: str) -> dict:
+    return {key.removeprefix(f"{prefix}."): value for key, value in dotted.items() if key.startswith(f"{prefix}.")}
 
 
 @cache

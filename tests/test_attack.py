@@ -74,7 +74,7 @@ REFERENCE_PROJECTIONS = {
 
 
 def reference_mas(
-    action, mean, std, *, norm, budget, step_size=3.0, tolerance=0.1, max_iterations=25,
+    action, mean, std, *, norm, budget, step_size=3.0, tolerance=float("-inf"), max_iterations=25,
     low=-1.0, high=1.0,
 ):
     """One sample, plain python: returns (executed action, delta, iterations)."""
@@ -291,7 +291,8 @@ def test_projection_of_long_vectors_is_accurate_in_float32(norm):
 
 MAS_CASES = [
     dict(norm="l2", budget=1.0),
-    dict(norm="l1", budget=1.0),
+    dict(norm="l2", budget=1.0, tolerance=0.1),
+    dict(norm="l1", budget=1.0, tolerance=0.1),
     dict(norm="linf", budget=0.5),
     dict(norm="l1", budget=0.3, tolerance=0.01),
     dict(norm="l2", budget=2.0, tolerance=0.3, max_iterations=3),
@@ -312,7 +313,7 @@ def test_mas_matches_scalar_reference_float64(case, d):
     np.testing.assert_array_equal(result.iterations.numpy(), iterations)
     np.testing.assert_allclose(result.delta.numpy(), delta, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(result.action.numpy(), executed, rtol=1e-12, atol=1e-12)
-    if case.get("tolerance", 0.1) != float("-inf") and case.get("max_iterations", 25) == 25:
+    if case.get("tolerance", float("-inf")) != float("-inf") and case.get("max_iterations", 25) == 25:
         assert len(set(iterations.tolist())) >= 4, "test batch should converge at varied iterations"
 
 

@@ -33,7 +33,7 @@ def test_authors_recipe_sets_their_values_and_flags_override_it():
     assert recipe_config("authors", **{"ppo.gamma": 0.999}).ppo.gamma == 0.999
     assert recipe_config("authors-head").ppo.policy_head == "tanh-softplus"
     assert recipe_config("authors-head").ppo.architecture == "shared"
-    assert set(RECIPES) >= {"default", "authors-head", "authors"}
+    assert set(RECIPES) >= {"ours", "authors-head", "authors"}
     with pytest.raises(ConfigError, match="recipe"):
         with_recipe({"recipe": "theirs"})
 
@@ -112,7 +112,7 @@ def test_robust_run_fine_tuned_from_nominal_starts_from_its_weights_and_normalis
     robust = json.loads((results / "smoke/receipts/train/robust-l1-seed0.json").read_text())
     assert tracking.get_run(robust["run_id"], results).data.params["init_from"] == json.loads(receipt.read_text())["run_id"]
     # a nominal run of another seed or recipe is refused, naming why, and nothing is trained
-    for extra, named in ((["--seed", "1"], "seed"), (["--recipe", "default"], "agent settings")):
+    for extra, named in ((["--seed", "1"], "seed"), (["--recipe", "ours"], "agent settings")):
         code = main(["train", "--agent", "robust-l1", "--seed", "0", "--init-from-receipt", str(receipt), *common, *extra])
         assert code == 2
     runs = tracking.client(results).search_runs([tracking.require_experiment("smoke", results)])
