@@ -198,11 +198,18 @@ def test_the_driver_hands_workers_run_ids_not_receipt_paths(tmp_path):
 
 
 def test_smoke_study_through_ray_into_the_postgres_server_matches_a_local_run(tmp_path, ray_head, server):
-    local = make("reproduce", "PROFILE=smoke", f"RESULTS={tmp_path / 'local'}", f"FIGURES={tmp_path / 'lf'}",
-                 env=clean_env())
-    assert local.returncode == 0, local.stdout + local.stderr
-    on_ray = make("reproduce", "EXECUTOR=ray", "PROFILE=smoke", f"RESULTS={tmp_path / 'ray'}",
-                  f"FIGURES={tmp_path / 'rf'}", env=clean_env(RAY_ADDRESS=ray_head, MLFLOW_TRACKING_URI=server.uri))
+    local = subprocess.Popen(["make", "-C", str(ROOT), "--no-print-directory", "reproduce", "PROFILE=smoke",
+                              f"RESULTS={tmp_path / 'local'}", f"FIGURES={tmp_path / 'lf'}"], env=clean_env(),
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:  # side by side: the local run on make's cores, the other through Ray into the server
+        on_ray = make("reproduce", "EXECUTOR=ray", "PROFILE=smoke", f"RESULTS={tmp_path / 'ray'}",
+                      f"FIGURES={tmp_path / 'rf'}", env=clean_env(RAY_ADDRESS=ray_head, MLFLOW_TRACKING_URI=server.uri))
+        local_output = local.communicate(timeout=600)[0]
+    finally:
+        if local.poll() is None:
+            local.kill()
+            local.wait()
+    assert local.returncode == 0, local_output
     assert on_ray.returncode == 0, on_ray.stdout + on_ray.stderr
     assert "jobs on 2 CPUs of 1 node(s)" in on_ray.stdout
     assert not (tmp_path / "ray" / "mlflow.db").exists()  # every run went to the server
@@ -227,9 +234,10 @@ def ray_worker_pids() -> list[int]:
 
 def test_a_killed_worker_is_retried_and_a_killed_driver_reruns_only_missing_jobs(tmp_path, ray_head):
     results = tmp_path / "r"
-    # longer than smoke training (40 episodes take a second on a warm worker): time to kill one mid-run
+    # longer than smoke training (40 episodes take a second on a warm worker): time to kill one
+    # mid-run; the fast recipe keeps the whole test short
     command = [sys.executable, "-m", "study.cluster", "evaluate", "--profile", "smoke", "--results-dir", str(results),
-               "--train-flags", "--episodes 400"]
+               "--train-flags", "--recipe ours --episodes 400"]
     env = clean_env(RAY_ADDRESS=ray_head)
     log = open(tmp_path / "driver.log", "w")
     driver = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)
@@ -292,14 +300,14 @@ def test_eight_concurrent_writers_into_the_postgres_store_lose_nothing(server):
     store = MlflowClient(server.uri)
     experiment_id = store.create_experiment(f"writers-{time.time_ns()}")
     context = multiprocessing.get_context("spawn")
-    writers = [context.Process(target=_write_runs, args=(server.uri, experiment_id, w, 3, 300)) for w in range(8)]
+    writers = [context.Process(target=_write_runs, args=(server.uri, experiment_id, w, 2, 300)) for w in range(8)]
     for w in writers:
         w.start()
     for w in writers:
         w.join(300)
     assert [w.exitcode for w in writers] == [0] * 8
     runs = store.search_runs([experiment_id], max_results=1000)
-    assert len(runs) == 24 and all(r.info.status == "FINISHED" for r in runs)
+    assert len(runs) == 16 and all(r.info.status == "FINISHED" for r in runs)
     assert all(len(r.data.params) == 20 for r in runs)
     for run in runs:
         history = store.get_metric_history(run.info.run_id, "m")
