@@ -58,6 +58,7 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
     durations = {job: _duration(job) for job in all_jobs if states[job] == "done"}
     lines = [f"{profile}: {sum(s == 'done' for s in states.values())} of {len(all_jobs)} jobs done"]
     left = 0.0
+    unknown: list[str] = []  # stages with jobs to do and none finished to time them by
     for stage in STAGES:
         stage_jobs = [job for job in all_jobs if job.stage == stage]
         counts = {state: sum(states[job] == state for job in stage_jobs) for state in ("done", "running", "missing")}
@@ -76,13 +77,16 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             known = [d for d in (alike or same_kind or finished) if d is not None]
             expected = statistics.median(known) if known else None
             if expected is None:
+                if stage not in unknown:
+                    unknown.append(stage)
                 continue
             if states[job] == "running":
                 expected = max(expected - (now - job.log.stat().st_ctime), 0.0)
             left += expected
     if any(states[job] != "done" for job in all_jobs):
-        lines.append(f"  time left: about {left / cores / 60:.0f} min on {cores} cores "
-                     "(median duration of the finished jobs of each stage, arm and kind)")
+        bound = f"at least {left / cores / 60:.0f} min" if unknown else f"about {left / cores / 60:.0f} min"
+        lines.append(f"  time left: {bound} on {cores} cores (median duration of the finished jobs of each stage, "
+                     "arm and kind" + (f"; none finished yet to time {' and '.join(unknown)}" if unknown else "") + ")")
     if one_line:
         return lines[0] + ("; " + lines[-1].strip() if len(lines) > 3 and "time left" in lines[-1] else "")
     return "\n".join(lines)

@@ -48,3 +48,11 @@ def test_the_ablation_expects_a_job_to_last_as_long_as_its_arms_finished_ones(tm
             job.receipt.write_text(json.dumps({"run_id": job.name, "seconds": seconds}))
     # the authors arm's robust jobs take 3,000 s; the other arms' robust-l1 jobs 100 s
     assert "time left: about 25 min on 2 cores" in report("ablation", tmp_path, cores=2)
+
+
+def test_a_stage_without_a_finished_job_makes_the_estimate_a_lower_bound(tmp_path):
+    path = tmp_path / "smoke" / "receipts" / "train" / "nominal-seed0.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"run_id": "nominal", "seconds": 600.0}))
+    text = report("smoke", tmp_path, cores=2)
+    assert "time left: at least 10 min on 2 cores" in text and "none finished yet to time evaluate" in text
