@@ -69,11 +69,12 @@ def priority(job: Job) -> tuple:
     return (job.stage == "train", -job.episodes, job.kind == "nominal", job.name)
 
 
-def start_ray(address: str | None):
+def start_ray(address: str | None, tracking_uri: str):
+    """Connect to the cluster at `address` (None: start a local instance); workers get the tracking
+    URI and the credentials of this process."""
     import ray
 
-    env = {"MLFLOW_TRACKING_URI": os.environ["MLFLOW_TRACKING_URI"],
-           **{key: os.environ[key] for key in FORWARDED_ENV if key in os.environ}}
+    env = {"MLFLOW_TRACKING_URI": tracking_uri, **{key: os.environ[key] for key in FORWARDED_ENV if key in os.environ}}
     ray.init(address=address, include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": env}, configure_logging=False)
     return ray
@@ -85,12 +86,18 @@ def run(jobs: list[Job], results_dir: Path, address: str | None = None, out=sys.
     if not todo:
         print("nothing to do: every job has its receipt", file=out)
         return 0
+    produced = {job.receipt for job in jobs}
+    waiting = sorted({str(job.needs) for job in todo if job.needs is not None and not job.needs.exists()
+                      and job.needs not in produced})
+    if waiting:  # before any cluster starts: these jobs could never run
+        print(f"{len(waiting)} training receipt(s) that these jobs read do not exist (train first): "
+              + ", ".join(waiting), file=out)
+        return 2
     uri = tracking.tracking_uri(results_dir)
-    os.environ["MLFLOW_TRACKING_URI"] = uri
     for profile in sorted({job.profile for job in todo}):
         tracking.ensure_experiment(profile, results_dir)  # once, before the workers race for it
     address = address or os.environ.get("RAY_ADDRESS") or None
-    ray = start_ray(address)
+    ray = start_ray(address, uri)
     try:
         nodes = [node for node in ray.nodes() if node.get("Alive")]
         if len(nodes) > 1 and uri.startswith("sqlite:"):
@@ -119,7 +126,7 @@ def _schedule(ray, task, todo: list[Job], results_dir: Path, slots: int, out) ->
             running[task.remote(worker_argv(job, results_dir), relpath)] = job
             print(f"{job.stage} {job.name} ({job.profile}): started on ray", file=out, flush=True)
         if not running:
-            break  # what is left waits for a job that will never finish
+            break  # what is left waits for a job that failed
         done, _ = ray.wait(list(running), num_returns=1)
         for ref in done:
             job = running.pop(ref)
@@ -159,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         jobs = plan.plan(args.target, args.profile, args.results_dir, size=args.size,
                          train_flags=args.train_flags, eval_flags=args.eval_flags)
         return run(jobs, args.results_dir)
-    except (ValueError, KeyError, tracking.StoreError) as error:
+    except (ValueError, tracking.StoreError) as error:  # ConfigError is a ValueError
         print(f"python -m study.cluster: error: {error}", file=sys.stderr)
         return 2
 

@@ -194,6 +194,16 @@ def test_the_driver_hands_workers_run_ids_not_receipt_paths(tmp_path):
     assert ordered[0].stage == "evaluate" and ordered[-1].kind == "nominal" and ordered[-1].stage == "train"
 
 
+def test_the_driver_refuses_jobs_that_could_never_run_before_starting_anything(tmp_path, capsys):
+    from study import cluster
+
+    assert cluster.run(plan.sweep_jobs("smoke", tmp_path / "r"), tmp_path / "r") == 2  # nothing trained yet
+    assert "train first" in capsys.readouterr().out
+    assert cluster.main(["evaluate", "--profile", "papr", "--results-dir", str(tmp_path / "r")]) == 2
+    assert "unknown profile 'papr'" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
 # --------------------------------------------------------------------------- real cluster parts
 
 
