@@ -80,8 +80,10 @@ def start_ray(address: str | None, tracking_uri: str):
     return ray
 
 
-def run(jobs: list[Job], results_dir: Path, address: str | None = None, out=sys.stdout) -> int:
-    """Run every job without a receipt on Ray; return 0 if all have one at the end, else 1."""
+def run(jobs: list[Job], results_dir: Path, address: str | None = None, out=None) -> int:
+    """Run every job without a receipt on Ray; return 0 if all have one at the end, 1 if some
+    failed, 2 if some could never run (their training receipts exist nowhere). out: sys.stdout."""
+    out = out or sys.stdout
     todo = [job for job in jobs if not job.receipt.exists()]
     if not todo:
         print("nothing to do: every job has its receipt", file=out)
