@@ -184,18 +184,9 @@ class TrackingServer:
             env["MLFLOW_AUTH_CONFIG_PATH"] = str(self.auth_config)
         log = open(self.log, "ab") if self.log else subprocess.DEVNULL
         self.process = subprocess.Popen(command, env=env, stdout=log, stderr=log, start_new_session=True)
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                with urllib.request.urlopen(f"{self.uri}/health", timeout=2) as response:
-                    if response.status == 200:
-                        return
-            except (urllib.error.URLError, ConnectionError, TimeoutError):
-                pass
-            if self.process.poll() is not None or time.monotonic() > deadline:
-                self.stop()
-                raise RuntimeError(f"the MLflow server did not start{f'; see {self.log}' if self.log else ''}")
-            time.sleep(0.5)
+        if not wait_healthy(self.uri, self.process, timeout):
+            self.stop()
+            raise RuntimeError(f"the MLflow server did not start{f'; see {self.log}' if self.log else ''}")
 
     def stop(self, timeout: float = 30) -> None:
         """SIGTERM to the server's process group (its id is the server's process id), then SIGKILL."""
@@ -207,6 +198,21 @@ class TrackingServer:
         except subprocess.TimeoutExpired:
             os.killpg(self.process.pid, signal.SIGKILL)
             self.process.wait()
+
+
+def wait_healthy(base_url: str, process: subprocess.Popen, timeout: float) -> bool:
+    """True once `base_url`/health answers 200; False if `process` exits or `timeout` seconds pass first."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with urllib.request.urlopen(f"{base_url}/health", timeout=2) as response:
+                if response.status == 200:
+                    return True
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            pass
+        if process.poll() is not None or time.monotonic() > deadline:
+            return False
+        time.sleep(0.5)
 
 
 def write_auth_config(data_dir: Path, admin: str) -> Path:

@@ -15,7 +15,6 @@ import socket
 import subprocess
 import sys
 import time
-import urllib.error
 import urllib.parse
 import urllib.request
 from pathlib import Path
@@ -25,6 +24,7 @@ import pytest
 from study import tracking
 from study.diagnostics import STEP_FEATURES
 from study.config import RunConfig, flat_params
+from study.server import wait_healthy
 
 ROOT = Path(__file__).resolve().parent.parent
 PROFILE = "smoke"
@@ -142,17 +142,7 @@ def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path):
                             start_new_session=True)
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                with urllib.request.urlopen(f"{base}/health", timeout=2) as response:
-                    if response.status == 200:
-                        break
-            except (urllib.error.URLError, ConnectionError, TimeoutError):
-                pass
-            assert proc.poll() is None, f"make ui exited {proc.returncode}: {Path(log.name).read_text()}"
-            assert time.monotonic() < deadline, f"no /health after 90 s: {Path(log.name).read_text()}"
-            time.sleep(0.5)
+        assert wait_healthy(base, proc, 90), f"no /health after 90 s (exit {proc.poll()}): {Path(log.name).read_text()}"
 
         name = urllib.parse.quote(tracking.experiment_name(PROFILE))
         experiment = http_json(f"{base}/api/2.0/mlflow/experiments/get-by-name?experiment_name={name}")["experiment"]
