@@ -84,9 +84,12 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
                 expected = max(expected - (now - job.log.stat().st_ctime), 0.0)
             left += expected
     if any(states[job] != "done" for job in all_jobs):
-        bound = f"at least {left / cores / 60:.0f} min" if unknown else f"about {left / cores / 60:.0f} min"
-        lines.append(f"  time left: {bound} on {cores} cores (median duration of the finished jobs of each stage, "
-                     "arm and kind" + (f"; none finished yet to time {' and '.join(unknown)}" if unknown else "") + ")")
+        if unknown and not left:
+            lines.append(f"  time left: unknown until a job of each stage has finished (none yet of {' and '.join(unknown)})")
+        else:
+            bound = f"at least {left / cores / 60:.0f} min" if unknown else f"about {left / cores / 60:.0f} min"
+            lines.append(f"  time left: {bound} on {cores} cores (median duration of the finished jobs of each stage, "
+                         "arm and kind" + (f"; none finished yet to time {' and '.join(unknown)}" if unknown else "") + ")")
     if one_line:
         return lines[0] + ("; " + lines[-1].strip() if len(lines) > 3 and "time left" in lines[-1] else "")
     return "\n".join(lines)

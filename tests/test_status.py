@@ -56,3 +56,7 @@ def test_a_stage_without_a_finished_job_makes_the_estimate_a_lower_bound(tmp_pat
     path.write_text(json.dumps({"run_id": "nominal", "seconds": 600.0}))
     text = report("smoke", tmp_path, cores=2)
     assert "time left: at least 10 min on 2 cores" in text and "none finished yet to time evaluate" in text
+
+
+def test_nothing_finished_yet_makes_the_time_left_unknown(tmp_path):
+    assert "time left: unknown until a job of each stage has finished" in report("smoke", tmp_path, cores=2)
