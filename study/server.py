@@ -251,10 +251,6 @@ def main(argv: list[str] | None = None) -> int:
         auth_config = write_auth_config(data_dir, user)
         env = {"MLFLOW_AUTH_ADMIN_PASSWORD": password,
                "MLFLOW_FLASK_SERVER_SECRET_KEY": _secret(data_dir / "flask-secret")}
-    database = Postgres(data_dir / "postgres", args.db_port)
-    database.start()
-    server = TrackingServer(database.uri, data_dir / "artifacts", args.port, args.host, args.workers, auth_config,
-                            env={**env, "PGPASSWORD": database.password}, log=data_dir / "mlflow-server.log")
     stopping = False
 
     def stop(*_):
@@ -262,17 +258,23 @@ def main(argv: list[str] | None = None) -> int:
         stopping = True
 
     signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)  # also when started in the background, where SIGINT is ignored
+    database = Postgres(data_dir / "postgres", args.db_port)
+    server = None
     try:
+        database.start()
+        server = TrackingServer(database.uri, data_dir / "artifacts", args.port, args.host, args.workers,
+                                auth_config, env={**env, "PGPASSWORD": database.password},
+                                log=data_dir / "mlflow-server.log")
         server.start()
         print(f"MLflow server on PostgreSQL: export MLFLOW_TRACKING_URI={server.uri}"
               + ("  (and MLFLOW_TRACKING_USERNAME, MLFLOW_TRACKING_PASSWORD)" if args.auth else ""), flush=True)
         print(f"data in {data_dir}; Ctrl-C stops the server and the database", flush=True)
         while not stopping and server.process.poll() is None:
             time.sleep(1)
-    except KeyboardInterrupt:
-        pass
     finally:
-        server.stop()
+        if server is not None:
+            server.stop()
         database.stop()
     return 0
 

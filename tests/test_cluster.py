@@ -346,6 +346,49 @@ def test_a_server_with_basic_auth_refuses_an_unauthenticated_write(tmp_path):
         srv.stop()
 
 
+def test_make_tracking_servers_program_serves_runs_and_stops_everything_it_started(tmp_path):
+    """`python -m study.server` (what `make tracking-server` runs): PostgreSQL and the server up, a
+    run written over HTTP, then SIGINT stops both (the database's process too)."""
+    folder = shared_tmp()
+    port, db_port = free_port(), free_port()
+    command = [sys.executable, "-m", "study.server", "--data-dir", str(folder / "ts"), "--port", str(port),
+               "--db-port", str(db_port)]
+    log = open(tmp_path / "server.log", "w+")
+    process = subprocess.Popen(command, cwd=ROOT, env=clean_env(), stdout=log, stderr=subprocess.STDOUT,
+                               start_new_session=True)
+    postmaster = folder / "ts" / "postgres" / "postmaster.pid"
+    database_pid = None
+    try:
+        deadline = time.monotonic() + 120
+        while "export MLFLOW_TRACKING_URI=" not in Path(log.name).read_text():
+            assert process.poll() is None and time.monotonic() < deadline, Path(log.name).read_text()
+            time.sleep(0.5)
+        assert f"export MLFLOW_TRACKING_URI=http://127.0.0.1:{port}" in Path(log.name).read_text()
+        database_pid = int(postmaster.read_text().split()[0])
+        from mlflow.tracking import MlflowClient
+
+        store = MlflowClient(f"http://127.0.0.1:{port}")
+        run = store.create_run(store.create_experiment("through-make-tracking-server"))
+        store.log_metric(run.info.run_id, "m", 1.0)
+        assert store.get_run(run.info.run_id).data.metrics == {"m": 1.0}
+        process.send_signal(signal.SIGINT)
+        assert process.wait(60) == 0
+        with pytest.raises(ProcessLookupError):
+            os.kill(database_pid, 0)
+        with pytest.raises(OSError):  # nothing serves the port any more
+            socket.create_connection(("127.0.0.1", port), timeout=2).close()
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+        if database_pid is not None:
+            try:
+                os.kill(database_pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        subprocess.run(["rm", "-rf", str(folder)], check=False)
+
+
 def test_the_server_refuses_another_host_without_auth():
     done = subprocess.run([sys.executable, "-m", "study.server", "--host", "0.0.0.0"], capture_output=True, text=True,
                           cwd=ROOT, env=clean_env(), timeout=60)
