@@ -26,6 +26,7 @@ from pathlib import Path
 
 import pytest
 
+from helpers import clean_env, free_port
 from study import plan, tracking
 from study.server import Postgres, TrackingServer, write_auth_config
 
@@ -35,23 +36,11 @@ ROOT = Path(__file__).resolve().parent.parent
 TABLES = ["summary.csv", "summary.md", "summary.tex", "tests.csv", "convergence.csv", "findings.md"]
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def shared_tmp() -> Path:
     """A temporary folder the postgres user can enter (pytest's tmp_path is root's alone)."""
     path = Path(tempfile.mkdtemp(prefix="study-cluster-"))
     path.chmod(0o755)
     return path
-
-
-def clean_env(**extra: str) -> dict:
-    drop = {"MLFLOW_TRACKING_URI", "STUDY_RESULTS_DIR", "MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES",
-            "RAY_ADDRESS"}
-    return {**{k: v for k, v in os.environ.items() if k not in drop}, **extra}
 
 
 @pytest.fixture(scope="module")

@@ -20,6 +20,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from helpers import clean_env
 from study import tracking
 from study.config import AGENT_KINDS, PROFILES
 
@@ -33,10 +34,6 @@ FIGURES = [f"{name}.{fmt}" for name in ("convergence", "histograms-l1", "histogr
            for fmt in ("png", "pdf")]
 
 
-def clean_env() -> dict:
-    """No tracking URI of the user's, and no make state of an enclosing `make test`."""
-    drop = {"MLFLOW_TRACKING_URI", "STUDY_RESULTS_DIR", "MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES"}
-    return {k: v for k, v in os.environ.items() if k not in drop}
 
 
 def make(*args: str, env: dict | None = None, timeout: float = 300) -> subprocess.CompletedProcess:

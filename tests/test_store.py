@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+import helpers
+from helpers import free_port
 from study import tracking
 from study.diagnostics import STEP_FEATURES
 from study.config import RunConfig, flat_params
@@ -41,11 +42,7 @@ SUMMARY = ["final_mean_return", "env_steps", "train_seconds", "steps_per_second"
 
 
 def clean_env() -> dict:
-    """No tracking URI of the user's, and no make state of an enclosing `make test`."""
-    drop = {"MLFLOW_TRACKING_URI", "STUDY_RESULTS_DIR", "MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES"}
-    env = {k: v for k, v in os.environ.items() if k not in drop}
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
+    return helpers.clean_env(PYTHONUNBUFFERED="1")
 
 
 @pytest.fixture(scope="module")
@@ -113,10 +110,6 @@ def test_every_run_param_and_metric_point_landed(concurrent_store):
 # --------------------------------------------------------------------------- the UI
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def http_json(url: str, body: dict | None = None, timeout: float = 5.0) -> dict:
