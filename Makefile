@@ -279,7 +279,7 @@ define ablation_evaluate
 @mkdir -p $(dir $(AR)/logs/$(1))
 @echo "evaluate $(1) (ablation): log in $(AR)/logs/$(1).evaluate.log"
 @$(PY) -m study evaluate --profile ablation --train-receipt $(2) --environments $(ABLATION_ENVIRONMENTS) \
-  --episodes $(ABLATION_EVAL_EPISODES) --results-dir $(RESULTS) $(EVAL_FLAGS) \
+  --episodes $(ABLATION_EVAL_EPISODES) $(ABLATION_EVAL_FLAGS) --results-dir $(RESULTS) $(EVAL_FLAGS) \
   > $(AR)/logs/$(1).evaluate.log 2>&1 || $(call show_failure,evaluate $(1),$(AR)/logs/$(1).evaluate.log)
 @tail -n 1 $(AR)/logs/$(1).evaluate.log
 @$(PY) -m study status --profile ablation --results-dir $(RESULTS) --line 2>/dev/null || true

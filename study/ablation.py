@@ -18,6 +18,11 @@ EPISODES = 10_000
 SHORT_EPISODES = 5_000
 """Training episodes of the secondary arms."""
 SEEDS = (0, 1, 2)
+RAN_WITH = ("--attack.tolerance", "0.1")
+"""The attack loop the ablation ran with: it ran before its decision made the released code's
+always-25 loop the default, so its jobs pin the early stop (training, except the arm that tests the
+loop, and evaluation) and the authors' arm its constant learning rate and clipping range; the
+committed runs are reproduced by these commands, not by today's defaults."""
 ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
 """Where every ablation agent is evaluated: unattacked, under MAS, and under noise of the same size."""
 
@@ -49,19 +54,20 @@ class Arm:
 
 ARMS = (
     Arm("default", "the study's first agent (recipe ours): shared trunk, unbounded mean, our PPO settings",
-        ("--recipe", "ours"), ("nominal", "robust-l1"), deciding=True),
+        ("--recipe", "ours", *RAN_WITH), ("nominal", "robust-l1"), deciding=True),
     Arm("authors-head", "the authors' bounded tanh mean and softplus variance, nothing else",
-        ("--recipe", "authors-head"), ("nominal", "robust-l1"), deciding=True),
+        ("--recipe", "authors-head", *RAN_WITH), ("nominal", "robust-l1"), deciding=True),
     Arm("authors-head-finetune", "(authors-head) with robust training started from its nominal agent",
-        ("--recipe", "authors-head"), ("robust-l1",), episodes=SHORT_EPISODES, init_from="authors-head",
+        ("--recipe", "authors-head", *RAN_WITH), ("robust-l1",), episodes=SHORT_EPISODES, init_from="authors-head",
         reference="authors-head"),
     Arm("authors-head-noise", "(authors-head) trained under random noise of the full budget instead of MAS",
-        ("--recipe", "authors-head", "--adversary", "random-full"), ("robust-l1",), seeds=(0, 1),
+        ("--recipe", "authors-head", *RAN_WITH, "--adversary", "random-full"), ("robust-l1",), seeds=(0, 1),
         episodes=SHORT_EPISODES, reference="authors-head"),
     Arm("authors", "the authors' whole agent: separate 3x128 networks, their PPO settings, time limit terminal",
-        ("--recipe", "authors"), ("nominal", "robust-l1"), episodes=SHORT_EPISODES),
+        ("--recipe", "authors", *RAN_WITH, "--no-ppo.anneal-learning-rate", "--no-ppo.anneal-clip-range"),
+        ("nominal", "robust-l1"), episodes=SHORT_EPISODES),
     Arm("authors-head-l2", "(authors-head) trained under the l2 attack",
-        ("--recipe", "authors-head"), ("robust-l2",), seeds=(0, 1), episodes=SHORT_EPISODES,
+        ("--recipe", "authors-head", *RAN_WITH), ("robust-l2",), seeds=(0, 1), episodes=SHORT_EPISODES,
         reference="authors-head"),
     Arm("authors-head-always25", "(authors-head) with the released code's always-25-iterations attack loop",
         ("--recipe", "authors-head", "--attack.tolerance=-inf"), ("robust-l1",),
@@ -140,7 +146,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
             source = f"{root}/receipts/train/{a.init_from}/nominal-seed{seed}.json"
             train_argv += ["--init-from-receipt", source]
         eval_argv = ("evaluate", "--profile", "ablation", "--train-receipt", train, "--environments", *ENVIRONMENTS,
-                     "--episodes", str(4 if smoke else 100))
+                     "--episodes", str(4 if smoke else 100), *RAN_WITH)
         specs.append(JobSpec(name, kind, episodes, train, f"{root}/receipts/evaluate/{name}.json", source,
                              tuple(train_argv), eval_argv))
     return specs
@@ -162,7 +168,8 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     lines += ["ABLATION_TRAIN_RECEIPTS := " + " ".join(s.train_receipt for s in specs),
               "ABLATION_EVAL_RECEIPTS := " + " ".join(s.eval_receipt for s in specs),
               f"ABLATION_ENVIRONMENTS := {' '.join(ENVIRONMENTS)}",
-              f"ABLATION_EVAL_EPISODES := {4 if size == 'smoke' else 100}", ""]
+              f"ABLATION_EVAL_EPISODES := {4 if size == 'smoke' else 100}",
+              f"ABLATION_EVAL_FLAGS := {' '.join(RAN_WITH)}", ""]
     return "\n".join(lines)
 
 

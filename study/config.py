@@ -62,14 +62,16 @@ class PPOConfig:
     """passes over each batch"""
     learning_rate: float = 3e-4
     """Adam learning rate at the first update"""
-    anneal_learning_rate: bool = False
-    """decay the learning rate linearly to zero over the training episodes"""
+    anneal_learning_rate: bool = True
+    """decay the learning rate linearly to zero over the training episodes (ChainerRL's PPO example, which the authors' code follows)"""
     gamma: float = 0.99
     """discount factor"""
     gae_lambda: float = 0.95
     """GAE lambda"""
     clip_coef: float = 0.2
-    """PPO surrogate clipping range"""
+    """PPO surrogate clipping range at the first update"""
+    anneal_clip_range: bool = True
+    """decay the clipping range linearly to zero over the training episodes, as ChainerRL's PPO example does"""
     value_coef: float = 2.0
     """weight of the value loss (1/2 squared error) in the joint loss; ChainerRL's 1.0 on the plain squared error"""
     entropy_coef: float = 0.0
@@ -205,6 +207,7 @@ OURS = {
     "ppo.update_epochs": 10,
     "ppo.learning_rate": 1e-3,
     "ppo.anneal_learning_rate": True,
+    "ppo.anneal_clip_range": False,
     "ppo.gamma": 0.999,
     "ppo.gae_lambda": 0.98,
     "ppo.value_coef": 0.5,

@@ -46,8 +46,11 @@ class Batch(NamedTuple):
 
 
 def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PPOConfig,
-               generator: torch.Generator) -> dict[str, float]:
+               generator: torch.Generator, clip_range: float | None = None) -> dict[str, float]:
     """`update_epochs` passes of minibatch Adam steps on clipped surrogate + value loss - entropy bonus.
+
+    clip_range: the surrogate's clipping range for this update (None: `config.clip_coef`); the
+    training loop passes a decayed one with `anneal_clip_range`.
 
     Returns the update's mean statistics: policy and value loss, approximate KL(old || new),
     clip fraction, and the policy's entropy and std per action dimension after the update.
@@ -58,6 +61,7 @@ def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PP
         advantages_all = (advantages_all - advantages_all.mean()) / (advantages_all.std() + 1e-8)
     per_minibatch = config.advantage_normalization == "minibatch"
     clip_grad = math.isfinite(config.max_grad_norm)
+    clip = config.clip_coef if clip_range is None else clip_range
     sums = torch.zeros(4)  # policy loss, value loss, approx KL, clip fraction
     n_steps = 0
     for _ in range(config.update_epochs):
@@ -75,7 +79,7 @@ def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PP
                 advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
             policy_loss = torch.max(
                 -advantages * ratio,
-                -advantages * ratio.clamp(1.0 - config.clip_coef, 1.0 + config.clip_coef),
+                -advantages * ratio.clamp(1.0 - clip, 1.0 + clip),
             ).mean()
             value_loss = 0.5 * (value - returns[index]).square().mean()
             loss = policy_loss + config.value_coef * value_loss
@@ -90,7 +94,7 @@ def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PP
 
             with torch.no_grad():  # summed as tensors: one float() per update, not four per step
                 sums += torch.stack([policy_loss, value_loss, ((ratio - 1.0) - log_ratio).mean(),
-                                     ((ratio - 1.0).abs() > config.clip_coef).float().mean()])
+                                     ((ratio - 1.0).abs() > clip).float().mean()])
             n_steps += 1
     means = (sums / max(n_steps, 1)).tolist()
     with torch.no_grad():

@@ -202,12 +202,15 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
             advantages=torch.from_numpy(advantages.reshape(-1)),
             returns=torch.from_numpy(returns.reshape(-1)),
         )
+        remaining = 1.0 - len(episodes) / config.episodes  # ChainerRL's linear decay, over episodes here
         if ppo.anneal_learning_rate:
-            optimizer.lr = ppo.learning_rate * (1.0 - len(episodes) / config.episodes)
-        stats = ppo_update(agent, optimizer, batch, ppo, generator)
+            optimizer.lr = ppo.learning_rate * remaining
+        clip_range = ppo.clip_coef * remaining if ppo.anneal_clip_range else ppo.clip_coef
+        stats = ppo_update(agent, optimizer, batch, ppo, generator, clip_range)
         if not normalize_every_step:  # the authors': the normaliser learns from the rollout at update time
             agent.normalizer.update(raw_obs_buf.reshape(horizon * n_envs, -1))
-        updates.append({"update": len(updates) + 1, "env_steps": env_steps, **stats})
+        updates.append({"update": len(updates) + 1, "env_steps": env_steps, "learning_rate": optimizer.lr,
+                        "clip_range": clip_range, **stats})
 
     envs.close()
     return TrainResult(agent=agent, episodes=episodes, env_steps=env_steps,

@@ -27,7 +27,8 @@ def test_authors_recipe_sets_their_values_and_flags_override_it():
     ppo = config.ppo
     assert (ppo.architecture, ppo.policy_head, ppo.hidden_sizes) == ("separate", "tanh-softplus", (128, 128, 128))
     assert ppo.rollout_steps * config.env.num_envs == 2048 and ppo.minibatch_size == 64 and ppo.update_epochs == 10
-    assert (ppo.learning_rate, ppo.anneal_learning_rate, ppo.gamma, ppo.gae_lambda) == (3e-4, False, 0.99, 0.95)
+    assert (ppo.learning_rate, ppo.anneal_learning_rate, ppo.gamma, ppo.gae_lambda) == (3e-4, True, 0.99, 0.95)
+    assert ppo.clip_coef == 0.2 and ppo.anneal_clip_range
     assert ppo.advantage_normalization == "batch" and ppo.time_limit == "terminal" and math.isinf(ppo.max_grad_norm)
     assert flat_params(config)["recipe"] == "authors"
     assert recipe_config("authors", **{"ppo.gamma": 0.999}).ppo.gamma == 0.999
@@ -74,12 +75,12 @@ def test_stored_log_prob_equals_log_pi_old_of_stored_action_at_first_minibatch(m
     seen = []
     real_update = ppo_update
 
-    def checking_update(agent, optimizer, batch, config, generator):
+    def checking_update(agent, optimizer, batch, config, generator, clip_range=None):
         with torch.no_grad():
             mean, log_std, _ = agent.heads(batch.obs)
             recomputed = gaussian_log_prob(batch.actions, mean, log_std)
         seen.append(float((recomputed - batch.log_probs).abs().max()))
-        return real_update(agent, optimizer, batch, config, generator)
+        return real_update(agent, optimizer, batch, config, generator, clip_range)
 
     monkeypatch.setattr(study.train, "ppo_update", checking_update)
     config = recipe_config("authors-head", agent="robust-l1", episodes=60,
