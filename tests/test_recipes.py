@@ -14,7 +14,8 @@ from study.agent import ActorCritic, gaussian_log_prob
 from study.cli import build_config, main, with_recipe
 from study.config import RECIPES, ConfigError, RunConfig, flat_params
 from study.diagnostics import EpisodeDiagnostics, outcome, step_features
-from study.ppo import ppo_update
+from study.optim import FlatAdam
+from study.ppo import Batch, ppo_update
 import study.train
 
 
@@ -142,3 +143,37 @@ def test_diagnostics_of_a_hand_made_episode():
     l2 = step_features(sampled[3:], executed[3:], mean[3:], 2.0)[0, 0]
     assert l2 == pytest.approx(0.5)
     assert not diagnostics.sums.any()  # read out and reset
+
+
+def test_learning_rate_and_clip_range_decay_together_and_linearly_over_the_episodes():
+    """ChainerRL's PPO example decays both to 0; the update rows record what each update used."""
+    annealed = study.train.train(recipe_config("authors", episodes=60)).updates
+    assert len(annealed) >= 2
+    lrs = np.array([row["learning_rate"] for row in annealed])
+    clips = np.array([row["clip_range"] for row in annealed])
+    assert np.all(np.diff(clips) < 0) and 0 < clips[-1] < clips[0] <= 0.2
+    np.testing.assert_allclose(lrs / 3e-4, clips / 0.2, rtol=1e-12)  # one schedule for both
+    constant = study.train.train(recipe_config("authors", episodes=60, **{
+        "ppo.anneal_learning_rate": False, "ppo.anneal_clip_range": False})).updates
+    assert {row["clip_range"] for row in constant} == {0.2} and {row["learning_rate"] for row in constant} == {3e-4}
+
+
+def test_ppo_update_clips_at_the_range_it_is_given():
+    torch.manual_seed(0)
+    agent = ActorCritic(8, 2, (16,), 5.0, 0.0, policy_head="tanh-softplus")
+    n = 256
+    obs, actions = torch.randn(n, 8), torch.rand(n, 2) * 2 - 1
+    with torch.no_grad():
+        mean, log_std, _ = agent.heads(obs)
+        log_probs = gaussian_log_prob(actions, mean, log_std)
+    batch = Batch(obs, actions, log_probs, torch.randn(n), torch.randn(n))
+    config = recipe_config("authors").ppo
+    fractions = {}
+    for clip in (0.0, 1e9):
+        clone = ActorCritic(8, 2, (16,), 5.0, 0.0, policy_head="tanh-softplus")
+        clone.load_state_dict(agent.state_dict())
+        optimizer = FlatAdam(clone.parameters(), lr=3e-4, eps=1e-5)
+        stats = ppo_update(clone, optimizer, batch, config, torch.Generator().manual_seed(0), clip_range=clip)
+        fractions[clip] = stats["clip_fraction"]
+    # Every step after the first moves the ratio off 1: all of it outside a zero range, none outside a huge one.
+    assert fractions[1e9] == 0.0 and fractions[0.0] > 0.9
