@@ -36,7 +36,8 @@ PER_EPISODE = {"nominal": ["episode_return", "episode_return_scaled", "episode_l
 PER_EPISODE["robust-l1"] = PER_EPISODE["robust-l2"] = PER_EPISODE["nominal"] + ["attack_delta_norm",
                                                                                 "attack_iterations"]
 PER_UPDATE = ["update_env_steps", "update_policy_loss", "update_value_loss", "update_approx_kl",
-              "update_clip_fraction", "update_entropy", "update_policy_std_0", "update_policy_std_1"]
+              "update_clip_fraction", "update_entropy", "update_policy_std_0", "update_policy_std_1",
+              "update_learning_rate", "update_clip_range"]
 """logged at step = update number, once per PPO update"""
 SUMMARY = ["final_mean_return", "env_steps", "train_seconds", "steps_per_second"]
 
