@@ -100,9 +100,9 @@ $(STAMP): pyproject.toml constraints.txt
 # The tests need their own packages, the sb3 example's and the cluster's (Ray, PostgreSQL's driver);
 # EXECUTOR=ray needs the cluster's. Installed once when missing; a plain `make reproduce` needs neither.
 TEST_EXTRAS := [test,sb3,cluster]
-$(VENV)/.installed-test: | $(NEED_PY)
+$(VENV)/.installed-test: pyproject.toml constraints.txt | $(NEED_PY)
 	$(call install_venv,$(TEST_EXTRAS))
-$(VENV)/.installed-cluster: | $(NEED_PY)
+$(VENV)/.installed-cluster: pyproject.toml constraints.txt | $(NEED_PY)
 	$(call install_venv,[cluster])
 EXTRAS = $(if $(NEED_PY),$(VENV)/.installed-$(1))
 
@@ -110,8 +110,9 @@ EXTRAS = $(if $(NEED_PY),$(VENV)/.installed-$(1))
 $(VENV)/bin/python:
 	@test -x $@ || $(MAKE) --no-print-directory install
 
+# One worker per core; a module's tests stay on one worker (they share its smoke store or servers).
 test: | $(NEED_PY) $(call EXTRAS,test) ## run the test suite (a few minutes on 2 cores)
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadfile
 
 bench: | $(NEED_PY) ## environment vs training throughput, written to results/bench.json
 	$(PY) -m study bench --results-dir $(RESULTS)

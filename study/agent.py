@@ -117,7 +117,7 @@ class ActorCritic(nn.Module):
         return 0.5 * torch.log(nn.functional.softplus(self.var_param))
 
     def _mean(self, hidden: torch.Tensor) -> torch.Tensor:
-        mean = F.linear(hidden, *_parameters(self.mean_head))
+        mean = F.linear(hidden, *linear_parameters(self.mean_head))
         return torch.tanh(mean) if self.policy_head == "tanh-softplus" else mean
 
     def heads(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -139,7 +139,7 @@ class ActorCritic(nn.Module):
         return self._value(_forward(net, normalized_obs))
 
     def _value(self, hidden: torch.Tensor) -> torch.Tensor:
-        return F.linear(hidden, *_parameters(self.value_head)).squeeze(-1)
+        return F.linear(hidden, *linear_parameters(self.value_head)).squeeze(-1)
 
     @torch.no_grad()
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -167,16 +167,21 @@ def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     The layer list (parameters and activation functions) is read once and kept on the net: the
     parameters stay the same objects for the module's life (optimisers and load_state_dict
     write into them)."""
-    steps = net.__dict__.get("_fast_steps")
-    if steps is None:
-        steps = [_parameters(layer) if isinstance(layer, nn.Linear) else _ACTIVATIONS[type(layer)] for layer in net]
-        net.__dict__["_fast_steps"] = steps
-    for step in steps:
+    for step in mlp_steps(net):
         x = F.linear(x, *step) if isinstance(step, tuple) else step(x)
     return x
 
 
-def _parameters(layer: nn.Linear) -> tuple[torch.Tensor, torch.Tensor]:
+def mlp_steps(net: nn.Sequential) -> list:
+    """The MLP as a list of (weight, bias) tuples and activation functions, read once and kept on it."""
+    steps = net.__dict__.get("_fast_steps")
+    if steps is None:
+        steps = [linear_parameters(layer) if isinstance(layer, nn.Linear) else _ACTIVATIONS[type(layer)] for layer in net]
+        net.__dict__["_fast_steps"] = steps
+    return steps
+
+
+def linear_parameters(layer: nn.Linear) -> tuple[torch.Tensor, torch.Tensor]:
     """(weight, bias) of a Linear layer, read past nn.Module.__getattr__ once and kept on it."""
     cached = layer.__dict__.get("_fast_parameters")
     if cached is None:

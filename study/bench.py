@@ -2,7 +2,8 @@
 
 Raw stepping with random actions is the ceiling; training (rollout, attack, PPO update, logging
 excluded) is reported against it, for the study's agent (recipe authors) and the one it started
-with (recipe ours). Measurements are interleaved in several short rounds (raw, nominal, robust,
+with (recipe ours), and the study's agent with its loss's gradient written out by hand
+(`--ppo.gradients manual`). Measurements are interleaved in several short rounds (raw, nominal, robust,
 ours nominal, ours robust, raw, ...) so that a drift of the machine's speed hits every
 figure alike; each ratio is taken within a round and reported as its median and range over the
 rounds. Results merge into `<results>/bench.json`.
@@ -62,10 +63,10 @@ def training_steps_per_s(config: RunConfig, steps: int) -> float:
     return (last_steps - first_steps) / (last_time - first_time)
 
 
-def _recipe(name: str, agent: str) -> RunConfig:
+def _recipe(name: str, agent: str, **flags) -> RunConfig:
     from study.cli import build_config, with_recipe
 
-    return build_config(RunConfig, with_recipe({"recipe": name, "agent": agent, "episodes": 10**9}))
+    return build_config(RunConfig, with_recipe({"recipe": name, "agent": agent, "episodes": 10**9, **flags}))
 
 
 def _spread(values: list[float], digits: int = 3) -> dict:
@@ -76,9 +77,11 @@ def _spread(values: list[float], digits: int = 3) -> dict:
 def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
     """`rounds` interleaved rounds of every measurement, `steps` environment steps each."""
     torch.set_num_threads(1)
-    # the study's agent (recipe authors, the defaults) and the agent it started with (recipe ours)
+    # the study's agent (recipe authors, the defaults; also with --ppo.gradients manual) and the
+    # agent it started with (recipe ours)
     configs = {"nominal": RunConfig(agent="nominal", episodes=10**9),
                "robust_l2": RunConfig(agent="robust-l2", episodes=10**9),
+               "manual_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "manual"}),
                "ours_nominal": _recipe("ours", "nominal"),
                "ours_robust_l2": _recipe("ours", "robust-l2")}
     measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium", *configs)}
@@ -96,6 +99,8 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         "train_nominal_steps_per_s": _spread(measured["nominal"], 0),
         "train_robust_l2_steps_per_s": _spread(measured["robust_l2"], 0),
         "train_nominal_vs_raw_env": _spread(ratio("nominal", "raw")),
+        "train_manual_gradients_nominal_steps_per_s": _spread(measured["manual_nominal"], 0),
+        "train_manual_gradients_speedup": _spread(ratio("manual_nominal", "nominal")),
         "train_robust_vs_nominal_cost": _spread(ratio("nominal", "robust_l2")),
         "train_ours_nominal_steps_per_s": _spread(measured["ours_nominal"], 0),
         "train_ours_robust_l2_steps_per_s": _spread(measured["ours_robust_l2"], 0),

@@ -90,6 +90,8 @@ class PPOConfig:
     """at the 1000-step limit: 'bootstrap' V(final observation), or treat it as 'terminal' (ChainerRL, the authors')"""
     normalizer_update: str = "rollout"
     """update the observation normaliser every 'step', or once per 'rollout' at update time (the authors')"""
+    gradients: str = "autograd"
+    """how the loss's gradient is computed: 'autograd' (torch's backward) or 'manual' (study/backprop.py: the same gradient written out, faster, equal up to float rounding)"""
 
 
 @dataclass(frozen=True)
@@ -305,6 +307,7 @@ def validate(config: RunConfig) -> None:
     _require_choice("ppo.advantage_normalization", ppo.advantage_normalization, ("minibatch", "batch", "none"))
     _require_choice("ppo.time_limit", ppo.time_limit, ("bootstrap", "terminal"))
     _require_choice("ppo.normalizer_update", ppo.normalizer_update, ("step", "rollout"))
+    _require_choice("ppo.gradients", ppo.gradients, ("autograd", "manual"))
     if ppo.minibatch_size > ppo.rollout_steps * config.env.num_envs:
         raise ConfigError(
             f"ppo.minibatch_size {ppo.minibatch_size} exceeds the batch "

@@ -55,7 +55,7 @@ class FlatAdam:
         bias_correction1 = 1 - self.beta1 ** float(self.steps)
         bias_correction2 = 1 - self.beta2 ** float(self.steps)
         step_size = self.lr / bias_correction1
-        denom = (self.exp_avg_sq.sqrt() / bias_correction2 ** 0.5).add_(self.eps)
+        denom = self.exp_avg_sq.sqrt().div_(bias_correction2 ** 0.5).add_(self.eps)
         self.flat.addcdiv_(self.exp_avg, denom, value=-step_size)
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from study.agent import ActorCritic, gaussian_entropy, gaussian_log_prob
+from study.backprop import ppo_loss_gradients
 from study.config import PPOConfig
 from study.optim import FlatAdam
 
@@ -62,6 +63,7 @@ def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PP
     per_minibatch = config.advantage_normalization == "minibatch"
     clip_grad = math.isfinite(config.max_grad_norm)
     clip = config.clip_coef if clip_range is None else clip_range
+    manual = config.gradients == "manual"  # writes the gradient itself: no zero_grad, no graph
     sums = torch.zeros(4)  # policy loss, value loss, approx KL, clip fraction
     n_steps = 0
     for _ in range(config.update_epochs):
@@ -71,23 +73,27 @@ def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PP
         epoch_advantages, returns = advantages_all[order], batch.returns[order]
         for start in range(0, size - config.minibatch_size + 1, config.minibatch_size):
             index = slice(start, start + config.minibatch_size)
-            mean, log_std, value = agent.heads(obs[index])
-            log_ratio = gaussian_log_prob(actions[index], mean, log_std) - old_log_probs[index]
-            ratio = log_ratio.exp()
             advantages = epoch_advantages[index]
             if per_minibatch:
                 advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-            policy_loss = torch.max(
-                -advantages * ratio,
-                -advantages * ratio.clamp(1.0 - clip, 1.0 + clip),
-            ).mean()
-            value_loss = 0.5 * (value - returns[index]).square().mean()
-            loss = policy_loss + config.value_coef * value_loss
-            if config.entropy_coef:
-                loss = loss - config.entropy_coef * gaussian_entropy(log_std)
-
-            optimizer.zero_grad()
-            loss.backward()
+            if manual:
+                policy_loss, value_loss, log_ratio, ratio = ppo_loss_gradients(
+                    agent, obs[index], actions[index], old_log_probs[index], advantages, returns[index],
+                    clip, config.value_coef, config.entropy_coef)
+            else:
+                mean, log_std, value = agent.heads(obs[index])
+                log_ratio = gaussian_log_prob(actions[index], mean, log_std) - old_log_probs[index]
+                ratio = log_ratio.exp()
+                policy_loss = torch.max(
+                    -advantages * ratio,
+                    -advantages * ratio.clamp(1.0 - clip, 1.0 + clip),
+                ).mean()
+                value_loss = 0.5 * (value - returns[index]).square().mean()
+                loss = policy_loss + config.value_coef * value_loss
+                if config.entropy_coef:
+                    loss = loss - config.entropy_coef * gaussian_entropy(log_std)
+                optimizer.zero_grad()
+                loss.backward()
             if clip_grad:
                 optimizer.clip_grad_norm_(config.max_grad_norm)
             optimizer.step()

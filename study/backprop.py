@@ -1,0 +1,109 @@
+"""The gradient of PPO's minibatch loss written out by hand: `--ppo.gradients manual`.
+
+The authors' recipe takes 320 minibatch steps per 2,048 samples on two 3 x 128 networks, and
+autograd's graph and engine cost as much as the arithmetic at that size. Here the forward pass
+keeps each layer's input and output and the backward pass is the chain rule of the same loss:
+
+    loss = mean_i max(-A_i r_i, -A_i clip(r_i, 1 - c, 1 + c))      (policy)
+         + value_coef * 0.5 * mean_i (V(s_i) - R_i)^2               (value)
+         - entropy_coef * H(pi)                                     (entropy)
+
+with r_i = exp(log pi(a_i|s_i) - log pi_old(a_i|s_i)). The results equal autograd's up to float
+rounding (the sums run in another order), so a run is not bit-identical to one with
+`--ppo.gradients autograd`; tests/test_backprop.py checks the gradients against autograd in float64.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+from study.agent import LOG_SQRT_2PI, ActorCritic, linear_parameters, mlp_steps
+
+
+def _forward(net: torch.nn.Sequential, x: torch.Tensor) -> tuple[torch.Tensor, list[tuple]]:
+    """The MLP's output and, per Linear + activation pair, (weight, bias, input, activation, output)."""
+    layers = []
+    steps = mlp_steps(net)
+    for (weight, bias), activation in zip(steps[::2], steps[1::2]):
+        out = activation(torch.addmm(bias, x, weight.t()))
+        layers.append((weight, bias, x, activation, out))
+        x = out
+    return x, layers
+
+
+def _backward(layers: list[tuple], d_out: torch.Tensor) -> None:
+    """Write d loss / d (weight, bias) of every layer into its .grad, given d loss / d output."""
+    for depth in range(len(layers) - 1, -1, -1):
+        weight, bias, x, activation, out = layers[depth]
+        # autograd's own kernels for these two derivatives (from the output: 1 - tanh^2, 1[relu > 0])
+        d_pre = (torch.ops.aten.tanh_backward(d_out, out) if activation is torch.tanh
+                 else torch.ops.aten.threshold_backward(d_out, out, 0.0))
+        _linear_grads(weight, bias, x, d_pre)
+        if depth:
+            d_out = d_pre @ weight
+
+
+def _linear_grads(weight: torch.Tensor, bias: torch.Tensor, x: torch.Tensor, d_pre: torch.Tensor) -> None:
+    torch.mm(d_pre.t(), x, out=weight.grad)
+    torch.sum(d_pre, 0, out=bias.grad)
+
+
+def ppo_loss_gradients(agent: ActorCritic, obs: torch.Tensor, actions: torch.Tensor, old_log_probs: torch.Tensor,
+                       advantages: torch.Tensor, returns: torch.Tensor, clip: float, value_coef: float,
+                       entropy_coef: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Write the gradient of the minibatch loss into every parameter's .grad (which must exist,
+    as FlatAdam's views do); return (policy loss, value loss, log ratio (n,), ratio (n,)).
+
+    obs (n, obs) normalised; actions (n, act); old_log_probs, advantages, returns (n,)."""
+    n = obs.shape[0]
+    with torch.no_grad():
+        shared = agent.architecture == "shared"
+        if shared:
+            hidden, trunk = _forward(agent.trunk, obs)
+            policy_hidden = value_hidden = hidden
+        else:
+            policy_hidden, policy_layers = _forward(agent.policy_net, obs)
+            value_hidden, value_layers = _forward(agent.value_net, obs)
+        mean_weight, mean_bias = linear_parameters(agent.mean_head)
+        mean = torch.addmm(mean_bias, policy_hidden, mean_weight.t())
+        bounded = agent.policy_head == "tanh-softplus"
+        if bounded:
+            mean = torch.tanh(mean)
+            variance = F.softplus(agent.var_param)
+            log_std = 0.5 * torch.log(variance)
+        else:
+            log_std = agent.log_std
+            variance = torch.exp(2.0 * log_std)
+        value_weight, value_bias = linear_parameters(agent.value_head)
+        value = torch.addmm(value_bias, value_hidden, value_weight.t()).squeeze(-1)
+
+        z = (actions - mean) * torch.exp(-log_std)
+        log_ratio = (-0.5 * z.square() - log_std - LOG_SQRT_2PI).sum(-1) - old_log_probs
+        ratio = log_ratio.exp()
+        unclipped, clipped = -advantages * ratio, -advantages * ratio.clamp(1.0 - clip, 1.0 + clip)
+        policy_loss = torch.max(unclipped, clipped).mean()
+        value_error = value - returns
+        value_loss = 0.5 * value_error.square().mean()
+
+        # d policy loss / d log pi: -A r where the unclipped term is the max. Where the two are equal
+        # the ratio is inside the range (both terms then have that slope) or A = 0; where the clipped
+        # term is larger, the ratio is outside the range and the slope is 0.
+        d_log_prob = torch.where(unclipped >= clipped, unclipped, 0.0) / n
+        d_mean = d_log_prob[:, None] * (actions - mean) / variance
+        d_log_std = (d_log_prob[:, None] * (z.square() - 1.0)).sum(0) - entropy_coef
+        if bounded:  # log_std = 0.5 log softplus(v): d/dv = 0.5 sigmoid(v) / softplus(v)
+            agent.var_param.grad.copy_(d_log_std * 0.5 * torch.sigmoid(agent.var_param) / variance)
+            d_mean = d_mean * (1.0 - mean * mean)
+        else:
+            agent.log_std.grad.copy_(d_log_std)
+        d_value = (value_coef / n) * value_error[:, None]
+
+        _linear_grads(mean_weight, mean_bias, policy_hidden, d_mean)
+        _linear_grads(value_weight, value_bias, value_hidden, d_value)
+        if shared:
+            _backward(trunk, d_mean @ mean_weight + d_value @ value_weight)
+        else:
+            _backward(policy_layers, d_mean @ mean_weight)
+            _backward(value_layers, d_value @ value_weight)
+    return policy_loss, value_loss, log_ratio, ratio
