@@ -21,8 +21,7 @@ SEEDS = (0, 1, 2)
 RAN_WITH = ("--attack.tolerance", "0.1")
 """The attack loop the ablation ran with: it ran before its decision made the released code's
 always-25 loop the default, so its jobs pin the early stop (training, except the arm that tests the
-loop, and evaluation) and the authors' arm its constant learning rate and clipping range; the
-committed runs are reproduced by these commands, not by today's defaults."""
+loop, and evaluation): the committed runs are reproduced by these commands, not by today's defaults."""
 ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
 """Where every ablation agent is evaluated: unattacked, under MAS, and under noise of the same size."""
 
@@ -64,8 +63,7 @@ ARMS = (
         ("--recipe", "authors-head", *RAN_WITH, "--adversary", "random-full"), ("robust-l1",), seeds=(0, 1),
         episodes=SHORT_EPISODES, reference="authors-head"),
     Arm("authors", "the authors' whole agent: separate 3x128 networks, their PPO settings, time limit terminal",
-        ("--recipe", "authors", *RAN_WITH, "--no-ppo.anneal-learning-rate", "--no-ppo.anneal-clip-range"),
-        ("nominal", "robust-l1"), episodes=SHORT_EPISODES),
+        ("--recipe", "authors", *RAN_WITH), ("nominal", "robust-l1"), episodes=SHORT_EPISODES),
     Arm("authors-head-l2", "(authors-head) trained under the l2 attack",
         ("--recipe", "authors-head", *RAN_WITH), ("robust-l2",), seeds=(0, 1), episodes=SHORT_EPISODES,
         reference="authors-head"),

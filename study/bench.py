@@ -1,11 +1,11 @@
 """Throughput in environment steps per second, measured in one process on this machine.
 
 Raw stepping with random actions is the ceiling; training (rollout, attack, PPO update, logging
-excluded) is reported against it, for the study's agent (recipe authors) and the one it started
-with (recipe ours), and the study's agent with its loss's gradient written out by hand
-(`--ppo.gradients manual`). Measurements are interleaved in several short rounds (raw, nominal, robust,
-ours nominal, ours robust, raw, ...) so that a drift of the machine's speed hits every
-figure alike; each ratio is taken within a round and reported as its median and range over the
+excluded) is reported against it, for the study's agent (recipe authors-head, the defaults) and
+for the authors' whole agent (recipe authors), whose update dominates its time, with autograd and
+with the loss's gradient written out by hand (`--ppo.gradients manual`). Measurements are
+interleaved in several short rounds (raw, nominal, robust, authors, authors manual, raw, ...) so
+that a drift of the machine's speed hits every figure alike; each ratio is taken within a round and reported as its median and range over the
 rounds. Results merge into `<results>/bench.json`.
 """
 
@@ -77,13 +77,10 @@ def _spread(values: list[float], digits: int = 3) -> dict:
 def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
     """`rounds` interleaved rounds of every measurement, `steps` environment steps each."""
     torch.set_num_threads(1)
-    # the study's agent (recipe authors, the defaults; also with --ppo.gradients manual) and the
-    # agent it started with (recipe ours)
     configs = {"nominal": RunConfig(agent="nominal", episodes=10**9),
                "robust_l2": RunConfig(agent="robust-l2", episodes=10**9),
-               "manual_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "manual"}),
-               "ours_nominal": _recipe("ours", "nominal"),
-               "ours_robust_l2": _recipe("ours", "robust-l2")}
+               "authors_nominal": _recipe("authors", "nominal"),
+               "authors_manual_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "manual"})}
     measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium", *configs)}
     for _ in range(rounds):
         measured["raw"].append(raw_env_steps_per_s(configs["nominal"], steps))
@@ -99,14 +96,11 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         "train_nominal_steps_per_s": _spread(measured["nominal"], 0),
         "train_robust_l2_steps_per_s": _spread(measured["robust_l2"], 0),
         "train_nominal_vs_raw_env": _spread(ratio("nominal", "raw")),
-        "train_manual_gradients_nominal_steps_per_s": _spread(measured["manual_nominal"], 0),
-        "train_manual_gradients_speedup": _spread(ratio("manual_nominal", "nominal")),
+        "train_nominal_vs_raw_gymnasium_env": _spread(ratio("nominal", "raw_gymnasium")),
         "train_robust_vs_nominal_cost": _spread(ratio("nominal", "robust_l2")),
-        "train_ours_nominal_steps_per_s": _spread(measured["ours_nominal"], 0),
-        "train_ours_robust_l2_steps_per_s": _spread(measured["ours_robust_l2"], 0),
-        "train_ours_nominal_vs_raw_env": _spread(ratio("ours_nominal", "raw")),
-        "train_ours_nominal_vs_raw_gymnasium_env": _spread(ratio("ours_nominal", "raw_gymnasium")),
-        "train_ours_robust_vs_nominal_cost": _spread(ratio("ours_nominal", "ours_robust_l2")),
+        "train_authors_nominal_steps_per_s": _spread(measured["authors_nominal"], 0),
+        "train_authors_manual_gradients_nominal_steps_per_s": _spread(measured["authors_manual_nominal"], 0),
+        "train_authors_manual_gradients_speedup": _spread(ratio("authors_manual_nominal", "authors_nominal")),
     }
     path = Path(results_dir) / "bench.json"
     write_json_atomic(path, {**numbers, "num_envs": configs["nominal"].env.num_envs, "steps_per_measurement": steps,

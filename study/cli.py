@@ -76,7 +76,7 @@ def build_config(cls, values: dict, fixed: dict | None = None):
 
 def with_recipe(values: dict) -> dict:
     """The flags given, on top of the values of the recipe they name (RECIPES)."""
-    recipe = values.get("recipe") or "authors"
+    recipe = values.get("recipe") or RunConfig.recipe
     if recipe not in RECIPES:
         raise ConfigError(f"unknown recipe {recipe!r}; known: {', '.join(RECIPES)}")
     given = {key: value for key, value in values.items() if value is not None}

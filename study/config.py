@@ -45,38 +45,39 @@ class EnvConfig:
 class PPOConfig:
     """Proximal policy optimisation of a Gaussian actor-critic (docs/method.md, "Agent recipes").
 
-    The defaults are the authors' agent (recipe `authors`), which the ablation chose for the study;
-    recipe `ours` is the agent this study started with."""
+    The defaults are recipe `authors-head`, the study's agent: the authors' bounded policy head on
+    this study's PPO settings. Recipe `authors` sets the authors' whole agent (the values named
+    "the authors'" below), recipe `ours` the agent this study started with."""
 
-    architecture: str = "separate"
+    architecture: str = "shared"
     """'shared': one tanh trunk for policy and value (the paper's words); 'separate': tanh policy MLP, ReLU value MLP (the authors' code)"""
-    hidden_sizes: tuple[int, ...] = (128, 128, 128)
-    """widths of the hidden layers (of each network when separate)"""
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    """widths of the hidden layers (of each network when separate; the authors' 128, 128, 128)"""
     policy_head: str = "tanh-softplus"
     """'linear': unbounded mean, std = exp(param); 'tanh-softplus': mean = tanh(.) in the bounds, variance = softplus(param) (the authors')"""
-    rollout_steps: int = 128
-    """steps per environment between two updates (batch = rollout_steps * num_envs; the authors' 2,048 with 16)"""
-    minibatch_size: int = 64
-    """samples per gradient step"""
+    rollout_steps: int = 256
+    """steps per environment between two updates (batch = rollout_steps * num_envs; the authors' 2,048 is 128 with 16)"""
+    minibatch_size: int = 1024
+    """samples per gradient step (the authors' 64)"""
     update_epochs: int = 10
     """passes over each batch"""
-    learning_rate: float = 3e-4
-    """Adam learning rate at the first update"""
+    learning_rate: float = 1e-3
+    """Adam learning rate at the first update (the authors' 3e-4)"""
     anneal_learning_rate: bool = True
-    """decay the learning rate linearly to zero over the training episodes (ChainerRL's PPO example, which the authors' code follows)"""
-    gamma: float = 0.99
-    """discount factor"""
-    gae_lambda: float = 0.95
-    """GAE lambda"""
+    """decay the learning rate linearly to zero over the training episodes (the authors' code: constant; ChainerRL's PPO example decays it)"""
+    gamma: float = 0.999
+    """discount factor (the authors' 0.99)"""
+    gae_lambda: float = 0.98
+    """GAE lambda (the authors' 0.95)"""
     clip_coef: float = 0.2
     """PPO surrogate clipping range at the first update"""
-    anneal_clip_range: bool = True
+    anneal_clip_range: bool = False
     """decay the clipping range linearly to zero over the training episodes, as ChainerRL's PPO example does"""
-    value_coef: float = 2.0
-    """weight of the value loss (1/2 squared error) in the joint loss; ChainerRL's 1.0 on the plain squared error"""
+    value_coef: float = 0.5
+    """weight of the value loss (1/2 squared error) in the joint loss; the authors' ChainerRL 1.0 on the plain squared error is 2.0 here"""
     entropy_coef: float = 0.0
     """weight of the entropy bonus in the joint loss"""
-    max_grad_norm: float = math.inf
+    max_grad_norm: float = 0.5
     """global gradient-norm clip ("inf": none, as the authors)"""
     reward_scale: float = 0.01
     """rewards are multiplied by this before learning (the authors' 0.01)"""
@@ -84,11 +85,11 @@ class PPOConfig:
     """normalised observations are clipped to [-obs_clip, obs_clip]"""
     init_log_std: float = 0.0
     """initial log standard deviation of the Gaussian actor"""
-    advantage_normalization: str = "batch"
+    advantage_normalization: str = "minibatch"
     """standardise advantages per 'minibatch', over the whole 'batch' (the authors'), or 'none'"""
-    time_limit: str = "terminal"
+    time_limit: str = "bootstrap"
     """at the 1000-step limit: 'bootstrap' V(final observation), or treat it as 'terminal' (ChainerRL, the authors')"""
-    normalizer_update: str = "rollout"
+    normalizer_update: str = "step"
     """update the observation normaliser every 'step', or once per 'rollout' at update time (the authors')"""
     gradients: str = "autograd"
     """how the loss's gradient is computed: 'autograd' (torch's backward) or 'manual' (study/backprop.py: the same gradient written out, faster, equal up to float rounding)"""
@@ -122,8 +123,8 @@ class RunConfig:
     """seed of python, numpy, torch and the environments"""
     profile: str = "paper"
     """named size profile: paper, quick, smoke or ablation"""
-    recipe: str = "authors"
-    """named bundle of agent settings applied before the other flags: authors (the defaults), ours or authors-head"""
+    recipe: str = "authors-head"
+    """named bundle of agent settings applied before the other flags: authors-head (the defaults: it trains stably to the paper's length, the authors' whole agent does not), authors or ours"""
     variant: str = ""
     """arm of the ablation this run belongs to (empty for the study itself); prefixes the run name"""
     adversary: str = "mas"
@@ -220,19 +221,43 @@ OURS = {
     "ppo.normalizer_update": "step",
 }
 """The agent this study started with (shared 2 x 64 trunk, unbounded mean, 16 x 256 samples per
-update, minibatch 1,024, ...): the ablation's `default` arm, and the field defaults before the
-study switched to the authors' agent."""
+update, minibatch 1,024, ...): the ablation's `default` arm. Configs written before a field
+existed are read with these values (from_dict)."""
+
+AUTHORS = {
+    "ppo.architecture": "separate",
+    "ppo.hidden_sizes": (128, 128, 128),
+    "ppo.policy_head": "tanh-softplus",
+    "ppo.rollout_steps": 128,
+    "ppo.minibatch_size": 64,
+    "ppo.update_epochs": 10,
+    "ppo.learning_rate": 3e-4,
+    "ppo.anneal_learning_rate": False,
+    "ppo.anneal_clip_range": False,
+    "ppo.gamma": 0.99,
+    "ppo.gae_lambda": 0.95,
+    "ppo.value_coef": 2.0,
+    "ppo.entropy_coef": 0.0,
+    "ppo.max_grad_norm": math.inf,
+    "ppo.advantage_normalization": "batch",
+    "ppo.time_limit": "terminal",
+    "ppo.normalizer_update": "rollout",
+}
+"""The authors' whole agent as their code and checkpoint have it (docs/method.md): separate 3 x 128
+networks, 2,048 samples per update (16 environments x 128 steps), minibatch 64, lr 3e-4 constant,
+gamma 0.99, lambda 0.95, no gradient clipping, advantages standardised over the batch, the time
+limit terminal, the normaliser updated per rollout."""
 
 RECIPES: dict[str, dict[str, object]] = {
-    "authors": {},
-    "ours": OURS,
     "authors-head": {**OURS, "ppo.policy_head": "tanh-softplus"},
+    "authors": AUTHORS,
+    "ours": OURS,
 }
 """Named bundles of agent settings (dotted field -> value) on top of the field defaults.
-`authors` is the whole agent of the authors' code as docs/method.md describes it (the defaults:
-one update every 2,048 samples as 16 environments x 128 steps, minibatch 64, lr 3e-4, ...);
-`ours` is the agent this study started with; `authors-head` is `ours` with the authors' bounded
-policy head alone. Flags given beside a recipe override it."""
+`authors-head` (the defaults; the study's agent) is `ours` with the authors' bounded policy head;
+`authors` is the authors' whole agent; `ours` is the agent this study started with. Each lists
+every value it sets, so it does not depend on the field defaults; flags given beside a recipe
+override it."""
 
 LEGACY_RECIPE_NAMES = {"default": "ours"}
 """recipe names that configs written before the switch to the authors' agent carry"""

@@ -28,13 +28,15 @@ def test_authors_recipe_sets_their_values_and_flags_override_it():
     ppo = config.ppo
     assert (ppo.architecture, ppo.policy_head, ppo.hidden_sizes) == ("separate", "tanh-softplus", (128, 128, 128))
     assert ppo.rollout_steps * config.env.num_envs == 2048 and ppo.minibatch_size == 64 and ppo.update_epochs == 10
-    assert (ppo.learning_rate, ppo.anneal_learning_rate, ppo.gamma, ppo.gae_lambda) == (3e-4, True, 0.99, 0.95)
-    assert ppo.clip_coef == 0.2 and ppo.anneal_clip_range
+    assert (ppo.learning_rate, ppo.anneal_learning_rate, ppo.gamma, ppo.gae_lambda) == (3e-4, False, 0.99, 0.95)
+    assert ppo.clip_coef == 0.2 and not ppo.anneal_clip_range
     assert ppo.advantage_normalization == "batch" and ppo.time_limit == "terminal" and math.isinf(ppo.max_grad_norm)
     assert flat_params(config)["recipe"] == "authors"
     assert recipe_config("authors", **{"ppo.gamma": 0.999}).ppo.gamma == 0.999
     assert recipe_config("authors-head").ppo.policy_head == "tanh-softplus"
     assert recipe_config("authors-head").ppo.architecture == "shared"
+    assert flat_params(recipe_config("authors-head")) == flat_params(RunConfig(profile="smoke", episodes=40))
+    assert RunConfig().recipe == "authors-head"  # the study's agent: the field defaults are its values
     assert set(RECIPES) >= {"ours", "authors-head", "authors"}
     with pytest.raises(ConfigError, match="recipe"):
         with_recipe({"recipe": "theirs"})
@@ -147,14 +149,14 @@ def test_diagnostics_of_a_hand_made_episode():
 
 def test_learning_rate_and_clip_range_decay_together_and_linearly_over_the_episodes():
     """ChainerRL's PPO example decays both to 0; the update rows record what each update used."""
-    annealed = study.train.train(recipe_config("authors", episodes=60)).updates
+    annealed = study.train.train(recipe_config("authors", episodes=60, **{
+        "ppo.anneal_learning_rate": True, "ppo.anneal_clip_range": True})).updates
     assert len(annealed) >= 2
     lrs = np.array([row["learning_rate"] for row in annealed])
     clips = np.array([row["clip_range"] for row in annealed])
     assert np.all(np.diff(clips) < 0) and 0 < clips[-1] < clips[0] <= 0.2
     np.testing.assert_allclose(lrs / 3e-4, clips / 0.2, rtol=1e-12)  # one schedule for both
-    constant = study.train.train(recipe_config("authors", episodes=60, **{
-        "ppo.anneal_learning_rate": False, "ppo.anneal_clip_range": False})).updates
+    constant = study.train.train(recipe_config("authors", episodes=60)).updates  # the authors' code
     assert {row["clip_range"] for row in constant} == {0.2} and {row["learning_rate"] for row in constant} == {3e-4}
 
 

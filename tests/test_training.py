@@ -89,7 +89,7 @@ def test_loaded_agent_acts_like_the_trained_one_and_training_is_deterministic(sm
 
     torch.manual_seed(config.seed)
     fresh = ActorCritic.from_config(config)  # the initial weights of the run
-    assert not torch.equal(fresh.policy_net[0].weight, retrained.agent.policy_net[0].weight), "no PPO update happened"
+    assert not torch.equal(fresh.trunk[0].weight, retrained.agent.trunk[0].weight), "no PPO update happened"
 
     loaded = load_agent(receipt["run_id"], results)
     obs = np.random.default_rng(0).normal(size=(64, 8)).astype(np.float32)
