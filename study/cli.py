@@ -157,19 +157,19 @@ def main(argv: list[str] | None = None) -> int:
             experiment_id = ensure_experiment(get_profile(args.profile).name, args.results_dir)
             print(f"store ready: experiment {experiment_id} for profile {args.profile}")
             return 0
+        # The config is checked before the job's modules (torch, MLflow: seconds) are imported,
+        # so a bad flag fails at once.
         if args.command == "train":
-            from study.jobs import train_job
-
             profile = get_profile(values.get("profile") or "paper")
             fixed = {"episodes": profile.train_episodes}
             if args.init_from_receipt is not None:
                 values["init_from"] = read_receipt(args.init_from_receipt)["run_id"]
             config = build_config(RunConfig, with_recipe(values), fixed)
+            from study.jobs import train_job
+
             train_job(config, args.results_dir, progress=not args.no_progress, command=command)
             return 0
         if args.command == "evaluate":
-            from study.jobs import evaluate_job
-
             profile = get_profile(args.profile)
             if args.seed is not None and args.seed < 0:
                 raise ConfigError(f"seed must be non-negative, got {args.seed}")
@@ -180,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
                            if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id", "sweep")}
             configs = [build_config(EvalConfig, eval_values, {"environment": env, "episodes": profile.eval_episodes})
                        for env in args.environments]
+            from study.jobs import evaluate_job
+
             evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
                          run_id=run_id, progress=not args.no_progress, command=command, sweep=args.sweep)
             return 0

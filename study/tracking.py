@@ -15,8 +15,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import torch
-
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 from study.config import RunConfig, config_hash, flat_params, from_dict, get_profile, to_dict
@@ -249,6 +247,8 @@ def log_config(run: TrackedRun, config) -> None:
 
 def save_weights(run: TrackedRun, state_dict: dict[str, torch.Tensor]) -> None:
     """The state dict alone (tensors only), so it loads with torch.load(weights_only=True)."""
+    import torch  # here, not at the top: `python -m study --help`, a bad flag and `status` need no torch
+
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "weights.pt"
         torch.save(state_dict, path)
@@ -280,6 +280,8 @@ def load_training_config(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> Ru
 
 def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS):
     """Rebuild the trained policy of a training run from the store (no unpickling of code)."""
+    import torch
+
     from study.agent import ActorCritic
 
     get_run(run_id, results_dir)
