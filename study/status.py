@@ -3,8 +3,8 @@
 A job is done when its receipt exists, running when its log changed in the last two minutes
 (a killed job's log goes quiet), missing otherwise. The estimate of the time left sums the
 expected duration of every job not done (the median of the finished jobs of the same stage, arm
-and kind, else of the same stage and kind, else of the stage), minus what the running ones
-already spent, over the cores make uses.
+and kind, else of the same stage and kind, else of the stage, which the text then says), minus
+what the running ones already spent, over the cores make uses.
 """
 
 from __future__ import annotations
@@ -59,6 +59,7 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
     lines = [f"{profile}: {sum(s == 'done' for s in states.values())} of {len(all_jobs)} jobs done"]
     left = 0.0
     unknown: list[str] = []  # stages with jobs to do and none finished to time them by
+    proxied: list[str] = []  # kinds with jobs to do and none finished: timed by their stage's other kinds
     for stage in STAGES:
         stage_jobs = [job for job in all_jobs if job.stage == stage]
         counts = {state: sum(states[job] == state for job in stage_jobs) for state in ("done", "running", "missing")}
@@ -75,6 +76,8 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             alike = [d for j, d in durations.items() if j.stage == stage and _arm(j) == _arm(job) and j.kind == job.kind]
             same_kind = [d for j, d in durations.items() if j.stage == stage and j.kind == job.kind]
             known = [d for d in (alike or same_kind or finished) if d is not None]
+            if known and not same_kind and job.kind not in proxied:
+                proxied.append(job.kind)
             expected = statistics.median(known) if known else None
             if expected is None:
                 if stage not in unknown:
@@ -87,9 +90,14 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
         if unknown and not left:
             lines.append(f"  time left: unknown until a job of each stage has finished (none yet of {' and '.join(unknown)})")
         else:
-            bound = f"at least {left / cores / 60:.0f} min" if unknown else f"about {left / cores / 60:.0f} min"
+            # a stage nobody can time makes the sum a lower bound; a kind timed by others, a rough one
+            word = "roughly" if proxied else "at least" if unknown else "about"
+            bound = f"{word} {left / cores / 60:.0f} min"
+            notes = [f"none finished yet to time {' and '.join(unknown)}"] if unknown else []
+            if proxied:
+                notes.append(f"{' and '.join(proxied)} timed by other kinds' jobs")
             lines.append(f"  time left: {bound} on {cores} cores (median duration of the finished jobs of each stage, "
-                         "arm and kind" + (f"; none finished yet to time {' and '.join(unknown)}" if unknown else "") + ")")
+                         "arm and kind" + "".join(f"; {note}" for note in notes) + ")")
     if one_line:
         return lines[0] + ("; " + lines[-1].strip() if len(lines) > 3 and "time left" in lines[-1] else "")
     return "\n".join(lines)

@@ -26,13 +26,14 @@ def test_status_with_one_job_missing_and_one_running(tmp_path, capsys):
     assert "train     done   2   running   1   missing   0" in text
     assert "evaluate  done   1   running   0   missing   2" in text
     assert "running: robust-l2-seed0" in text
-    # left: the running training (600 s median, minus the ~0 s it has run) + 2 evaluations of 60 s, over 2 cores
-    assert "time left: about 6 min on 2 cores" in text
+    # left: the running training (600 s median, minus the ~0 s it has run) + 2 evaluations of 60 s, over 2 cores;
+    # no robust-l2 training and no robust evaluation has finished, so those are timed by the other kinds'
+    assert "time left: roughly 6 min on 2 cores" in text and "robust-l2 and robust-l1 timed by other kinds' jobs" in text
     old = time.time() - 3600  # a log that went quiet an hour ago is a killed job, not a running one
     os.utime(log, (old, old))
     assert "train     done   2   running   0   missing   1" in report("smoke", tmp_path, cores=2)
     assert main(["status", "--profile", "smoke", "--results-dir", str(tmp_path), "--line"]) == 0
-    assert capsys.readouterr().out.startswith("smoke: 3 of 6 jobs done; time left: about")
+    assert capsys.readouterr().out.startswith("smoke: 3 of 6 jobs done; time left: roughly")
     assert main(["status", "--profile", "nope", "--results-dir", str(tmp_path)]) == 2
 
 
@@ -54,8 +55,15 @@ def test_a_stage_without_a_finished_job_makes_the_estimate_a_lower_bound(tmp_pat
     path = tmp_path / "smoke" / "receipts" / "train" / "nominal-seed0.json"
     path.parent.mkdir(parents=True)
     path.write_text(json.dumps({"run_id": "nominal", "seconds": 600.0}))
-    text = report("smoke", tmp_path, cores=2)
-    assert "time left: at least 10 min on 2 cores" in text and "none finished yet to time evaluate" in text
+    text = report("smoke", tmp_path, cores=2)  # the robust trainings are timed by the nominal one
+    assert "time left: roughly 10 min on 2 cores" in text and "none finished yet to time evaluate" in text
+    assert "robust-l1 and robust-l2 timed by other kinds' jobs" in text
+    for kind in ("nominal", "robust-l1", "robust-l2"):  # quick: seed 0 of every kind done, seed 1 left
+        path = tmp_path / "quick" / "receipts" / "train" / f"{kind}-seed0.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"run_id": kind, "seconds": 600.0}))
+    text = report("quick", tmp_path, cores=2)
+    assert "time left: at least 15 min on 2 cores" in text and "timed by other kinds" not in text
 
 
 def test_nothing_finished_yet_makes_the_time_left_unknown(tmp_path):
