@@ -31,6 +31,9 @@ FIGURES ?= paper_figures
 # Extra flags of every `python -m study train` / `evaluate` job, e.g. TRAIN_FLAGS="--ppo.learning-rate 3e-4".
 TRAIN_FLAGS ?=
 EVAL_FLAGS ?=
+# MLflow 3 sends usage telemetry from every process (jobs, `make ui`, the tracking server) unless
+# told not to; the study talks to its own store only. MLFLOW_DISABLE_TELEMETRY=false allows it.
+export MLFLOW_DISABLE_TELEMETRY ?= true
 
 # Independent jobs run on every core unless the user chose: a -j on the command line always
 # wins; an exported MAKEFLAGS=-jN and make >= 4.4 (which shows -j to the makefile) are honoured here.

@@ -188,3 +188,23 @@ def test_make_ui_without_a_store_says_how_to_make_one(tmp_path):
     assert done.returncode != 0
     assert "no store at" in done.stderr and "make train PROFILE=smoke" in done.stderr
     assert not (tmp_path / "none").exists()
+
+
+def test_processes_of_the_study_send_no_mlflow_telemetry():
+    """MLflow 3 phones home from every process unless told not to; the study's processes say no.
+    The check runs outside pytest's and CI's variables, which MLflow itself reads as "testing"."""
+    ci_markers = {"PYTEST_CURRENT_TEST", "GITHUB_ACTIONS", "CI", "CIRCLECI", "GITLAB_CI", "JENKINS_URL", "TRAVIS",
+                  "TF_BUILD", "BITBUCKET_BUILD_NUMBER", "CODEBUILD_BUILD_ARN", "BUILDKITE", "TEAMCITY_VERSION",
+                  "CLOUD_RUN_EXECUTION", "RUNBOT_HOST_URL", "RUNBOT_BUILD_NAME", "RUNBOT_WORKER_ID",
+                  "MLFLOW_DISABLE_TELEMETRY", "DO_NOT_TRACK"}
+    env = {k: v for k, v in helpers.clean_env().items() if k not in ci_markers}
+    probe = "import {}; from mlflow.telemetry.utils import is_telemetry_disabled as off; print(off())"
+    root = Path(__file__).resolve().parent.parent
+    answers = [subprocess.run([sys.executable, "-c", probe.format(module)], env=env, cwd=root, capture_output=True,
+                              text=True, check=True).stdout.strip() for module in ("os", "study.tracking")]
+    assert answers == ["False", "True"]  # on by default in MLflow; off once the study is imported
+    # what make starts (jobs, `make ui`, the tracking server) has it in its environment
+    shown = subprocess.run(["make", "-s", "--no-print-directory", "-C", str(root), "--eval",
+                            "show-telemetry: ; @echo $$MLFLOW_DISABLE_TELEMETRY", "show-telemetry"],
+                           env=env, capture_output=True, text=True, check=True).stdout.strip()
+    assert shown == "true"
