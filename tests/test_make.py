@@ -250,7 +250,7 @@ def test_each_job_prints_a_one_line_summary(scenario):
     assert scenario["nominal"].returncode == 0, scenario["nominal"].stderr
     episodes = PROFILES[PROFILE].train_episodes
     assert re.search(rf"^nominal-seed0: {episodes} episodes, .* steps .* run [0-9a-f]{{32}}$", out, flags=re.M), out
-    assert "robust" not in out
+    assert not re.search(r"^(train )?robust-l\d-seed", out, flags=re.M), out  # train-nominal ran no robust job
     reproduce = scenario["reproduce"].stdout
     for run in RUNS:
         assert re.search(rf"^eval {run}: nominal -?\d", reproduce, flags=re.M), reproduce
