@@ -162,18 +162,16 @@ _ACTIVATIONS = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu}
 
 def _forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     """net(x) for an MLP of Linear and activation modules, without the module-call overhead
-    (this runs 320 times per 2,048 samples in the authors' recipe); the same operations.
-
-    The layer list (parameters and activation functions) is read once and kept on the net: the
-    parameters stay the same objects for the module's life (optimisers and load_state_dict
-    write into them)."""
+    (this runs 320 times per 2,048 samples in the authors' recipe); the same operations."""
     for step in mlp_steps(net):
         x = F.linear(x, *step) if isinstance(step, tuple) else step(x)
     return x
 
 
 def mlp_steps(net: nn.Sequential) -> list:
-    """The MLP as a list of (weight, bias) tuples and activation functions, read once and kept on it."""
+    """The MLP as a list of (weight, bias) tuples and activation functions, read once and kept on
+    the net: the parameters stay the same objects for the module's life (optimisers and
+    load_state_dict write into them)."""
     steps = net.__dict__.get("_fast_steps")
     if steps is None:
         steps = [linear_parameters(layer) if isinstance(layer, nn.Linear) else _ACTIVATIONS[type(layer)] for layer in net]
