@@ -227,9 +227,7 @@ $(R)/receipts/sweep/$(1)/b$(2).json: $(R)/receipts/train/$(1).json | $(STORE) $(
 	  > $(R)/logs/sweep/$(1)-b$(2).log 2>&1 || $$(call show_failure,sweep $(1) b$(2),$(R)/logs/sweep/$(1)-b$(2).log)
 	@tail -n 1 $(R)/logs/sweep/$(1)-b$(2).log
 endef
-ifneq ($(filter sweep sweep-jobs,$(MAKECMDGOALS)),)
 $(foreach run,$(RUNS),$(foreach b,$(SWEEP_BUDGETS),$(eval $(call sweep_rule,$(run),$(b)))))
-endif
 
 ifeq ($(EXECUTOR),make)
 sweep-jobs: $(SWEEP_RECEIPTS) ## evaluate every trained agent of PROFILE at every budget of the sweep (resumable)
