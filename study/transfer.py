@@ -13,6 +13,10 @@ metrics, artifacts and status; the tag `study.original_run_id` keeps the exporte
 that name another exported run (`study.training_run_id`) are mapped to the imported ids. The
 receipts are written again with the new ids, so make sees the jobs as done and a study moves to
 a new machine mid-way. Importing twice imports nothing the second time.
+
+Exported ids are the first store's: a run that was imported is exported under its original id
+(and tags and receipts that name it say that id), so a study carried on on a second machine
+exports only the runs made there, and its receipts stay the ones that were committed.
 """
 
 from __future__ import annotations
@@ -49,26 +53,36 @@ def _receipt_run_ids(receipt: dict) -> list[str]:
 
 
 def export_runs(profile: str, results_dir: Path) -> list[str]:
-    """Export every run the profile's receipts name; returns the run ids written (new ones only)."""
+    """Export every run the profile's receipts name; returns the exported ids written (new ones only)."""
     store = tracking.client(results_dir)
     target = export_dir(results_dir, profile)
     receipts = _receipts(results_dir, profile)
     if not receipts:
         raise StoreError(f"no receipts under {Path(results_dir) / profile / 'receipts'}: nothing to export")
+    exported_ids = _original_ids(store, profile, results_dir)
     written = []
     for receipt_path in receipts:
         receipt = json.loads(receipt_path.read_text())
         relative = receipt_path.relative_to(Path(results_dir) / profile / "receipts")
-        write_bytes_atomic(target / "receipts" / relative, receipt_path.read_bytes())
+        write_json_atomic(target / "receipts" / relative, _map_receipt(receipt, exported_ids))
         for run_id in _receipt_run_ids(receipt):
-            if (target / run_id / "run.json").exists():
+            exported_id = exported_ids.get(run_id, run_id)
+            if (target / exported_id / "run.json").exists():
                 continue
-            _export_run(store, run_id, target / run_id)
-            written.append(run_id)
+            _export_run(store, run_id, target / exported_id, exported_ids)
+            written.append(exported_id)
     return written
 
 
-def _export_run(store, run_id: str, folder: Path) -> None:
+def _original_ids(store, profile: str, results_dir: Path) -> dict[str, str]:
+    """{this store's id: the exported id it was imported from}, for every imported run of the profile."""
+    experiment_id = tracking.require_experiment(profile, results_dir)
+    return {run.info.run_id: run.data.tags[TAG_ORIGINAL] for run in store.search_runs(
+        [experiment_id], f"tags.`{TAG_ORIGINAL}` != ''", max_results=50_000) if TAG_ORIGINAL in run.data.tags}
+
+
+def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) -> None:
+    """One run into `folder`; ids of runs (its own, and in its run-naming tags) as `exported_ids` maps them."""
     run = store.get_run(run_id)
     if run.info.status != "FINISHED":
         raise StoreError(f"run {run_id} is {run.info.status}; only FINISHED runs are exported")
@@ -83,11 +97,12 @@ def _export_run(store, run_id: str, folder: Path) -> None:
             staging / "metrics.parquet", index=False)
         for item in store.list_artifacts(run_id):
             store.download_artifacts(run_id, item.path, str(staging / "artifacts"))
-        info = {"run_id": run_id, "run_name": run.info.run_name, "status": run.info.status,
+        tags = {k: exported_ids.get(v, v) if k in RUN_ID_TAGS else v for k, v in run.data.tags.items()
+                if k != TAG_ORIGINAL and (not k.startswith("mlflow.") or k in KEPT_MLFLOW_TAGS)}
+        info = {"run_id": exported_ids.get(run_id, run_id), "run_name": run.info.run_name, "status": run.info.status,
                 "start_time": run.info.start_time, "end_time": run.info.end_time,
                 "experiment": store.get_experiment(run.info.experiment_id).name,
-                "params": dict(sorted(run.data.params.items())), "tags": dict(sorted(
-                    (k, v) for k, v in run.data.tags.items() if not k.startswith("mlflow.") or k in KEPT_MLFLOW_TAGS))}
+                "params": dict(sorted(run.data.params.items())), "tags": dict(sorted(tags.items()))}
         (staging / "run.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
         folder.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(staging), str(folder))  # a whole folder or none
@@ -134,14 +149,19 @@ def import_runs(profile: str, source: Path, results_dir: Path) -> dict[str, str]
     return mapping
 
 
+def _map_receipt(receipt: dict, mapping: dict[str, str]) -> dict:
+    """The receipt with every run id it names mapped (ids not in `mapping` stay)."""
+    receipt = json.loads(json.dumps(receipt))
+    for key in RUN_ID_RECEIPT_KEYS:
+        if key in receipt:
+            receipt[key] = mapping.get(receipt[key], receipt[key])
+    for cell in receipt.get("environments", {}).values():
+        cell["run_id"] = mapping.get(cell["run_id"], cell["run_id"])
+    return receipt
+
+
 def _write_receipts(source: Path, target: Path, mapping: dict[str, str]) -> None:
     for path in sorted(source.rglob("*.json")):
-        receipt = json.loads(path.read_text())
-        for key in RUN_ID_RECEIPT_KEYS:
-            if key in receipt:
-                receipt[key] = mapping.get(receipt[key], receipt[key])
-        for cell in receipt.get("environments", {}).values():
-            cell["run_id"] = mapping.get(cell["run_id"], cell["run_id"])
         destination = target / path.relative_to(source)
         if not destination.exists():
-            write_json_atomic(destination, receipt)
+            write_json_atomic(destination, _map_receipt(json.loads(path.read_text()), mapping))

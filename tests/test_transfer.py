@@ -1,6 +1,7 @@
 """Export of finished runs to files and import into a fresh store: the agents act exactly as before."""
 
 import json
+import shutil
 
 import numpy as np
 import torch
@@ -46,3 +47,29 @@ def test_export_import_round_trip_on_a_fresh_store(tmp_path):
     # a second import adds nothing
     assert main(["import", "--profile", "smoke", "--from", str(exported), "--results-dir", str(fresh)]) == 0
     assert len(store.search_runs([tracking.require_experiment("smoke", fresh)])) == 3
+
+
+def test_a_study_carried_on_elsewhere_exports_only_its_new_runs_under_the_first_stores_ids(tmp_path):
+    source, second = tmp_path / "source", tmp_path / "second"
+    common = ["--profile", "smoke", "--no-progress"]
+    assert main(["train", "--agent", "nominal", "--seed", "0", "--results-dir", str(source), *common]) == 0
+    assert main(["export", "--profile", "smoke", "--results-dir", str(source)]) == 0
+    original_id = json.loads((source / "smoke/receipts/train/nominal-seed0.json").read_text())["run_id"]
+    # the second machine: the committed folder in its place, imported, then one more job
+    committed = export_dir(second, "smoke")
+    shutil.copytree(export_dir(source, "smoke"), committed)
+    before = {p: p.read_bytes() for p in committed.rglob("*") if p.is_file()}
+    assert main(["import", "--profile", "smoke", "--from", str(committed), "--results-dir", str(second)]) == 0
+    receipt = second / "smoke/receipts/train/nominal-seed0.json"
+    assert json.loads(receipt.read_text())["run_id"] != original_id
+    assert main(["evaluate", "--train-receipt", str(receipt), "--sweep", "--attack.budget", "0.5",
+                 "--environments", "mas-l1", "--results-dir", str(second), *common]) == 0
+    assert main(["export", "--profile", "smoke", "--results-dir", str(second)]) == 0
+    after = {p: p.read_bytes() for p in committed.rglob("*") if p.is_file()}
+    assert {p: after[p] for p in before} == before  # the committed runs and receipts, byte for byte
+    new_runs = [json.loads(p.read_text()) for p in committed.glob("*/run.json") if p.parent.name != original_id]
+    assert len(new_runs) == 1 and new_runs[0]["tags"][tracking.TAG_TRAINING_RUN] == original_id
+    assert TAG_ORIGINAL not in new_runs[0]["tags"]
+    sweep_receipt = json.loads((committed / "receipts/sweep/nominal-seed0/b0.5.json").read_text())
+    assert sweep_receipt["training_run_id"] == original_id
+    assert sweep_receipt["environments"]["mas-l1"]["run_id"] == new_runs[0]["run_id"]
