@@ -161,7 +161,8 @@ def _map_receipt(receipt: dict, mapping: dict[str, str]) -> dict:
 
 
 def _write_receipts(source: Path, target: Path, mapping: dict[str, str]) -> None:
-    for path in sorted(source.rglob("*.json")):
+    """Training receipts first: make remakes a receipt older than the training receipt it depends on."""
+    for path in sorted(source.rglob("*.json"), key=lambda p: (p.relative_to(source).parts[0] != "train", p)):
         destination = target / path.relative_to(source)
         if not destination.exists():
             write_json_atomic(destination, _map_receipt(json.loads(path.read_text()), mapping))

@@ -44,6 +44,9 @@ def test_export_import_round_trip_on_a_fresh_store(tmp_path):
     assert {r.data.tags[tracking.TAG_TRAINING_RUN] for r in evaluations} == {new_id}
     eval_receipt = json.loads((fresh / "smoke/receipts/evaluate/nominal-seed0.json").read_text())
     assert eval_receipt["training_run_id"] == new_id
+    # written after the training receipt it depends on, or make would evaluate again
+    train_time = (fresh / "smoke/receipts/train/nominal-seed0.json").stat().st_mtime_ns
+    assert (fresh / "smoke/receipts/evaluate/nominal-seed0.json").stat().st_mtime_ns >= train_time
     # a second import adds nothing
     assert main(["import", "--profile", "smoke", "--from", str(exported), "--results-dir", str(fresh)]) == 0
     assert len(store.search_runs([tracking.require_experiment("smoke", fresh)])) == 3
