@@ -71,13 +71,14 @@ class AdversarialVectorEnv(gym.vector.VectorWrapper):
         mean, std = self.policy.distribution(torch.as_tensor(self._obs, dtype=torch.float32))
         return self.step_with_distribution(actions, mean, std)
 
-    def step_with_distribution(self, actions, mean: torch.Tensor, std: torch.Tensor):
+    def step_with_distribution(self, actions, mean: torch.Tensor, std: torch.Tensor, **step_kwargs):
         """`step`, for a caller that already holds the policy's Gaussian at the current observations
-        (the training loop): saves recomputing it on every step."""
+        (the training loop): saves recomputing it on every step. step_kwargs go to the inner step
+        (LanderVector's `skip`)."""
         action = torch.as_tensor(actions, dtype=torch.float32)
         result = self.attack(action, mean, std)
         executed = result.action.numpy()
-        obs, reward, terminated, truncated, info = self.env.step(executed)
+        obs, reward, terminated, truncated, info = self.env.step(executed, **step_kwargs)
         self._obs = obs
         info["executed_action"] = executed
         info["attack_delta_norm"] = torch.linalg.vector_norm(result.delta, ord=self.norm_order, dim=-1).numpy()

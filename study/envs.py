@@ -68,13 +68,17 @@ class LanderVector(gym.vector.VectorEnv):
         self._elapsed[:] = 0
         return self._obs.copy(), {}
 
-    def step(self, actions):
+    def step(self, actions, skip: np.ndarray | None = None):
+        """skip: (num_envs,) bool, environments left as they are this step (observation kept, reward
+        0, not done): evaluation stops stepping the environments whose episode it already has."""
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
-        self._elapsed += 1
+        stepped = range(self.num_envs) if skip is None else np.flatnonzero(~skip)
+        self._elapsed[stepped] += 1
         final_obs = None
-        for i, env in enumerate(self.envs):
+        for i in stepped:
+            env = self.envs[i]
             obs, rewards[i], terminated[i], _, _ = env.step(actions[i])
             truncated[i] = self._elapsed[i] >= self.max_episode_steps
             if terminated[i] or truncated[i]:

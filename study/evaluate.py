@@ -44,8 +44,10 @@ def environment_attack(environment: str) -> tuple[str, str] | None:
 def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig()) -> list[EvalEpisode]:
     """Run `config.episodes` episodes, in waves of `config.num_envs` environments reset with their seeds.
 
-    Within a wave every environment plays exactly one episode (the steps of an environment that
-    has already finished are discarded), so episode i always starts from seed env_seed + i.
+    Within a wave every environment plays exactly one episode, so episode i always starts from
+    seed env_seed + i. An environment whose episode is over is no longer stepped, but the policy
+    and the attack still see the whole batch: its rows keep every random draw and every batched
+    operation where they were, so the episodes are those of stepping all (tests/test_rollouts.py).
     """
     torch.set_num_threads(1)
     generator = torch.Generator().manual_seed(config.policy_seed)
@@ -77,10 +79,10 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
             mean, std = agent.distribution(torch.as_tensor(obs, dtype=torch.float32))
             action = mean if config.deterministic else mean + std * torch.randn(mean.shape, generator=generator)
             if attack_spec is not None:  # the adversary sees the Gaussian the action was drawn from
-                obs, reward, terminated, truncated, info = envs.step_with_distribution(action, mean, std)
+                obs, reward, terminated, truncated, info = envs.step_with_distribution(action, mean, std, skip=~running)
                 executed = info["executed_action"]
             else:
-                obs, reward, terminated, truncated, info = envs.step(action.numpy())
+                obs, reward, terminated, truncated, info = envs.step(action.numpy(), skip=~running)
                 executed = np.clip(action.numpy(), -1.0, 1.0)
             returns += reward * running
             lengths += running

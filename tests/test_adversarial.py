@@ -12,8 +12,10 @@ from study.adversarial import AdversarialVectorEnv, make_attack
 from study.agent import ActorCritic
 from study.attack import mas_attack, project_l1
 from study.cli import main
-from study.config import EVAL_ENVIRONMENTS, AttackConfig, EnvConfig, get_profile
-from study.envs import make_vector_env
+from study import evaluate as evaluate_module
+from study.config import EVAL_ENVIRONMENTS, AttackConfig, EnvConfig, EvalConfig, get_profile
+from study.envs import LanderVector, make_vector_env
+from study.evaluate import evaluate
 
 
 @pytest.mark.parametrize("norm", ["l1", "l2"])
@@ -134,3 +136,36 @@ def test_step_with_a_given_distribution_equals_step():
         obs = [first[0], second[0]]
         np.testing.assert_array_equal(first[0], second[0])
         np.testing.assert_array_equal(first[4]["executed_action"], second[4]["executed_action"])
+
+
+class _SteppingEveryEnvironment(LanderVector):
+    """The reference: every environment stepped on every step, as evaluation did before it skipped."""
+
+    def step(self, actions, skip=None):
+        return super().step(actions)
+
+
+@pytest.mark.parametrize("environment", ["nominal", "mas-l1", "random-full-l2"])
+def test_evaluation_that_skips_finished_environments_equals_stepping_them_all(environment, monkeypatch):
+    torch.manual_seed(3)
+    agent = ActorCritic(8, 2, (16,), obs_clip=5.0, init_log_std=-0.5)
+    config = EvalConfig(environment=environment, episodes=7, num_envs=4)  # a full wave and one of 3 in 4
+    skipping = evaluate(agent, config)
+    assert len({e.length for e in skipping}) > 3  # episodes of different lengths: environments did wait
+    monkeypatch.setattr(evaluate_module, "make_vector_env",
+                        lambda env, n: _SteppingEveryEnvironment(env.env_id, n))
+    assert evaluate(agent, config) == skipping
+
+
+def test_a_skipped_environment_keeps_its_observation_and_the_others_step_as_usual():
+    vector, reference = make_vector_env(EnvConfig(), 3), make_vector_env(EnvConfig(), 3)
+    obs, _ = vector.reset(seed=11)
+    reference.reset(seed=11)
+    actions = np.full((3, 2), 0.5, dtype=np.float32)
+    skip = np.array([False, True, False])
+    stepped, reward, terminated, truncated, _ = vector.step(actions, skip=skip)
+    expected, expected_reward, *_ = reference.step(actions)
+    np.testing.assert_array_equal(stepped[~skip], expected[~skip])
+    np.testing.assert_array_equal(reward[~skip], expected_reward[~skip])
+    np.testing.assert_array_equal(stepped[1], obs[1])
+    assert reward[1] == 0.0 and not terminated[1] and not truncated[1]
