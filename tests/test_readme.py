@@ -1,0 +1,37 @@
+"""The README's numbers come from generated files: each table it shows is a quote, line for line,
+of a file the pipeline wrote and the repository commits, between
+
+    <!-- quote: results/paper/findings.md -->
+    ...
+    <!-- end quote -->
+
+so a rerun that changes a committed table fails here until the README quotes the new one."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+QUOTE = re.compile(r"<!-- quote: (?P<path>\S+) -->\n(?P<body>.*?)<!-- end quote -->", re.S)
+
+
+def quotes(text: str) -> list[tuple[str, list[str]]]:
+    return [(m["path"], [line for line in m["body"].splitlines() if line.strip()]) for m in QUOTE.finditer(text)]
+
+
+def test_quotes_are_parsed_and_checked():
+    text = "a\n<!-- quote: x.md -->\n| 1 |\n\n| 2 |\n<!-- end quote -->\nb\n"
+    assert quotes(text) == [("x.md", ["| 1 |", "| 2 |"])]
+
+
+def test_every_quoted_line_is_in_the_generated_file():
+    readme = (ROOT / "README.md").read_text()
+    found = quotes(readme)
+    assert readme.count("<!-- quote:") == len(found), "a quote block without its end marker"
+    quoted = {path for path, _ in found}
+    # once the paper study's pages are committed, the README shows their answer
+    required = {"results/paper/findings.md", "results/paper/summary.md", "results/paper/sweep.md"}
+    assert {path for path in required if (ROOT / path).exists()} <= quoted
+    for path, lines in found:
+        source = set((ROOT / path).read_text().splitlines())
+        missing = [line for line in lines if line not in source]
+        assert not missing, f"README quotes lines that {path} does not hold: {missing[:3]}"
