@@ -213,26 +213,29 @@ ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (POR
 
 # ---- The budget sweep: every trained agent of PROFILE under MAS and the size-matched random control,
 # l1 and l2, at each budget; 100 (the profile's) episodes per cell on the paired environment seeds.
+# Budget 0 (the nominal environment) and budget 1 (the study's own) are the study's evaluation
+# cells, of the same configs: the sweep reads those points from the evaluation and runs the rest.
 SWEEP_BUDGETS := 0 0.1 0.25 0.5 0.75 1 1.5 2
+SWEEP_JOB_BUDGETS := $(filter-out 0 1,$(SWEEP_BUDGETS))
 SWEEP_ENVIRONMENTS := mas-l1 mas-l2 random-full-l1 random-full-l2
-SWEEP_RECEIPTS := $(foreach run,$(RUNS),$(foreach b,$(SWEEP_BUDGETS),$(R)/receipts/sweep/$(run)/b$(b).json))
+SWEEP_RECEIPTS := $(foreach run,$(RUNS),$(foreach b,$(SWEEP_JOB_BUDGETS),$(R)/receipts/sweep/$(run)/b$(b).json))
 SWEEP_OUTPUTS := $(R)/sweep.csv $(R)/sweep.md $(R)/sweep_episodes.parquet $(F)/robustness-curves.png $(F)/robustness-curves.pdf
 
-# $(1) run name, $(2) budget; budget 0 is the unattacked environment
+# $(1) run name, $(2) budget
 define sweep_rule
 $(R)/receipts/sweep/$(1)/b$(2).json: $(R)/receipts/train/$(1).json | $(STORE) $(NEED_PY)
 	@mkdir -p $(R)/logs/sweep
 	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $$< --sweep --attack.budget $(2) \
-	  --environments $(if $(filter 0,$(2)),nominal,$(SWEEP_ENVIRONMENTS)) --results-dir $(RESULTS) $(EVAL_FLAGS) \
+	  --environments $(SWEEP_ENVIRONMENTS) --results-dir $(RESULTS) $(EVAL_FLAGS) \
 	  > $(R)/logs/sweep/$(1)-b$(2).log 2>&1 || $$(call show_failure,sweep $(1) b$(2),$(R)/logs/sweep/$(1)-b$(2).log)
 	@tail -n 1 $(R)/logs/sweep/$(1)-b$(2).log
 endef
-$(foreach run,$(RUNS),$(foreach b,$(SWEEP_BUDGETS),$(eval $(call sweep_rule,$(run),$(b)))))
+$(foreach run,$(RUNS),$(foreach b,$(SWEEP_JOB_BUDGETS),$(eval $(call sweep_rule,$(run),$(b)))))
 
 ifeq ($(EXECUTOR),make)
-sweep-jobs: $(SWEEP_RECEIPTS) ## evaluate every trained agent of PROFILE at every budget of the sweep (resumable)
+sweep-jobs: $(SWEEP_RECEIPTS) $(EVAL_RECEIPTS) ## evaluate every trained agent of PROFILE at every budget of the sweep (resumable)
 
-$(SWEEP_OUTPUTS) &: $(SWEEP_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
+$(SWEEP_OUTPUTS) &: $(SWEEP_RECEIPTS) $(EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 	@mkdir -p $(R)/logs; echo "analysis sweep ($(PROFILE)): log in $(R)/logs/analysis-sweep.log"
 	@$(call ANALYSIS,sweep) --rebuild-snapshot > $(R)/logs/analysis-sweep.log 2>&1 \
 	  || $(call show_failure,analysis sweep,$(R)/logs/analysis-sweep.log)

@@ -2,8 +2,10 @@
 
 Every trained agent of a profile is evaluated under MAS and under the size-matched random control
 (`random-full`), l1 and l2, at each budget of BUDGETS (`make sweep`; budget 0 is the unattacked
-environment). IO (`load`) reads the runs the sweep receipts name; the rest is pure over the tidy
-table (kind, seed, budget, attack, norm, episode, return_scaled).
+environment). At budgets 0 and 1 the points are the study's own evaluation cells (the same
+configs: `make sweep` does not run them again). IO (`load`) reads the runs the sweep's and the
+evaluation's receipts name; the rest is pure over the tidy table (kind, seed, budget, attack,
+norm, episode, return_scaled).
 """
 
 from __future__ import annotations
@@ -22,37 +24,61 @@ from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError
 from study import tracking
 from study.config import AGENT_KINDS, Profile
+from study.plan import SWEEP_ENVIRONMENTS
 
 BUDGETS = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
 """the sweep's budgets (the Makefile's SWEEP_BUDGETS; tests check they agree)"""
+STUDY_BUDGET = 1.0
+"""the evaluation's budget: its cells are the sweep's points there"""
 ATTACKS = ("mas", "random-full")
 NORMS = ("l1", "l2")
 THRESHOLDS = (2.0, 1.0)
 SNAPSHOT = "sweep_episodes.parquet"
 
 
+def _cells(profile: Profile, results_dir: Path) -> dict[tuple, tuple[Path, tuple[str, ...]]]:
+    """{(kind, seed, budget): (receipt, its environments that are the point)} of every sweep point."""
+    root = Path(results_dir) / profile.name / "receipts"
+    cells = {}
+    for kind in AGENT_KINDS:
+        for seed in profile.seeds:
+            run = f"{kind}-seed{seed}"
+            for budget in BUDGETS:
+                if budget == 0:
+                    cells[(kind, seed, budget)] = (root / "evaluate" / f"{run}.json", ("nominal",))
+                elif budget == STUDY_BUDGET:
+                    cells[(kind, seed, budget)] = (root / "evaluate" / f"{run}.json", SWEEP_ENVIRONMENTS)
+                else:
+                    cells[(kind, seed, budget)] = (root / "sweep" / run / f"b{budget:g}.json", SWEEP_ENVIRONMENTS)
+    return cells
+
+
 def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
-    """Episodes of every sweep cell of the profile, from the runs its receipts name."""
-    root = Path(results_dir) / profile.name / "receipts" / "sweep"
-    wanted = [(kind, seed, budget) for kind in AGENT_KINDS for seed in profile.seeds for budget in BUDGETS]
-    paths = {cell: root / f"{cell[0]}-seed{cell[1]}" / f"b{cell[2]:g}.json" for cell in wanted}
-    missing = [f"{k}-seed{s} at budget {b:g}" for (k, s, b), path in paths.items() if not path.exists()]
+    """Episodes of every sweep point of the profile, from the runs the receipts name."""
+    cells = _cells(profile, results_dir)
+    missing = [f"{k}-seed{s} at budget {b:g}" for (k, s, b), (path, _) in cells.items() if not path.exists()]
     if missing:
-        raise MissingRunsError(f"{len(missing)} of {len(wanted)} sweep cells are missing: "
+        raise MissingRunsError(f"{len(missing)} of {len(cells)} sweep points are missing: "
                                + ", ".join(missing[:12]) + (" ..." if len(missing) > 12 else "")
-                               + f"; run `make sweep PROFILE={profile.name}`")
+                               + f"; run `make sweep PROFILE={profile.name}` (budgets 0 and {STUDY_BUDGET:g} are "
+                               "the study's evaluation)")
     store = tracking.client(results_dir)
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
-        for (kind, seed, budget), path in paths.items():
+        for (kind, seed, budget), (path, environments) in cells.items():
             receipt = json.loads(path.read_text())
-            for environment, cell in receipt["environments"].items():
-                run = store.get_run(cell["run_id"])
+            for environment in environments:
+                run_id = receipt["environments"][environment]["run_id"]
+                run = store.get_run(run_id)
                 if run.info.status != "FINISHED":
-                    raise LoaderError(f"sweep run {cell['run_id']} is {run.info.status}, not FINISHED")
-                target = Path(tmp) / cell["run_id"]
+                    raise LoaderError(f"sweep run {run_id} is {run.info.status}, not FINISHED")
+                tagged = run.data.tags.get(tracking.TAG_EVAL_BUDGET)
+                if environment != "nominal" and tagged is not None and float(tagged) != budget:
+                    raise LoaderError(f"{kind}-seed{seed} in {environment} ({path.name}) was evaluated at budget "
+                                      f"{tagged}, not the sweep's {budget:g}")
+                target = Path(tmp) / run_id
                 target.mkdir()
-                frame = pd.read_parquet(store.download_artifacts(cell["run_id"], "episodes.parquet", str(target)))
+                frame = pd.read_parquet(store.download_artifacts(run_id, "episodes.parquet", str(target)))
                 attack, norm = ("none", "") if environment == "nominal" else tuple(environment.rsplit("-", 1))
                 parts.append(frame[["episode", "env_seed", "return_scaled"]].assign(
                     kind=kind, seed=seed, budget=budget, attack=attack, norm=norm))

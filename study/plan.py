@@ -18,10 +18,13 @@ from study.config import AGENT_KINDS, get_profile
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
 """the budget sweep's budgets, spelled as the Makefile's SWEEP_BUDGETS (analysis.sweep.BUDGETS as floats)"""
+SWEEP_JOB_BUDGETS = tuple(b for b in SWEEP_BUDGETS if b not in ("0", "1"))
+"""the budgets the sweep runs: at 0 (the nominal environment) and 1 (the study's budget) its points are
+the study's evaluation cells, of the same configs"""
 SWEEP_ENVIRONMENTS = ("mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
 TARGETS = ("train", "evaluate", "ablation", "sweep")
 """what a plan can be of: the study's training jobs, the study (training and evaluation), the
-ablation, the budget sweep (which needs the study's training receipts)"""
+ablation, the budget sweep (its jobs and the study's evaluations, which need the training receipts)"""
 
 
 @dataclass(frozen=True)
@@ -81,14 +84,14 @@ def ablation_jobs(results_dir: Path, size: str = "full", train_flags: str = "") 
 
 
 def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:
-    """Every trained agent of the profile at every budget of the sweep, as `make sweep` runs them."""
+    """Every trained agent of the profile at every budget the sweep runs (SWEEP_JOB_BUDGETS), as
+    `make sweep` runs them; its other points are the study's evaluations (`plan("sweep")` has both)."""
     root = Path(results_dir) / profile
     jobs = []
     for train in study_jobs(profile, results_dir, stages=("train",)):
-        for budget in SWEEP_BUDGETS:
-            environments = ("nominal",) if budget == "0" else SWEEP_ENVIRONMENTS
+        for budget in SWEEP_JOB_BUDGETS:
             argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--sweep",
-                    "--attack.budget", budget, "--environments", *environments, *shlex.split(eval_flags))
+                    "--attack.budget", budget, "--environments", *SWEEP_ENVIRONMENTS, *shlex.split(eval_flags))
             jobs.append(Job(f"{train.name}/b{budget}", train.kind, "sweep", profile,
                             root / "receipts" / "sweep" / train.name / f"b{budget}.json",
                             root / "logs" / "sweep" / f"{train.name}-b{budget}.log", argv, needs=train.receipt))
@@ -105,5 +108,6 @@ def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", tr
     if target == "ablation":
         return ablation_jobs(results_dir, size, train_flags)
     if target == "sweep":
-        return sweep_jobs(profile, results_dir, eval_flags)
+        return study_jobs(profile, results_dir, eval_flags=eval_flags, stages=("evaluate",)) + sweep_jobs(
+            profile, results_dir, eval_flags)
     raise ValueError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")

@@ -163,7 +163,8 @@ def test_the_ray_executor_runs_the_commands_make_runs(tmp_path, target, goal):
                                      "TRAIN_FLAGS=--ppo.gamma 0.98")
     jobs = plan.plan(target, "smoke", results, size="smoke", train_flags="--ppo.gamma 0.98")
     assert make_commands == {job.argv for job in jobs}
-    assert len(jobs) == {"evaluate": 2 * 3, "sweep": 3 * 8, "ablation": 2 * 8}[target]  # smoke: 8 ablation agents
+    # the sweep: 3 evaluations (its points at budgets 0 and 1) and 3 agents x 6 budgets; smoke: 8 ablation agents
+    assert len(jobs) == {"evaluate": 2 * 3, "sweep": 3 + 3 * 6, "ablation": 2 * 8}[target]
 
 
 def test_the_driver_hands_workers_run_ids_not_receipt_paths(tmp_path):
