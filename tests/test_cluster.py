@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import secrets
 import shlex
 import signal
 import socket
@@ -105,18 +106,27 @@ def _stop(process: subprocess.Popen) -> None:
 
 @pytest.fixture(scope="module")
 def ray_head():
+    """A Ray head on 127.0.0.1 with a token of its own: Ray 2.61 starts a head only with token
+    authentication, and the token (RAY_AUTH_TOKEN_PATH) reaches every process the tests start."""
     folder = Path(tempfile.mkdtemp(prefix="study-ray-"))
+    token = folder / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    patch = pytest.MonkeyPatch()
+    patch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
     try:
         head, address = _start_ray_head(folder)
     except TimeoutError:  # Ray's start on a 2-core machine times out now and then: once more
         try:
             head, address = _start_ray_head(folder)
         except TimeoutError as error:
+            patch.undo()
             pytest.fail(f"{error} (started twice: Ray's start on a small machine times out now and then)")
     try:
         yield address
     finally:
         _stop(head)
+        patch.undo()
         subprocess.run(["rm", "-rf", str(folder)], check=False)
 
 
