@@ -225,8 +225,8 @@ SWEEP_OUTPUTS := $(R)/sweep.csv $(R)/sweep.md $(R)/sweep_episodes.parquet $(F)/r
 define sweep_rule
 $(R)/receipts/sweep/$(1)/b$(2).json: $(R)/receipts/train/$(1).json | $(STORE) $(NEED_PY)
 	@mkdir -p $(R)/logs/sweep
-	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $$< --sweep --attack.budget $(2) \
-	  --environments $(SWEEP_ENVIRONMENTS) --results-dir $(RESULTS) $(EVAL_FLAGS) \
+	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $$< --sweep $(EVAL_FLAGS) --attack.budget $(2) \
+	  --environments $(SWEEP_ENVIRONMENTS) --results-dir $(RESULTS) \
 	  > $(R)/logs/sweep/$(1)-b$(2).log 2>&1 || $$(call show_failure,sweep $(1) b$(2),$(R)/logs/sweep/$(1)-b$(2).log)
 	@tail -n 1 $(R)/logs/sweep/$(1)-b$(2).log
 endef

@@ -90,8 +90,9 @@ def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Jo
     jobs = []
     for train in study_jobs(profile, results_dir, stages=("train",)):
         for budget in SWEEP_JOB_BUDGETS:
+            # EVAL_FLAGS first: the sweep's own budget and environments win over theirs
             argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--sweep",
-                    "--attack.budget", budget, "--environments", *SWEEP_ENVIRONMENTS, *shlex.split(eval_flags))
+                    *shlex.split(eval_flags), "--attack.budget", budget, "--environments", *SWEEP_ENVIRONMENTS)
             jobs.append(Job(f"{train.name}/b{budget}", train.kind, "sweep", profile,
                             root / "receipts" / "sweep" / train.name / f"b{budget}.json",
                             root / "logs" / "sweep" / f"{train.name}-b{budget}.log", argv, needs=train.receipt))

@@ -165,14 +165,21 @@ def commands_of_make(*args: str) -> set[tuple[str, ...]]:
 @pytest.mark.parametrize("target, goal", [("evaluate", "evaluate"), ("sweep", "sweep-jobs"), ("ablation", "ablation-jobs")])
 def test_the_ray_executor_runs_the_commands_make_runs(tmp_path, target, goal):
     results = tmp_path / "r"
+    eval_flags = "--attack.budget 0.7"
     if target == "sweep":  # the sweep's jobs wait for trained agents: pretend they exist
         for job in plan.study_jobs("smoke", results, stages=("train",)):
             job.receipt.parent.mkdir(parents=True, exist_ok=True)
             job.receipt.write_text("{}")
+    if target == "ablation":  # its plan takes no EVAL_FLAGS yet, while its make rules pass them on
+        eval_flags = ""
     make_commands = commands_of_make(goal, "PROFILE=smoke", "ABLATION_SIZE=smoke", f"RESULTS={results}",
-                                     "TRAIN_FLAGS=--ppo.gamma 0.98")
-    jobs = plan.plan(target, "smoke", results, size="smoke", train_flags="--ppo.gamma 0.98")
+                                     "TRAIN_FLAGS=--ppo.gamma 0.98", f"EVAL_FLAGS={eval_flags}")
+    jobs = plan.plan(target, "smoke", results, size="smoke", train_flags="--ppo.gamma 0.98",
+                     eval_flags=eval_flags)
     assert make_commands == {job.argv for job in jobs}
+    sweep_argvs = [job.argv for job in jobs if job.stage == "sweep"]
+    # the sweep's own budget comes after the user's flags, so it is the one that counts
+    assert all(argv.index("0.7") < argv.index("--attack.budget", argv.index("0.7")) for argv in sweep_argvs)
     # the sweep: 3 evaluations (its points at budgets 0 and 1) and 3 agents x 6 budgets; smoke: 8 ablation agents
     assert len(jobs) == {"evaluate": 2 * 3, "sweep": 3 + 3 * 6, "ablation": 2 * 8}[target]
 
