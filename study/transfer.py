@@ -118,9 +118,7 @@ def import_runs(profile: str, source: Path, results_dir: Path) -> dict[str, str]
         raise StoreError(f"no exported runs under {source}")
     experiment_id = tracking.ensure_experiment(profile, results_dir)
     store = tracking.client(results_dir)
-    existing = {run.data.tags[TAG_ORIGINAL]: run.info.run_id for run in store.search_runs(
-        [experiment_id], f"tags.`{TAG_ORIGINAL}` != ''", max_results=50_000) if TAG_ORIGINAL in run.data.tags}
-    mapping = dict(existing)
+    mapping = {original: local for local, original in _original_ids(store, profile, results_dir).items()}
     infos = [json.loads((folder / "run.json").read_text()) for folder in folders]
     # training runs first, so that evaluations can name their imported training run
     order = sorted(range(len(infos)), key=lambda i: infos[i]["tags"].get(tracking.TAG_STAGE) != "train")
