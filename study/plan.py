@@ -69,7 +69,7 @@ def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flag
     return jobs
 
 
-def ablation_jobs(results_dir: Path, size: str = "full", train_flags: str = "") -> list[Job]:
+def ablation_jobs(results_dir: Path, size: str = "full", train_flags: str = "", eval_flags: str = "") -> list[Job]:
     """Every arm's training and evaluation jobs (study.ablation), as `make ablation` runs them."""
     root = Path(results_dir) / "ablation"
     jobs = []
@@ -79,7 +79,7 @@ def ablation_jobs(results_dir: Path, size: str = "full", train_flags: str = "") 
         jobs.append(Job(spec.name, spec.kind, "train", "ablation", Path(spec.train_receipt), log("train"),
                         (*spec.train_argv, *shlex.split(train_flags)), needs=source, episodes=spec.episodes))
         jobs.append(Job(spec.name, spec.kind, "evaluate", "ablation", Path(spec.eval_receipt), log("evaluate"),
-                        spec.eval_argv, needs=Path(spec.train_receipt)))
+                        (*spec.eval_argv, *shlex.split(eval_flags)), needs=Path(spec.train_receipt)))
     return jobs
 
 
@@ -107,7 +107,7 @@ def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", tr
     if target == "evaluate":
         return study_jobs(profile, results_dir, train_flags, eval_flags)
     if target == "ablation":
-        return ablation_jobs(results_dir, size, train_flags)
+        return ablation_jobs(results_dir, size, train_flags, eval_flags)
     if target == "sweep":
         return study_jobs(profile, results_dir, eval_flags=eval_flags, stages=("evaluate",)) + sweep_jobs(
             profile, results_dir, eval_flags)

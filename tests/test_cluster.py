@@ -170,8 +170,6 @@ def test_the_ray_executor_runs_the_commands_make_runs(tmp_path, target, goal):
         for job in plan.study_jobs("smoke", results, stages=("train",)):
             job.receipt.parent.mkdir(parents=True, exist_ok=True)
             job.receipt.write_text("{}")
-    if target == "ablation":  # its plan takes no EVAL_FLAGS yet, while its make rules pass them on
-        eval_flags = ""
     make_commands = commands_of_make(goal, "PROFILE=smoke", "ABLATION_SIZE=smoke", f"RESULTS={results}",
                                      "TRAIN_FLAGS=--ppo.gamma 0.98", f"EVAL_FLAGS={eval_flags}")
     jobs = plan.plan(target, "smoke", results, size="smoke", train_flags="--ppo.gamma 0.98",
