@@ -210,7 +210,10 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
                 "study.training_config_hash": train_tags.get(tracking.TAG_HASH, ""),
             })
             start = time.perf_counter()
+            earlier = tracking.finished_runs(profile, stage, results_dir, training_run_id=training_run.info.run_id,
+                                             environment=config.environment, config_hash=tags[tracking.TAG_HASH])
             with tracking.TrackedRun(store, experiment_id, f"eval-{name}-{config.environment}{suffix}", tags) as run:
+                tracking.supersede(store, earlier, run.run_id)  # left by an earlier attempt of this job
                 tracking.log_config(run, config)
                 episodes = evaluate(policy, config, train_config.env)
                 run.log_metrics(*episode_metrics(episodes))

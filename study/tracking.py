@@ -40,6 +40,7 @@ TAG_VARIANT = "study.variant"  # the ablation arm ('' in the study itself)
 TAG_TRAINING_ATTACK = "study.training_attack"  # on evaluation runs: 'none', 'mas-l1', 'random-full-l2', ...
 TAG_TRAINING_BUDGET = "study.training_budget"
 TAG_EVAL_BUDGET = "study.eval_budget"
+TAG_SUPERSEDED_BY = "study.superseded_by"  # on a run its job's rerun replaced (and marked KILLED)
 TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run they evaluated
 EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 
@@ -263,6 +264,18 @@ def finished_runs(profile: str, stage: str, results_dir: Path = DEFAULT_RESULTS,
     return client(results_dir).search_runs(
         [experiment_id], " and ".join(query), max_results=50_000, order_by=["attributes.start_time DESC"]
     )
+
+
+def supersede(store, runs: list, replacement_id: str) -> None:
+    """Mark `runs` KILLED, tagged with the run that replaces them, so that no table counts them again.
+
+    A job killed between two of its runs leaves FINISHED runs and no receipt; make then reruns the
+    whole job, and without this the cell would hold two FINISHED runs of one config, which the
+    analysis refuses as duplicates. The runs stay in the store, browsable.
+    """
+    for run in runs:
+        store.set_tag(run.info.run_id, TAG_SUPERSEDED_BY, replacement_id)
+        store.set_terminated(run.info.run_id, "KILLED")
 
 
 def get_run(run_id: str, results_dir: Path = DEFAULT_RESULTS):

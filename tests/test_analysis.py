@@ -144,14 +144,33 @@ def test_superseded_config_is_noted_and_duplicate_is_refused(store_copy, capsys)
     cell = tables["eval"][(tables["eval"]["kind"] == "robust-l1") & (tables["eval"]["environment"] == "nominal")]
     assert set(cell["run_id"]) == {newest}
 
-    assert study_cli.main(["evaluate", "--profile", "smoke", "--results-dir", str(store_copy), "--agent", "nominal",
-                           "--seed", "0", "--environments", "mas-l2", "--no-progress"]) == 0
-    ids = [run.info.run_id for run in _finished(store_copy, "evaluate", agent_kind="nominal", environment="mas-l2")]
+    # a second training of the same config (a job rerun by hand): the loader cannot tell which one is meant
+    assert study_cli.main(["train", "--agent", "nominal", "--seed", "0", "--profile", "smoke",
+                           "--results-dir", str(store_copy), "--no-progress"]) == 0
+    ids = [run.info.run_id for run in _finished(store_copy, "train", agent_kind="nominal", seed="0")]
     assert len(ids) == 2
     with pytest.raises(loader.DuplicateRunsError) as error:
-        loader.select_runs(PROFILES["smoke"], store_copy)
+        loader.select_runs(PROFILES["smoke"], store_copy, evaluations=False)
     assert all(run_id in str(error.value) for run_id in ids)
-    assert "nominal-seed0 in mas-l2" in str(error.value)
+    assert "train nominal-seed0" in str(error.value)
+
+
+def test_a_rerun_evaluation_job_replaces_the_runs_of_its_killed_attempt(store_copy):
+    # An evaluation job killed between two cells leaves FINISHED runs and no receipt, and make
+    # reruns the whole job: the rerun must not leave two FINISHED runs of one cell.
+    before = {run.info.run_id for run in _finished(store_copy, "evaluate", agent_kind="nominal")}
+    assert study_cli.main(["evaluate", "--profile", "smoke", "--results-dir", str(store_copy), "--agent", "nominal",
+                           "--seed", "0", "--no-progress"]) == 0
+    after = _finished(store_copy, "evaluate", agent_kind="nominal")
+    assert len(after) == len(before) and not before & {run.info.run_id for run in after}
+    store = tracking.client(store_copy)
+    replaced = {store.get_run(run_id).data.tags[tracking.TAG_SUPERSEDED_BY] for run_id in before}
+    assert replaced == {run.info.run_id for run in after}
+    assert {store.get_run(run_id).info.status for run_id in before} == {"KILLED"}
+    selection = loader.select_runs(PROFILES["smoke"], store_copy)  # no duplicate
+    assert {record.run_id for key, record in selection.evaluate.items() if key[0] == "nominal"} == replaced
+    # other agents' evaluations, and evaluations of another config, are left alone
+    assert all(run.info.status == "FINISHED" for run in _finished(store_copy, "evaluate", agent_kind="robust-l1"))
 
 
 # --------------------------------------------------------------------------- commands
