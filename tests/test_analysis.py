@@ -314,3 +314,21 @@ def test_budget_mismatch_is_noted():
     assert not any(note.startswith("nominal") for note in notes)
     eval_df["training_budget"] = np.where(eval_df["kind"] == "nominal", "", "1.0")
     assert table.budget_mismatches(eval_df) == []
+
+
+# --------------------------------------------------------------------------- the committed study
+
+COMMITTED = Path(__file__).resolve().parents[1] / "results" / "paper"
+
+
+def test_the_committed_paper_tables_rerun_from_the_committed_snapshot_byte_for_byte(tmp_path):
+    # What a fresh clone does: no store, no receipts, only the snapshot; the tables come back exactly.
+    results = tmp_path / "results"
+    (results / "paper").mkdir(parents=True)
+    for name in (loader.TRAIN_FILE, loader.EVAL_FILE):
+        shutil.copy(COMMITTED / name, results / "paper" / name)
+    assert cli.main(["table", "--profile", "paper", "--results-dir", str(results),
+                     "--figures-dir", str(tmp_path / "figures")]) == 0
+    assert not (results / "mlflow.db").exists()
+    for name in [*TABLE_FILES, "findings.md"]:
+        assert (results / "paper" / name).read_bytes() == (COMMITTED / name).read_bytes(), name
