@@ -82,6 +82,9 @@ def make_parser() -> argparse.ArgumentParser:
     sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
                      help="folder of the figures (default: paper_figures)")
     sub.add_argument("--rebuild-snapshot", action="store_true", help="rebuild the sweep's snapshot from the store")
+    sub.add_argument("--seeds", type=int, nargs="+",
+                     help="a preliminary look at only these seeds of the profile, while the others run; written "
+                          "under <results>/partial/seeds-.../ and <figures>/partial/seeds-.../")
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
     sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
@@ -278,15 +281,19 @@ def partial_view(profile: Profile, seeds: list[int], results_dir: Path, figures_
             Path(figures_dir) / label)
 
 
-def run_sweep(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool) -> list[Path]:
-    """The sweep's outputs from its snapshot (built from the store when missing or asked for)."""
+def run_sweep(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool, store_dir: Path | None = None,
+              preliminary: str = "") -> list[Path]:
+    """The sweep's outputs from its snapshot (built from the store when missing or asked for).
+
+    store_dir: where the receipts and the store are (default results_dir; a preliminary look writes apart).
+    """
     from analysis import sweep
 
     snapshot = Path(results_dir) / profile.name / sweep.SNAPSHOT
     if rebuild or not snapshot.exists():
-        loader.write_parquet_atomic(sweep.load(profile, results_dir), snapshot)
+        loader.write_parquet_atomic(sweep.load(profile, store_dir or results_dir), snapshot)
     files: dict[Path, bytes] = {}
-    for name, product in sweep.outputs(pd.read_parquet(snapshot), profile.name).items():
+    for name, product in sweep.outputs(pd.read_parquet(snapshot), profile.name, preliminary).items():
         if isinstance(product, pd.DataFrame):
             files[Path(results_dir) / profile.name / name] = csv_bytes(product)
         elif isinstance(product, str):
@@ -336,7 +343,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "sweep":
-            for path in run_sweep(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot):
+            profile, results_dir, figures_dir, preliminary = get_profile(args.profile), args.results_dir, args.figures_dir, ""
+            if args.seeds:
+                full_seeds = list(profile.seeds)
+                profile, results_dir, figures_dir = partial_view(profile, args.seeds, results_dir, figures_dir)
+                # a preliminary look always reads the receipts as they are now
+                preliminary = f"seeds {list(profile.seeds)} of the profile's {full_seeds} (`--seeds`)"
+            for path in run_sweep(profile, results_dir, figures_dir, args.rebuild_snapshot or bool(args.seeds),
+                                  store_dir=args.results_dir, preliminary=preliminary):
                 print(path)
             return 0
         if args.command == "rollouts":

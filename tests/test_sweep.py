@@ -60,3 +60,12 @@ def test_sweep_on_a_smoke_store(tmp_path):
     assert analysis_main(["sweep", "--profile", "smoke", "--results-dir", str(results),
                           "--figures-dir", str(figures)]) == 0
     assert (results / "smoke" / "sweep.md").read_bytes() == first  # from the snapshot, byte for byte
+    # a preliminary look at some seeds writes apart and says so; the full outputs stay as they were
+    assert analysis_main(["sweep", "--profile", "smoke", "--results-dir", str(results), "--figures-dir", str(figures),
+                          "--seeds", "0"]) == 0
+    preliminary = (results / "partial" / "seeds-0" / "smoke" / "sweep.md").read_text()
+    assert preliminary.startswith("> Preliminary: seeds [0] of the profile's [0] (`--seeds`)")
+    assert preliminary.split("\n", 2)[2].encode() == first  # the same seeds: the same tables
+    assert (figures / "partial" / "seeds-0" / "smoke" / "robustness-curves.png").exists()
+    assert (results / "smoke" / "sweep.md").read_bytes() == first
+    assert analysis_main(["sweep", "--profile", "smoke", "--results-dir", str(results), "--seeds", "5"]) == 2
