@@ -37,6 +37,7 @@ import math
 import operator
 from typing import Callable, NamedTuple
 
+import numpy as np
 import torch
 
 __all__ = [
@@ -276,13 +277,14 @@ def mas_attack(
 
     ``budget`` may be ``inf`` (no projection). Returns ``AttackResult(action, delta,
     iterations)``; ``iterations`` (int64, shape ``action.shape[:-1]``) counts the steps per
-    sample including the first two. Runs under ``torch.no_grad`` in the action's dtype.
+    sample including the first two. Runs under ``torch.no_grad`` in the action's dtype, on the
+    CPU (the steps run in numpy, see ``_descend``).
 
     Raises ``ValueError`` (naming the argument) for a negative/NaN budget, a negative/NaN/
     infinite step_size, a negative or non-integer max_iterations, a NaN tolerance, an unknown
-    norm, a non-floating action, a mean or std that does not broadcast to the action's shape, a
-    std that is not positive and finite everywhere (or so small that ``1 / std^3`` overflows in
-    the dtype), or ``low >= high``.
+    norm, an action that is not a float32 or float64 CPU tensor, a mean or std that does not
+    broadcast to the action's shape, a std that is not positive and finite everywhere (or so
+    small that ``1 / std^3`` overflows in the dtype), or ``low >= high``.
     """
     action = _check_vector_tensor(action, "action")
     norm = _check_norm(norm)
@@ -301,6 +303,9 @@ def mas_attack(
     if math.isnan(tolerance):
         raise ValueError("tolerance must not be NaN")
     low, high = _check_bounds(low, high)
+    if action.device.type != "cpu" or action.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"action must be a float32 or float64 CPU tensor, got {action.dtype} "
+                         f"on {action.device}")
 
     dtype, device = action.dtype, action.device
     mean = torch.as_tensor(mean, dtype=dtype, device=device)
@@ -323,42 +328,64 @@ def mas_attack(
         raise ValueError(f"std is too small for {dtype}: 1 / std^3 overflows")
     curvature = std.pow(-2).mul_(-0.5)
 
-    def step_of(point: torch.Tensor) -> torch.Tensor:
-        """The descent step -step_size * d/da N(a; mean, std) at ``point``, elementwise."""
-        offset = point - mean
-        step = offset * offset
-        return step.mul_(curvature).exp_().mul_(gain).mul_(offset)
-
     start = action.clamp(low, high)
-    batch_shape = action.shape[:-1]
-    point = start + step_of(start)
-    last_step = step_of(point)
-    point.add_(last_step)
-
-    if max_iterations == 0 or tolerance == math.inf:
-        iterations = torch.full(batch_shape, 2, dtype=torch.int64, device=device)
-    elif tolerance == -math.inf:
-        # Faithful-to-code: every sample takes every step, so no mask and no early exit.
-        for _ in range(max_iterations):
-            point.add_(step_of(point))
-        iterations = torch.full(batch_shape, 2 + max_iterations, dtype=torch.int64, device=device)
-    else:
-        # active: (..., 1) bool, the samples whose last step moved a coordinate by > tolerance.
-        active = torch.linalg.vector_norm(last_step, ord=math.inf, dim=-1, keepdim=True) > tolerance
-        iterations = torch.full((*batch_shape, 1), 2, dtype=torch.int64, device=device)
-        for _ in range(max_iterations):
-            if not bool(active.any()):  # the one host sync per iteration: early exit
-                break
-            # Steps are finite (gain is), so zeroing the converged rows' steps freezes them.
-            last_step = step_of(point).mul_(active)
-            point.add_(last_step)
-            iterations += active
-            active &= torch.linalg.vector_norm(last_step, ord=math.inf, dim=-1, keepdim=True) > tolerance
-        iterations = iterations.squeeze(-1)
-
+    point, iterations = _descend(start.numpy(), mean.detach().numpy(), gain.detach().numpy(),
+                                 curvature.detach().numpy(), tolerance=tolerance, max_iterations=max_iterations)
+    point, iterations = torch.from_numpy(point), torch.from_numpy(iterations)
     delta = _UNCHECKED_PROJECTIONS[norm](point - start, budget)
     executed = (start + delta).clamp(low, high)
     return AttackResult(action=executed, delta=delta, iterations=iterations)
+
+
+def _descend(start: np.ndarray, mean: np.ndarray, gain: np.ndarray, curvature: np.ndarray, *,
+             tolerance: float, max_iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """The attack's gradient steps from ``start`` (``(..., d)``): the end point and the steps per
+    sample (int64, ``start.shape[:-1]``); the loop of ``mas_attack``, steps 2 and 3.
+
+    Why numpy: a step is seven elementwise operations on a few dozen numbers, and the attack takes
+    27 of them per environment step, so the per-call overhead is the whole cost; numpy's in-place
+    ufuncs on preallocated arrays cost a fraction of torch's. The exponential alone is torch's
+    (``exp_`` on a tensor sharing the array's memory): numpy's differs from it in the last bit for
+    about a quarter of the inputs, and the attacks must stay the ones the study's runs were made
+    with. Subtraction, multiplication and addition are correctly rounded in both, so the result
+    is bit for bit what the same steps in torch give (tests/test_attack.py).
+    """
+    point = np.array(start)  # a copy, in start's dtype
+    offset, step = np.empty_like(point), np.empty_like(point)
+    exp_in_place = torch.from_numpy(step).exp_
+
+    def take_step() -> np.ndarray:
+        """step = -step_size * d/da N(a; mean, std) at point, elementwise; point += step."""
+        np.subtract(point, mean, out=offset)
+        np.multiply(offset, offset, out=step)
+        np.multiply(step, curvature, out=step)
+        exp_in_place()
+        np.multiply(step, gain, out=step)
+        np.multiply(step, offset, out=step)
+        return step
+
+    batch_shape = point.shape[:-1]
+    np.add(point, take_step(), out=point)
+    np.add(point, take_step(), out=point)
+    if max_iterations == 0 or tolerance == math.inf:
+        return point, np.full(batch_shape, 2, dtype=np.int64)
+    if tolerance == -math.inf:
+        # Faithful-to-code: every sample takes every step, so no mask and no early exit.
+        for _ in range(max_iterations):
+            np.add(point, take_step(), out=point)
+        return point, np.full(batch_shape, 2 + max_iterations, dtype=np.int64)
+    # active: (..., 1) bool, the samples whose last step moved a coordinate by > tolerance.
+    active = np.abs(step).max(axis=-1, keepdims=True) > tolerance
+    iterations = np.full((*batch_shape, 1), 2, dtype=np.int64)
+    for _ in range(max_iterations):
+        if not active.any():  # early exit
+            break
+        # Steps are finite (gain is), so zeroing the converged rows' steps freezes them.
+        np.multiply(take_step(), active, out=step)
+        np.add(point, step, out=point)
+        iterations += active
+        active &= np.abs(step).max(axis=-1, keepdims=True) > tolerance
+    return point, iterations.squeeze(-1)
 
 
 # ----------------------------------------------------------------------------------------------

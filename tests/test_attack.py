@@ -433,6 +433,57 @@ def test_mas_no_grad_and_dtype():
     assert result.action.dtype == torch.float32
 
 
+
+def torch_descent(start, mean, std, step_size, tolerance, max_iterations):
+    """The attack's steps as torch operations, the way the study computed them before they moved
+    to numpy: the end point and the steps per sample."""
+    gain = std.pow(-3).mul_(step_size / math.sqrt(2.0 * math.pi))
+    curvature = std.pow(-2).mul_(-0.5)
+
+    def step_of(point):
+        offset = point - mean
+        step = offset * offset
+        return step.mul_(curvature).exp_().mul_(gain).mul_(offset)
+
+    point = start + step_of(start)
+    last_step = step_of(point)
+    point.add_(last_step)
+    iterations = torch.full((*start.shape[:-1], 1), 2, dtype=torch.int64)
+    if max_iterations and tolerance != math.inf:
+        active = torch.linalg.vector_norm(last_step, ord=math.inf, dim=-1, keepdim=True) > tolerance
+        for _ in range(max_iterations):
+            if not bool(active.any()):
+                break
+            last_step = step_of(point).mul_(active)
+            point.add_(last_step)
+            iterations += active
+            active &= torch.linalg.vector_norm(last_step, ord=math.inf, dim=-1, keepdim=True) > tolerance
+    return point, iterations.squeeze(-1)
+
+
+@SETTINGS
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    batch=st.integers(1, 40),
+    d=st.integers(1, 3),
+    tolerance=st.sampled_from([-math.inf, 0.0, 0.01, 0.1, math.inf]),
+    max_iterations=st.sampled_from([0, 1, 5, 25]),
+    dtype=st.sampled_from([torch.float32, torch.float64]),
+)
+def test_mas_steps_equal_the_same_steps_in_torch_bit_for_bit(seed, batch, d, tolerance, max_iterations, dtype):
+    """The numpy steps change the attack's cost, not one bit of its result (the study's runs were
+    made with the torch steps): batch sizes that are and are not multiples of a SIMD width."""
+    gen = torch.Generator().manual_seed(seed)
+    mean = torch.randn(batch, d, generator=gen, dtype=dtype)
+    std = torch.rand(d, generator=gen, dtype=dtype) * 1.2 + 0.05
+    action = mean + std * torch.randn(batch, d, generator=gen, dtype=dtype) * 3.0
+    result = mas_attack(action, mean, std, norm="l2", budget=math.inf, tolerance=tolerance,
+                        max_iterations=max_iterations)
+    start = action.clamp(-1.0, 1.0)
+    point, iterations = torch_descent(start, mean, std, 3.0, tolerance, max_iterations)
+    assert torch.equal(result.delta, point - start)
+    assert torch.equal(result.iterations, iterations)
+
 # ----------------------------------------------------------------------------------------------
 # random control
 # ----------------------------------------------------------------------------------------------
@@ -532,6 +583,7 @@ BAD_CALLS = [
     ("low", lambda: mas_attack(A, M, S, norm="l2", budget=1.0, low=1.0, high=1.0)),
     ("low", lambda: mas_attack(A, M, S, norm="l2", budget=1.0, low=2.0, high=1.0)),
     ("action", lambda: mas_attack(torch.zeros(4, 2, dtype=torch.int64), M, S, norm="l2", budget=1.0)),
+    ("action", lambda: mas_attack(torch.zeros(4, 2, dtype=torch.bfloat16), M, S, norm="l2", budget=1.0)),
     ("budget", lambda: random_attack(A, norm="l1", budget=-0.5, generator=G)),
     ("budget", lambda: random_attack(A, norm="l1", budget=nan, generator=G)),
     ("norm", lambda: random_attack(A, norm="L2", budget=1.0, generator=G)),
