@@ -36,11 +36,21 @@ class ObservationNormalizer(nn.Module):
 
     @torch.no_grad()
     def update(self, batch: np.ndarray) -> None:
-        """batch: (n, size) raw observations. In numpy on the buffers' memory: this runs every step."""
+        """batch: (n, size) raw observations. In numpy on the buffers' memory: this runs every step.
+
+        The batch's mean and variance are the ufunc calls of numpy's own ``mean(axis=0)`` and
+        ``var(axis=0)`` in their order (so the same bits), without their Python layers, which
+        cost more than the arithmetic on a (16, 8) batch; the variance reuses the mean.
+        """
         batch = np.asarray(batch, dtype=np.float64)
         n = batch.shape[0]
-        batch_mean = batch.mean(axis=0)
-        batch_var = batch.var(axis=0)
+        batch_mean = np.add.reduce(batch, axis=0, keepdims=True)
+        np.true_divide(batch_mean, n, out=batch_mean)
+        squares = np.subtract(batch, batch_mean)
+        np.square(squares, out=squares)
+        batch_var = np.add.reduce(squares, axis=0)
+        np.true_divide(batch_var, n, out=batch_var)
+        batch_mean = batch_mean[0]
         mean, var, count_view = self.mean.numpy(), self.var.numpy(), self.count.numpy()
         count = float(count_view)
         total = count + n
@@ -122,16 +132,24 @@ class ActorCritic(nn.Module):
 
     def heads(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """normalized_obs (n, obs) -> Gaussian mean (n, act), log std (act,), value (n,)."""
+        mean, value = self.mean_and_value(normalized_obs)
+        return mean, self.gaussian_log_std(), value
+
+    def mean_and_value(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """normalized_obs (n, obs) -> Gaussian mean (n, act), value (n,): the state-dependent heads."""
         if self.architecture == "shared":
             hidden = _forward(self.trunk, normalized_obs)
-            return self._mean(hidden), self.gaussian_log_std(), self._value(hidden)
-        mean = self._mean(_forward(self.policy_net, normalized_obs))
-        return mean, self.gaussian_log_std(), self._value(_forward(self.value_net, normalized_obs))
+            return self._mean(hidden), self._value(hidden)
+        return self.policy_mean(normalized_obs), self._value(_forward(self.value_net, normalized_obs))
 
     def policy(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """normalized_obs (n, obs) -> Gaussian mean (n, act), log std (act,)."""
+        return self.policy_mean(normalized_obs), self.gaussian_log_std()
+
+    def policy_mean(self, normalized_obs: torch.Tensor) -> torch.Tensor:
+        """normalized_obs (n, obs) -> Gaussian mean (n, act)."""
         net = self.trunk if self.architecture == "shared" else self.policy_net
-        return self._mean(_forward(net, normalized_obs)), self.gaussian_log_std()
+        return self._mean(_forward(net, normalized_obs))
 
     def value(self, normalized_obs: torch.Tensor) -> torch.Tensor:
         """normalized_obs (n, obs) -> V (n,)."""

@@ -22,8 +22,10 @@ STEP_FEATURES = ("effective_perturbation_norm", "effective_perturbation_abs_main
 """Per-episode means of per-step quantities (shares are means of 0/1 indicators)."""
 
 
-def step_features(sampled: np.ndarray, executed: np.ndarray, mean: np.ndarray, norm_order: float) -> np.ndarray:
-    """One row of STEP_FEATURES per environment; all inputs (n, 2), output (n, 7)."""
+def step_features(sampled: np.ndarray, executed: np.ndarray, mean: np.ndarray, norm_order: float,
+                  out: np.ndarray | None = None) -> np.ndarray:
+    """One row of STEP_FEATURES per environment; all inputs (n, 2), output (n, 7) in the inputs'
+    float dtype (or written into `out`, which may be wider: the values are the same)."""
     effective = executed - np.clip(sampled, -1.0, 1.0)
     magnitude = np.abs(effective)
     if norm_order == 1.0:
@@ -32,12 +34,14 @@ def step_features(sampled: np.ndarray, executed: np.ndarray, mean: np.ndarray, n
         norm = np.sqrt(np.square(effective).sum(axis=1))
     else:
         norm = magnitude.max(axis=1)
-    return np.column_stack([
-        norm, magnitude,
-        np.abs(mean) > 1.0,
-        executed[:, MAIN] > 0.0,
-        np.abs(executed[:, LATERAL]) > SIDE_ENGINE_THRESHOLD,
-    ])
+    if out is None:
+        out = np.empty((len(norm), len(STEP_FEATURES)), dtype=norm.dtype)
+    out[:, 0] = norm
+    out[:, 1:3] = magnitude
+    out[:, 3:5] = np.abs(mean) > 1.0
+    out[:, 5] = executed[:, MAIN] > 0.0
+    out[:, 6] = np.abs(executed[:, LATERAL]) > SIDE_ENGINE_THRESHOLD
+    return out
 
 
 def outcome(terminated: bool, last_reward: float) -> str:
@@ -53,11 +57,14 @@ class EpisodeDiagnostics:
     def __init__(self, n_envs: int, norm_order: float = 2.0):
         self.norm_order = norm_order
         self.sums = np.zeros((n_envs, len(STEP_FEATURES)))
+        self._features = np.zeros_like(self.sums)  # written every step, not allocated
 
     def step(self, sampled: np.ndarray, executed: np.ndarray, mean: np.ndarray,
              active: np.ndarray | None = None) -> None:
-        features = step_features(sampled, executed, mean, self.norm_order)
-        self.sums += features if active is None else features * active[:, None]
+        features = step_features(sampled, executed, mean, self.norm_order, out=self._features)
+        if active is not None:
+            features *= active[:, None]
+        self.sums += features
 
     def finish(self, env: int, length: int, terminated: bool, last_reward: float) -> dict:
         """The episode of environment `env`: mean of each feature over its `length` steps, and its outcome."""

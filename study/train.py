@@ -121,6 +121,8 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
 
     while len(episodes) < config.episodes:
         finished_before = len(episodes)
+        with torch.no_grad():  # sigma is a parameter: the same for every step of the rollout
+            std = agent.gaussian_log_std().exp()
         for t in range(horizon):
             if normalize_every_step:
                 agent.normalizer.update(obs)
@@ -129,11 +131,10 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
             normalized = agent.normalizer(torch.from_numpy(obs))
             with torch.no_grad():
                 if values_after_rollout:
-                    mean, log_std = agent.policy(normalized)
+                    mean = agent.policy_mean(normalized)
                 else:
-                    mean, log_std, value = agent.heads(normalized)
+                    mean, value = agent.mean_and_value(normalized)
                     value_buf[t] = value.numpy()
-                std = log_std.exp()
                 action = mean + std * torch.randn(mean.shape, generator=generator)
 
             if attacked:  # the adversary sees the same Gaussian the action was drawn from
