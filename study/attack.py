@@ -307,34 +307,54 @@ def mas_attack(
         raise ValueError(f"action must be a float32 or float64 CPU tensor, got {action.dtype} "
                          f"on {action.device}")
 
-    dtype, device = action.dtype, action.device
-    mean = torch.as_tensor(mean, dtype=dtype, device=device)
-    std = torch.as_tensor(std, dtype=dtype, device=device)
+    dtype = action.dtype
+    mean = torch.as_tensor(mean, dtype=dtype).detach()
+    std = torch.as_tensor(std, dtype=dtype).detach()
     for name, tensor in (("mean", mean), ("std", std)):
         if not _broadcasts_to(tensor.shape, action.shape):
             raise ValueError(
                 f"{name} of shape {tuple(tensor.shape)} does not broadcast to the action's "
                 f"shape {tuple(action.shape)}"
             )
+    gain, curvature = _density_constants(std, step_size)
+
+    # clip, subtract, add: exact or correctly rounded, so numpy gives torch's bits (see _descend)
+    start = np.minimum(np.maximum(action.detach().numpy(), low), high)
+    point, iterations = _descend(start, mean.numpy(), gain, curvature, tolerance=tolerance,
+                                 max_iterations=max_iterations)
+    delta = _UNCHECKED_PROJECTIONS[norm](torch.from_numpy(point - start), budget)
+    executed = np.minimum(np.maximum(start + delta.numpy(), low), high)
+    return AttackResult(action=torch.from_numpy(executed), delta=delta,
+                        iterations=torch.from_numpy(iterations))
+
+
+_last_constants: list = [None, None]  # [key, (gain, curvature)] of the last std seen
+
+
+def _density_constants(std: torch.Tensor, step_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """The constants of one descent step (see ``_descend``), read-only numpy arrays of std's shape:
+
+        gain = step_size / (s^3 sqrt(2 pi)),  curvature = -1 / (2 s^2).
+
+    Raises ``ValueError`` unless std is positive and finite everywhere and ``1 / std^3`` is
+    finite. The constants of the last std are kept: std changes only when the policy is updated,
+    and the attack runs at every environment step.
+    """
+    key = (std.numpy().tobytes(), std.shape, std.dtype, step_size)
+    if _last_constants[0] == key:
+        return _last_constants[1]
     smallest_std, largest_std = torch.aminmax(std)  # NaN propagates, so NaN fails below
     if not (float(smallest_std) > 0.0 and float(largest_std) < math.inf):
         raise ValueError("std must be positive and finite everywhere")
-
-    # Constants of the density gradient, computed once. One descent step, per dimension, is
-    #   a <- a - step_size * grad = a + gain * (a - mu) * exp(curvature * (a - mu)^2),
-    #   gain = step_size / (s^3 sqrt(2 pi)),  curvature = -1 / (2 s^2).
     gain = std.pow(-3).mul_(step_size / _SQRT_TWO_PI)
     if not float(gain.max()) < math.inf:
-        raise ValueError(f"std is too small for {dtype}: 1 / std^3 overflows")
+        raise ValueError(f"std is too small for {std.dtype}: 1 / std^3 overflows")
     curvature = std.pow(-2).mul_(-0.5)
-
-    start = action.clamp(low, high)
-    point, iterations = _descend(start.numpy(), mean.detach().numpy(), gain.detach().numpy(),
-                                 curvature.detach().numpy(), tolerance=tolerance, max_iterations=max_iterations)
-    point, iterations = torch.from_numpy(point), torch.from_numpy(iterations)
-    delta = _UNCHECKED_PROJECTIONS[norm](point - start, budget)
-    executed = (start + delta).clamp(low, high)
-    return AttackResult(action=executed, delta=delta, iterations=iterations)
+    constants = (gain.numpy(), curvature.numpy())
+    for array in constants:
+        array.flags.writeable = False
+    _last_constants[:] = [key, constants]
+    return constants
 
 
 def _descend(start: np.ndarray, mean: np.ndarray, gain: np.ndarray, curvature: np.ndarray, *,
@@ -353,6 +373,8 @@ def _descend(start: np.ndarray, mean: np.ndarray, gain: np.ndarray, curvature: n
     point = np.array(start)  # a copy, in start's dtype
     offset, step = np.empty_like(point), np.empty_like(point)
     exp_in_place = torch.from_numpy(step).exp_
+    # the constants at the point's shape: ufuncs of equal shapes take numpy's fastest loop
+    mean, gain, curvature = (np.broadcast_to(a, point.shape).copy() for a in (mean, gain, curvature))
 
     def take_step() -> np.ndarray:
         """step = -step_size * d/da N(a; mean, std) at point, elementwise; point += step."""

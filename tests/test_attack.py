@@ -466,23 +466,29 @@ def torch_descent(start, mean, std, step_size, tolerance, max_iterations):
     seed=st.integers(0, 2**31 - 1),
     batch=st.integers(1, 40),
     d=st.integers(1, 3),
+    norm=st.sampled_from(NORMS),
+    budget=st.sampled_from([0.0, 0.3, 1.0, math.inf]),
     tolerance=st.sampled_from([-math.inf, 0.0, 0.01, 0.1, math.inf]),
     max_iterations=st.sampled_from([0, 1, 5, 25]),
     dtype=st.sampled_from([torch.float32, torch.float64]),
 )
-def test_mas_steps_equal_the_same_steps_in_torch_bit_for_bit(seed, batch, d, tolerance, max_iterations, dtype):
+def test_mas_equals_the_same_attack_in_torch_bit_for_bit(seed, batch, d, norm, budget, tolerance, max_iterations,
+                                                        dtype):
     """The numpy steps change the attack's cost, not one bit of its result (the study's runs were
-    made with the torch steps): batch sizes that are and are not multiples of a SIMD width."""
+    made with torch's): batch sizes that are and are not multiples of a SIMD width."""
     gen = torch.Generator().manual_seed(seed)
     mean = torch.randn(batch, d, generator=gen, dtype=dtype)
     std = torch.rand(d, generator=gen, dtype=dtype) * 1.2 + 0.05
     action = mean + std * torch.randn(batch, d, generator=gen, dtype=dtype) * 3.0
-    result = mas_attack(action, mean, std, norm="l2", budget=math.inf, tolerance=tolerance,
+    result = mas_attack(action, mean, std, norm=norm, budget=budget, tolerance=tolerance,
                         max_iterations=max_iterations)
     start = action.clamp(-1.0, 1.0)
     point, iterations = torch_descent(start, mean, std, 3.0, tolerance, max_iterations)
-    assert torch.equal(result.delta, point - start)
+    delta = PROJECTIONS[norm](point - start, budget)
+    assert torch.equal(result.delta, delta)
+    assert torch.equal(result.action, (start + delta).clamp(-1.0, 1.0))
     assert torch.equal(result.iterations, iterations)
+    assert result.action.dtype == result.delta.dtype == dtype
 
 # ----------------------------------------------------------------------------------------------
 # random control
@@ -584,6 +590,7 @@ BAD_CALLS = [
     ("low", lambda: mas_attack(A, M, S, norm="l2", budget=1.0, low=2.0, high=1.0)),
     ("action", lambda: mas_attack(torch.zeros(4, 2, dtype=torch.int64), M, S, norm="l2", budget=1.0)),
     ("action", lambda: mas_attack(torch.zeros(4, 2, dtype=torch.bfloat16), M, S, norm="l2", budget=1.0)),
+    ("std", lambda: mas_attack(A, M, torch.tensor([1e-30, 0.5]), norm="l2", budget=1.0)),
     ("budget", lambda: random_attack(A, norm="l1", budget=-0.5, generator=G)),
     ("budget", lambda: random_attack(A, norm="l1", budget=nan, generator=G)),
     ("norm", lambda: random_attack(A, norm="L2", budget=1.0, generator=G)),
