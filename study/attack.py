@@ -150,17 +150,30 @@ def _project_linf(delta: torch.Tensor, radius: float) -> torch.Tensor:
 def _project_l1(delta: torch.Tensor, radius: float) -> torch.Tensor:
     if radius == 0.0:
         return torch.zeros_like(delta)
-    magnitude = delta.abs()
-    inside = magnitude.sum(dim=-1, keepdim=True) <= radius
-    sorted_magnitude = magnitude.sort(dim=-1, descending=True).values
+    with np.errstate(invalid="ignore", over="ignore"):  # torch's silence for inf entries
+        return torch.from_numpy(_project_l1_array(delta.detach().numpy(), radius))
+
+
+def _project_l1_array(delta: np.ndarray, radius: float) -> np.ndarray:
+    """The l1 projection in numpy (its sixteen operations on a (16, 2) batch cost a third of
+    torch's). The same bits as in torch: the prefix sums run in float64 as torch's cumsum does
+    for float32, and the rest is sorting, comparing and correctly rounded arithmetic."""
+    if radius == math.inf:
+        return delta.copy()
+    magnitude = np.abs(delta)
+    inside = np.add.reduce(magnitude, axis=-1, keepdims=True) <= radius
+    sorted_magnitude = np.sort(magnitude, axis=-1)[..., ::-1]
     largest = sorted_magnitude[..., :1]
-    rank = torch.arange(1, delta.shape[-1] + 1, device=delta.device, dtype=delta.dtype)
+    rank = np.arange(1, delta.shape[-1] + 1, dtype=delta.dtype)
     # theta - u_1 = max_j (C_j - radius) / j with C_j = sum_{k <= j} (u_k - u_1) <= 0
-    shifted_threshold = (
-        (sorted_magnitude - largest).cumsum_(dim=-1).sub_(radius).div_(rank).amax(dim=-1, keepdim=True)
-    )
-    shrunk = (magnitude - largest).sub_(shifted_threshold).clamp_(min=0.0)  # |v_i| - theta, >= 0
-    return torch.where(inside, delta, delta.sign().mul_(shrunk))
+    shifted = np.cumsum(sorted_magnitude - largest, axis=-1, dtype=np.float64).astype(delta.dtype)
+    np.subtract(shifted, radius, out=shifted)
+    np.divide(shifted, rank, out=shifted)
+    shifted_threshold = np.maximum.reduce(shifted, axis=-1, keepdims=True)
+    shrunk = np.subtract(magnitude, largest)  # |v_i| - theta, >= 0, below
+    np.subtract(shrunk, shifted_threshold, out=shrunk)
+    np.maximum(shrunk, 0.0, out=shrunk)
+    return np.where(inside, delta, np.sign(delta) * shrunk)
 
 
 def project_l2(delta: torch.Tensor, radius: float) -> torch.Tensor:
@@ -205,7 +218,7 @@ def project_l1(delta: torch.Tensor, radius: float) -> torch.Tensor:
     support's magnitudes lie within ``radius`` of ``u_1``, so the rounding error is of the order
     of ``eps * radius`` rather than ``eps * ||v||``; when only one coordinate survives it gets
     exactly ``radius``. Rows with ``||v||_1 <= radius`` are returned unchanged, exactly.
-    O(d log d) per row, vectorised over the batch.
+    O(d log d) per row, vectorised over the batch; computed in numpy, so ``delta`` is a CPU tensor.
 
     In 2-D this often zeroes the smaller coordinate, so l1 attacks tend to spend the whole budget
     on one actuator. Shapes and radius as in ``project_l2``; ``radius == 0`` returns zeros.
@@ -320,8 +333,9 @@ def mas_attack(
 
     # clip, subtract, add: exact or correctly rounded, so numpy gives torch's bits (see _descend)
     start = np.minimum(np.maximum(action.detach().numpy(), low), high)
-    point, iterations = _descend(start, mean.numpy(), gain, curvature, tolerance=tolerance,
-                                 max_iterations=max_iterations)
+    with np.errstate(over="ignore", invalid="ignore"):  # as silent as torch, for points far out
+        point, iterations = _descend(start, mean.numpy(), gain, curvature, tolerance=tolerance,
+                                     max_iterations=max_iterations)
     delta = _UNCHECKED_PROJECTIONS[norm](torch.from_numpy(point - start), budget)
     executed = np.minimum(np.maximum(start + delta.numpy(), low), high)
     return AttackResult(action=torch.from_numpy(executed), delta=delta,

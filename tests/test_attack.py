@@ -461,6 +461,42 @@ def torch_descent(start, mean, std, step_size, tolerance, max_iterations):
     return point, iterations.squeeze(-1)
 
 
+
+def torch_project_l1(delta: torch.Tensor, radius: float) -> torch.Tensor:
+    """The l1 projection as torch operations, the way the study computed it before it moved to numpy."""
+    if radius == 0.0:
+        return torch.zeros_like(delta)
+    magnitude = delta.abs()
+    inside = magnitude.sum(dim=-1, keepdim=True) <= radius
+    sorted_magnitude = magnitude.sort(dim=-1, descending=True).values
+    largest = sorted_magnitude[..., :1]
+    rank = torch.arange(1, delta.shape[-1] + 1, dtype=delta.dtype)
+    threshold = (sorted_magnitude - largest).cumsum_(dim=-1).sub_(radius).div_(rank).amax(dim=-1, keepdim=True)
+    shrunk = (magnitude - largest).sub_(threshold).clamp_(min=0.0)
+    return torch.where(inside, delta, delta.sign().mul_(shrunk))
+
+
+@SETTINGS
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    batch=st.integers(1, 40),
+    d=st.integers(1, 4),
+    scale=st.sampled_from([1e-6, 0.3, 1.0, 3.0, 1e4]),
+    radius=st.sampled_from([0.0, 1e-40, 0.5, 1.0, 2.0, math.inf]),
+    ties=st.booleans(),
+    dtype=st.sampled_from([torch.float32, torch.float64]),
+)
+def test_l1_projection_equals_torch_bit_for_bit(seed, batch, d, scale, radius, ties, dtype):
+    gen = torch.Generator().manual_seed(seed)
+    delta = torch.randn(batch, d, generator=gen, dtype=dtype) * scale
+    if ties:  # equal magnitudes and exact zeros, where a sort or a sum could tell orders apart
+        delta[:, -1] = -delta[:, 0]
+        delta[0] = 0.0
+    expected = torch_project_l1(delta, radius)
+    projected = project_l1(delta, radius)
+    assert torch.equal(projected, expected) and projected.dtype == dtype
+    assert torch.equal(torch.signbit(projected), torch.signbit(expected))
+
 @SETTINGS
 @given(
     seed=st.integers(0, 2**31 - 1),
