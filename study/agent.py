@@ -29,10 +29,10 @@ class ObservationNormalizer(nn.Module):
         self._refresh()
 
     def _refresh(self) -> None:
-        # float32 copies so the per-step normalisation is one subtract, one multiply, one clamp.
+        # float32 copies so the per-step normalisation is one subtract, one multiply, one clip.
         # Stored past nn.Module.__setattr__ (slow, and these are not state: they follow the buffers).
-        self.__dict__["_mean32"] = torch.from_numpy(self.mean.numpy().astype(np.float32))
-        self.__dict__["_inv_std32"] = torch.from_numpy((1.0 / np.sqrt(self.var.numpy() + self.epsilon)).astype(np.float32))
+        self.__dict__["_mean32"] = self.mean.numpy().astype(np.float32)
+        self.__dict__["_inv_std32"] = (1.0 / np.sqrt(self.var.numpy() + self.epsilon)).astype(np.float32)
 
     @torch.no_grad()
     def update(self, batch: np.ndarray) -> None:
@@ -66,7 +66,12 @@ class ObservationNormalizer(nn.Module):
         self._refresh()
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return ((obs - self._mean32) * self._inv_std32).clamp_(-self.clip, self.clip)
+        """(n, size) raw -> normalised observations; in numpy ufuncs, cheaper than torch's at this
+        size and the same bits (subtraction and multiplication are correctly rounded in both)."""
+        normalized = np.subtract(obs.numpy(), self._mean32)
+        np.multiply(normalized, self._inv_std32, out=normalized)
+        np.maximum(normalized, -self.clip, out=normalized)
+        return torch.from_numpy(np.minimum(normalized, self.clip, out=normalized))
 
 
 def _orthogonal(layer: nn.Linear, gain: float) -> nn.Linear:
@@ -164,6 +169,18 @@ class ActorCritic(nn.Module):
         """Raw observations (n, obs) -> Gaussian mean (n, act) and std (act,): what an attacker needs."""
         mean, log_std = self.policy(self.normalizer(obs))
         return mean, log_std.exp()
+
+    def frozen_distribution(self):
+        """`distribution` for as long as the parameters stay as they are (an evaluation): sigma,
+        which does not depend on the observation, is computed once instead of at every step."""
+        with torch.no_grad():
+            std = self.gaussian_log_std().exp()
+
+        @torch.no_grad()
+        def distribution(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            return self.policy_mean(self.normalizer(obs)), std
+
+        return distribution
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, *, deterministic: bool = False,

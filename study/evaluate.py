@@ -64,6 +64,7 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
         envs = AdversarialVectorEnv(envs, agent, make_attack(method, norm, attack_config, attack_generator), norm)
         norm_order = NORM_ORDERS[norm]
     diagnostics = EpisodeDiagnostics(n_envs, norm_order)
+    distribution = agent.frozen_distribution() if isinstance(agent, ActorCritic) else agent.distribution
 
     episodes: list[EvalEpisode] = []
     for first in range(0, config.episodes, n_envs):
@@ -76,7 +77,7 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
         running[wanted:] = False
         ends: dict[int, dict] = {}
         while running.any():
-            mean, std = agent.distribution(torch.as_tensor(obs, dtype=torch.float32))
+            mean, std = distribution(torch.as_tensor(obs, dtype=torch.float32))
             action = mean if config.deterministic else mean + std * torch.randn(mean.shape, generator=generator)
             if attack_spec is not None:  # the adversary sees the Gaussian the action was drawn from
                 obs, reward, terminated, truncated, info = envs.step_with_distribution(action, mean, std, skip=~running)
