@@ -332,3 +332,15 @@ def test_the_committed_paper_tables_rerun_from_the_committed_snapshot_byte_for_b
     assert not (results / "mlflow.db").exists()
     for name in [*TABLE_FILES, "findings.md"]:
         assert (results / "paper" / name).read_bytes() == (COMMITTED / name).read_bytes(), name
+
+
+def test_the_committed_sweep_reruns_from_its_committed_snapshot_byte_for_byte(tmp_path):
+    results = tmp_path / "results"
+    (results / "paper").mkdir(parents=True)
+    shutil.copy(COMMITTED / "sweep_episodes.parquet", results / "paper" / "sweep_episodes.parquet")
+    assert cli.main(["sweep", "--profile", "paper", "--results-dir", str(results),
+                     "--figures-dir", str(tmp_path / "figures")]) == 0
+    assert not (results / "mlflow.db").exists()
+    for name in ("sweep.md", "sweep.csv"):
+        assert (results / "paper" / name).read_bytes() == (COMMITTED / name).read_bytes(), name
+    assert (tmp_path / "figures" / "paper" / "robustness-curves.png").stat().st_size > 10_000
