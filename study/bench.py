@@ -4,9 +4,10 @@ Raw stepping with random actions is the ceiling; training (rollout, attack, PPO 
 excluded) is reported against it, for the study's agent (recipe authors-head, the defaults) and
 for the authors' whole agent (recipe authors), whose update dominates its time, with autograd and
 with the loss's gradient written out by hand (`--ppo.gradients manual`). Measurements are
-interleaved in several short rounds (raw, nominal, robust, authors, authors manual, raw, ...) so
-that a drift of the machine's speed hits every figure alike; each ratio is taken within a round and reported as its median and range over the
-rounds. Results merge into `<results>/bench.json`.
+interleaved in several short rounds (raw, nominal, robust-l1, robust-l2, authors, authors
+manual, raw, ...) so that a drift of the machine's speed hits every figure alike; each ratio is
+taken within a round and reported as its median and range over the rounds. Results merge into
+`<results>/bench.json`.
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
     """`rounds` interleaved rounds of every measurement, `steps` environment steps each."""
     torch.set_num_threads(1)
     configs = {"nominal": RunConfig(agent="nominal", episodes=10**9),
+               "robust_l1": RunConfig(agent="robust-l1", episodes=10**9),
                "robust_l2": RunConfig(agent="robust-l2", episodes=10**9),
                "authors_nominal": _recipe("authors", "nominal"),
                "authors_manual_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "manual"})}
@@ -94,10 +96,12 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         "raw_env_steps_per_s": _spread(measured["raw"], 0),
         "raw_gymnasium_sync_env_steps_per_s": _spread(measured["raw_gymnasium"], 0),
         "train_nominal_steps_per_s": _spread(measured["nominal"], 0),
+        "train_robust_l1_steps_per_s": _spread(measured["robust_l1"], 0),
         "train_robust_l2_steps_per_s": _spread(measured["robust_l2"], 0),
         "train_nominal_vs_raw_env": _spread(ratio("nominal", "raw")),
         "train_nominal_vs_raw_gymnasium_env": _spread(ratio("nominal", "raw_gymnasium")),
         "train_robust_vs_nominal_cost": _spread(ratio("nominal", "robust_l2")),
+        "train_robust_l1_vs_nominal_cost": _spread(ratio("nominal", "robust_l1")),
         "train_authors_nominal_steps_per_s": _spread(measured["authors_nominal"], 0),
         "train_authors_manual_gradients_nominal_steps_per_s": _spread(measured["authors_manual_nominal"], 0),
         "train_authors_manual_gradients_speedup": _spread(ratio("authors_manual_nominal", "authors_nominal")),
