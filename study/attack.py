@@ -371,6 +371,13 @@ def _density_constants(std: torch.Tensor, step_size: float) -> tuple[np.ndarray,
     return constants
 
 
+def _filled(shape: tuple, values: np.ndarray) -> np.ndarray:
+    """A new array of `shape` holding `values` broadcast (np.broadcast_to(...).copy() costs more)."""
+    array = np.empty(shape, dtype=values.dtype)
+    array[...] = values
+    return array
+
+
 def _descend(start: np.ndarray, mean: np.ndarray, gain: np.ndarray, curvature: np.ndarray, *,
              tolerance: float, max_iterations: int) -> tuple[np.ndarray, np.ndarray]:
     """The attack's gradient steps from ``start`` (``(..., d)``): the end point and the steps per
@@ -388,7 +395,7 @@ def _descend(start: np.ndarray, mean: np.ndarray, gain: np.ndarray, curvature: n
     offset, step = np.empty_like(point), np.empty_like(point)
     exp_in_place = torch.from_numpy(step).exp_
     # the constants at the point's shape: ufuncs of equal shapes take numpy's fastest loop
-    mean, gain, curvature = (np.broadcast_to(a, point.shape).copy() for a in (mean, gain, curvature))
+    mean, gain, curvature = (_filled(point.shape, a) for a in (mean, gain, curvature))
 
     def take_step() -> np.ndarray:
         """step = -step_size * d/da N(a; mean, std) at point, elementwise; point += step."""

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from study.config import RunConfig
-from study.envs import make_gymnasium_vector_env, make_vector_env
+from study.envs import LanderVector, make_gymnasium_vector_env, make_vector_env
 from study.tracking import write_json_atomic
 
 
@@ -45,23 +45,42 @@ def raw_env_steps_per_s(config: RunConfig, steps: int, gymnasium: bool = False) 
     return len(actions) * n / seconds
 
 
-def training_steps_per_s(config: RunConfig, steps: int) -> float:
-    """Steps per second of `train` over its first `steps` environment steps, updates included."""
+class _TimedLanderVector(LanderVector):
+    """The study's vector, counting the seconds spent in its step (the environment's own work)."""
+
+    seconds = 0.0
+
+    def step(self, actions, skip=None):
+        start = time.perf_counter()
+        try:
+            return super().step(actions, skip)
+        finally:
+            _TimedLanderVector.seconds += time.perf_counter() - start
+
+
+def training_steps_per_s(config: RunConfig, steps: int) -> tuple[float, float]:
+    """Steps per second of `train` over its first `steps` environment steps, updates included,
+    and the same without the time spent stepping the environments (what the training code costs)."""
+    import study.train
     from study.train import train
 
-    marks: list[tuple[int, float]] = []
+    marks: list[tuple[int, float, float]] = []
 
     def on_episodes(_, env_steps):
-        marks.append((env_steps, time.perf_counter()))
+        marks.append((env_steps, time.perf_counter(), _TimedLanderVector.seconds))
         if env_steps >= steps:
             raise _Enough
 
+    study.train.make_vector_env = lambda env_config: _TimedLanderVector(env_config.env_id, env_config.num_envs)
     try:
         train(config, on_episodes)
     except _Enough:
         pass
-    (first_steps, first_time), (last_steps, last_time) = marks[0], marks[-1]
-    return (last_steps - first_steps) / (last_time - first_time)
+    finally:
+        study.train.make_vector_env = make_vector_env
+    (first_steps, first_time, first_env), (last_steps, last_time, last_env) = marks[0], marks[-1]
+    seconds = last_time - first_time
+    return (last_steps - first_steps) / seconds, (last_steps - first_steps) / (seconds - (last_env - first_env))
 
 
 def _recipe(name: str, agent: str, **flags) -> RunConfig:
@@ -84,11 +103,14 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
                "authors_nominal": _recipe("authors", "nominal"),
                "authors_manual_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "manual"})}
     measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium", *configs)}
+    outside_env = {key: [] for key in configs}  # steps per second of training's own time
     for _ in range(rounds):
         measured["raw"].append(raw_env_steps_per_s(configs["nominal"], steps))
         measured["raw_gymnasium"].append(raw_env_steps_per_s(configs["nominal"], steps, gymnasium=True))
         for key, config in configs.items():
-            measured[key].append(training_steps_per_s(config, steps))
+            whole, own = training_steps_per_s(config, steps)
+            measured[key].append(whole)
+            outside_env[key].append(own)
     per_round = list(zip(*measured.values()))
     keys = list(measured)
     ratio = lambda a, b: [r[keys.index(a)] / r[keys.index(b)] for r in per_round]  # noqa: E731
@@ -102,6 +124,13 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         "train_nominal_vs_raw_gymnasium_env": _spread(ratio("nominal", "raw_gymnasium")),
         "train_robust_vs_nominal_cost": _spread(ratio("nominal", "robust_l2")),
         "train_robust_l1_vs_nominal_cost": _spread(ratio("nominal", "robust_l1")),
+        # Attacked actions fire the engines more, so the environment itself steps slower under the
+        # attack; these two split the robust cost into the environment's part and the code's.
+        "env_stepping_in_robust_l2_vs_nominal_cost": _spread(
+            [(1 / r - 1 / ro) / (1 / n - 1 / no) for n, no, r, ro in zip(
+                measured["nominal"], outside_env["nominal"], measured["robust_l2"], outside_env["robust_l2"])]),
+        "train_robust_l2_vs_nominal_cost_outside_env": _spread(
+            [n / r for n, r in zip(outside_env["nominal"], outside_env["robust_l2"])]),
         "train_authors_nominal_steps_per_s": _spread(measured["authors_nominal"], 0),
         "train_authors_manual_gradients_nominal_steps_per_s": _spread(measured["authors_manual_nominal"], 0),
         "train_authors_manual_gradients_speedup": _spread(ratio("authors_manual_nominal", "authors_nominal")),
