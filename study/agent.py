@@ -147,10 +147,6 @@ class ActorCritic(nn.Module):
             return self._mean(hidden), self._value(hidden)
         return self.policy_mean(normalized_obs), self._value(_forward(self.value_net, normalized_obs))
 
-    def policy(self, normalized_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """normalized_obs (n, obs) -> Gaussian mean (n, act), log std (act,)."""
-        return self.policy_mean(normalized_obs), self.gaussian_log_std()
-
     def policy_mean(self, normalized_obs: torch.Tensor) -> torch.Tensor:
         """normalized_obs (n, obs) -> Gaussian mean (n, act)."""
         net = self.trunk if self.architecture == "shared" else self.policy_net
@@ -167,8 +163,7 @@ class ActorCritic(nn.Module):
     @torch.no_grad()
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw observations (n, obs) -> Gaussian mean (n, act) and std (act,): what an attacker needs."""
-        mean, log_std = self.policy(self.normalizer(obs))
-        return mean, log_std.exp()
+        return self.policy_mean(self.normalizer(obs)), self.gaussian_log_std().exp()
 
     def frozen_distribution(self):
         """`distribution` for as long as the parameters stay as they are (an evaluation): sigma,
