@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 import socket
 
-DROPPED = {"MLFLOW_TRACKING_URI", "STUDY_RESULTS_DIR", "MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES", "RAY_ADDRESS"}
-"""the user's tracking URI, results folder and cluster, and the make state of an enclosing `make test`"""
+DROPPED = {"PY", "MLFLOW_TRACKING_URI", "STUDY_RESULTS_DIR", "MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES", "RAY_ADDRESS"}
+"""the user's interpreter for make, tracking URI, results folder and cluster, and the make state of an enclosing `make test`"""
 
 
 def free_port() -> int:

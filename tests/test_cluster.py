@@ -212,13 +212,13 @@ def test_the_driver_refuses_jobs_that_could_never_run_before_starting_anything(t
 # --------------------------------------------------------------------------- real cluster parts
 
 
-def test_smoke_study_through_ray_into_the_postgres_server_matches_a_local_run(tmp_path, ray_head, server):
+def test_smoke_study_through_ray_into_the_postgres_server_matches_a_local_run(tmp_path, ray_head, server, job_python):
     local = subprocess.Popen(["make", "-C", str(ROOT), "--no-print-directory", "reproduce", "PROFILE=smoke",
-                              f"RESULTS={tmp_path / 'local'}", f"FIGURES={tmp_path / 'lf'}"], env=clean_env(),
+                              f"RESULTS={tmp_path / 'local'}", f"FIGURES={tmp_path / 'lf'}", f"PY={job_python}"], env=clean_env(),
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:  # side by side: the local run on make's cores, the other through Ray into the server
         on_ray = make("reproduce", "EXECUTOR=ray", "PROFILE=smoke", f"RESULTS={tmp_path / 'ray'}",
-                      f"FIGURES={tmp_path / 'rf'}", env=clean_env(RAY_ADDRESS=ray_head, MLFLOW_TRACKING_URI=server.uri))
+                      f"FIGURES={tmp_path / 'rf'}", f"PY={job_python}", env=clean_env(RAY_ADDRESS=ray_head, MLFLOW_TRACKING_URI=server.uri))
         local_output = local.communicate(timeout=600)[0]
     finally:
         if local.poll() is None:

@@ -132,15 +132,18 @@ def all_runs(results: Path) -> set[str]:
 
 
 def processes_mentioning(text: str) -> list[str]:
-    """Command lines of live processes that mention `text` (the jobs of one results folder)."""
+    """Command lines of live processes that mention `text` or hold a file under it open (the jobs of
+    one results folder: a job forked by the suite's warm interpreter has the server's command line,
+    but its log as stdout)."""
     found = []
     for proc in Path("/proc").iterdir():
         try:
             cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
             state = next(line for line in (proc / "status").read_text().splitlines() if line.startswith("State:"))
+            files = [os.readlink(fd) for fd in (proc / "fd").iterdir()] if proc.name.isdigit() else []
         except (OSError, StopIteration, UnicodeDecodeError):
             continue
-        if text in cmdline and "zombie" not in state:
+        if (text in cmdline or any(f.startswith(text) for f in files)) and "zombie" not in state:
             found.append(cmdline)
     return found
 
@@ -150,13 +153,13 @@ def mtimes(paths) -> dict[Path, int]:
 
 
 @pytest.fixture(scope="module")
-def scenario(tmp_path_factory):
+def scenario(tmp_path_factory, job_python):
     base = tmp_path_factory.mktemp("make")
     results, figures = base / "results", base / "figures"
     r = results / PROFILE
     train_receipts = {run: r / "receipts" / "train" / f"{run}.json" for run in RUNS}
     eval_receipts = {run: r / "receipts" / "evaluate" / f"{run}.json" for run in RUNS}
-    where = [f"PROFILE={PROFILE}", f"RESULTS={results}", f"FIGURES={figures}"]
+    where = [f"PROFILE={PROFILE}", f"RESULTS={results}", f"FIGURES={figures}", f"PY={job_python}"]
     s: dict = {"results": results, "figures": figures, "train_receipts": train_receipts,
                "eval_receipts": eval_receipts, "seconds": {}}
 
@@ -227,7 +230,8 @@ def scenario(tmp_path_factory):
     for name in ("train_episodes.parquet", "eval_episodes.parquet"):
         (clone_results / PROFILE).mkdir(parents=True, exist_ok=True)
         (clone_results / PROFILE / name).write_bytes((r / name).read_bytes())
-    s["clone"] = make("table", "figures", f"PROFILE={PROFILE}", f"RESULTS={clone_results}", f"FIGURES={clone_figures}")
+    s["clone"] = make("table", "figures", f"PROFILE={PROFILE}", f"RESULTS={clone_results}", f"FIGURES={clone_figures}",
+                      f"PY={job_python}")
     s["clone_outputs"] = {path: ((clone_results if path.is_relative_to(results) else clone_figures)
                                  / path.relative_to(results if path.is_relative_to(results) else figures))
                           for path in outputs}

@@ -47,15 +47,15 @@ def clean_env() -> dict:
 
 
 @pytest.fixture(scope="module")
-def concurrent_store(tmp_path_factory):
+def concurrent_store(tmp_path_factory, job_python):
     """A fresh store made once by init-store, then len(JOBS) training processes started together."""
     results = tmp_path_factory.mktemp("store") / "results"
     started = time.perf_counter()
-    init = subprocess.run([sys.executable, "-m", "study", "init-store", "--profile", PROFILE,
+    init = subprocess.run([job_python, "-m", "study", "init-store", "--profile", PROFILE,
                            "--results-dir", str(results)], cwd=ROOT, env=clean_env(),
                           capture_output=True, text=True, timeout=120)
     assert init.returncode == 0, init.stderr
-    procs = [subprocess.Popen([sys.executable, "-m", "study", "train", "--agent", kind, "--seed", str(seed),
+    procs = [subprocess.Popen([job_python, "-m", "study", "train", "--agent", kind, "--seed", str(seed),
                                "--profile", PROFILE, "--episodes", str(EPISODES), "--no-progress",
                                "--results-dir", str(results)],
                               cwd=ROOT, env=clean_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -120,11 +120,11 @@ def http_json(url: str, body: dict | None = None, timeout: float = 5.0) -> dict:
         return json.loads(response.read())
 
 
-def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path):
+def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path, job_python):
     """`make ui` starts a real `mlflow server` (--workers 1) on 127.0.0.1:PORT for RESULTS/mlflow.db."""
     results, _ = concurrent_store
     receipt_path = tracking.receipt_path(results, PROFILE, "train", "robust-l1-seed1")
-    evaluated = subprocess.run([sys.executable, "-m", "study", "evaluate", "--profile", PROFILE, "--train-receipt",
+    evaluated = subprocess.run([job_python, "-m", "study", "evaluate", "--profile", PROFILE, "--train-receipt",
                                 str(receipt_path), "--environments", "nominal", "mas-l1", "--episodes", "2",
                                 "--no-progress", "--results-dir", str(results)], cwd=ROOT, env=clean_env(),
                                capture_output=True, text=True, timeout=120)
