@@ -1,4 +1,5 @@
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -25,10 +26,14 @@ def job_python(tmp_path_factory) -> str:
         yield sys.executable
         return
     path = tmp_path_factory.mktemp("prefork") / "socket"
+    if len(os.fsencode(path)) > 100:  # past what a Unix socket's address can hold
+        yield sys.executable
+        return
     server = subprocess.Popen([sys.executable, str(HERE / "prefork.py"), "serve", str(path)], stdout=subprocess.PIPE,
                               text=True, start_new_session=True)
     try:
-        assert server.stdout.readline().strip() == "ready", "the prefork server did not start"
+        started = select.select([server.stdout], [], [], 180)[0]  # imports, and a first font cache
+        assert started and server.stdout.readline().strip() == "ready", "the prefork server did not start"
         os.environ["STUDY_PREFORK_SOCKET"], os.environ["STUDY_PREFORK_PYTHON"] = str(path), sys.executable
         yield str(HERE / "prefork-python")
     finally:

@@ -75,9 +75,9 @@ def call(argv: list[str]) -> int:
         sock.connect(path)
     except OSError:
         os.execv(python, [python, *argv])
-    for number in FORWARDED_SIGNALS:
-        signal.signal(number, lambda n, _frame: sock.send(bytes([n])))
     _send_message(sock, {"argv": argv, "cwd": os.getcwd(), "env": dict(os.environ)}, [0, 1, 2])
+    for number in FORWARDED_SIGNALS:  # after the request: a signal byte never precedes it
+        signal.signal(number, lambda n, _frame: sock.send(bytes([n])))
     reply = b""
     while not reply.endswith(b"\n"):
         try:
@@ -163,6 +163,7 @@ class _BecomeJob(BaseException):
 
 def serve(path: str) -> None:
     """Accept callers on the Unix socket `path` until killed; fork one job per caller."""
+    global _IN_JOB
     environ_writes = _preload()
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(path)
@@ -184,7 +185,6 @@ def serve(path: str) -> None:
             continue
         pid = os.fork()
         if pid == 0:
-            global _IN_JOB
             _IN_JOB = True
             listener.close()
             for other in callers.values():
