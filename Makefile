@@ -86,13 +86,15 @@ help: ## this list
 	@echo "  EXECUTOR=ray: jobs as Ray tasks on the cluster RAY_ADDRESS names (runs to MLFLOW_TRACKING_URI)."
 	@echo "Logs of every job: $(RESULTS)/<profile>/logs/. Rerunning a target redoes only the missing jobs."
 
-# $(1): the extras (pyproject.toml) beside the study's own packages
+# $(1): the extras (pyproject.toml) beside the study's own packages. One install at a time
+# (flock): `make install test` under -j would otherwise run two pips into one venv.
 define install_venv
-test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-$(VENV)/bin/python -m pip install --quiet --upgrade pip
-$(VENV)/bin/python -m pip install --quiet -c constraints.txt torch==2.13.0
-$(VENV)/bin/python -m pip install --quiet -c constraints.txt -e '.$(1)'
-touch $@
+mkdir -p $(VENV); exec 9> $(VENV)/.install.lock; flock 9; \
+  test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV); \
+  $(VENV)/bin/python -m pip install --quiet --upgrade pip; \
+  $(VENV)/bin/python -m pip install --quiet -c constraints.txt torch==2.13.0; \
+  $(VENV)/bin/python -m pip install --quiet -c constraints.txt -e '.$(1)'; \
+  touch $@
 endef
 
 install: $(STAMP) ## create .venv with the pinned versions (done by every target on first use)
