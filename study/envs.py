@@ -54,7 +54,7 @@ class LanderVector(gym.vector.VectorEnv):
         self.metadata = dict(self.envs[0].metadata, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         self.render_mode = None
         self.spec = spec
-        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._elapsed = [0] * num_envs  # steps into each environment's episode
         self._obs = np.zeros((num_envs,) + self.single_observation_space.shape, dtype=np.float32)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
@@ -65,7 +65,7 @@ class LanderVector(gym.vector.VectorEnv):
             seeds = list(seed)
         for i, env in enumerate(self.envs):
             self._obs[i], _ = env.reset(seed=seeds[i], options=options)
-        self._elapsed[:] = 0
+        self._elapsed = [0] * self.num_envs
         return self._obs.copy(), {}
 
     def step(self, actions, skip: np.ndarray | None = None):
@@ -74,20 +74,23 @@ class LanderVector(gym.vector.VectorEnv):
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
-        stepped = range(self.num_envs) if skip is None else np.flatnonzero(~skip)
-        self._elapsed[stepped] += 1
+        stepped = range(self.num_envs) if skip is None else np.flatnonzero(~skip).tolist()
+        # Python ints and bools inside the loop: it runs 16 times per step, numpy scalars cost more
+        elapsed, limit, envs, observations = self._elapsed, self.max_episode_steps, self.envs, self._obs
         final_obs = None
         for i in stepped:
-            env = self.envs[i]
-            obs, rewards[i], terminated[i], _, _ = env.step(actions[i])
-            truncated[i] = self._elapsed[i] >= self.max_episode_steps
-            if terminated[i] or truncated[i]:
+            env = envs[i]
+            obs, rewards[i], done, _, _ = env.step(actions[i])
+            elapsed[i] += 1
+            cut = elapsed[i] >= limit
+            if done or cut:
+                terminated[i], truncated[i] = done, cut
                 if final_obs is None:
                     final_obs = np.full(self.num_envs, None, dtype=object)
                 final_obs[i] = obs
                 obs, _ = env.reset()
-                self._elapsed[i] = 0
-            self._obs[i] = obs
+                elapsed[i] = 0
+            observations[i] = obs
         infos = {} if final_obs is None else {"final_obs": final_obs}
         return self._obs.copy(), rewards, terminated, truncated, infos
 
