@@ -18,7 +18,9 @@ runs the real interpreter (exec), cold. STUDY_TESTS_COLD=1 makes the suite run e
 The fork shares nothing with other jobs: the server runs no job code and starts no thread, torch
 has not started its thread pool, Python's `random` reseeds itself in the child, and the variables
 the preloaded modules set at import (os.environ.setdefault) are set again on the caller's
-environment, as importing them would.
+environment, as importing them would. What a job cannot take from its caller is what Python reads
+once at start-up: PYTHONHASHSEED, PYTHONWARNINGS, PYTHONIOENCODING and -X options are the
+server's (PYTHONUNBUFFERED is honoured); nothing in the study depends on them.
 """
 
 from __future__ import annotations
