@@ -164,7 +164,8 @@ class _BecomeJob(BaseException):
 
 
 def serve(path: str) -> None:
-    """Accept callers on the Unix socket `path` until killed; fork one job per caller."""
+    """Accept callers on the Unix socket `path` until killed, or until the process that started
+    this one is gone; fork one job per caller."""
     global _IN_JOB
     environ_writes = _preload()
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -172,9 +173,14 @@ def serve(path: str) -> None:
     listener.listen(64)
     listener.settimeout(0.05)
     callers: dict[int, socket.socket] = {}
+    parent = os.getppid()
     print("ready", flush=True)
     while True:
         _reap(callers)
+        if os.getppid() != parent:  # the test session died without stopping us: so do we, and our jobs
+            if os.getpgrp() == os.getpid():
+                os.killpg(os.getpid(), signal.SIGKILL)
+            os._exit(1)
         try:
             conn, _ = listener.accept()
         except TimeoutError:

@@ -139,3 +139,27 @@ def test_a_warm_training_run_is_a_cold_one_bit_for_bit(tmp_path, job_python):
                    for key in ("episode_return", "episode_length", "attack_delta_norm")}
         histories.append((history, receipt["episodes"], receipt["env_steps"]))
     assert histories[0] == histories[1] and len(histories[0][0]["episode_return"]) == 12
+
+
+def test_a_server_whose_session_died_stops_with_its_jobs(tmp_path, job_python):
+    """pytest killed outright (no teardown): the server notices its parent is gone and takes its
+    process group, jobs included, with it."""
+    if job_python == sys.executable:
+        pytest.skip("STUDY_TESTS_COLD=1: no warm interpreter")
+    script = (f"import subprocess, sys, time\n"
+              f"s = subprocess.Popen([sys.executable, {str(Path(__file__).parent / 'prefork.py')!r}, 'serve', "
+              f"{str(tmp_path / 'socket')!r}], stdout=subprocess.PIPE, text=True, start_new_session=True)\n"
+              f"print(s.stdout.readline().strip(), s.pid, flush=True)\n"
+              f"time.sleep(300)\n")
+    session = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    server = None
+    try:
+        ready, server = session.stdout.readline().split()
+        assert ready == "ready"
+        session.kill()
+        session.wait()
+        assert gone(int(server), 10)
+    finally:
+        session.kill()
+        if server is not None:
+            kill_if_alive(int(server))
