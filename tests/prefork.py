@@ -1,6 +1,6 @@
 """A warm interpreter for the suite's job processes: `python -m study ...` without 4 s of imports.
 
-Every job the smoke tests start (through make, Ray's driver or a subprocess) is a fresh Python
+Every job the smoke tests start (through make or a subprocess) is a fresh Python
 process that imports torch, MLflow and its SQL store before doing about a second of work; the
 imports were most of the suite's time. Here a server imports those modules once, and each job is
 a fork of it that runs the same `python -m study|analysis <args>` with the caller's arguments,
