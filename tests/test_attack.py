@@ -476,24 +476,39 @@ def torch_project_l1(delta: torch.Tensor, radius: float) -> torch.Tensor:
     return torch.where(inside, delta, delta.sign().mul_(shrunk))
 
 
+def torch_project_l2(delta: torch.Tensor, radius: float) -> torch.Tensor:
+    """The l2 projection as torch operations, the way the study computed it before its division moved to numpy."""
+    if radius == 0.0:
+        return torch.zeros_like(delta)
+    length = torch.linalg.vector_norm(delta, dim=-1, keepdim=True)
+    if radius < torch.finfo(delta.dtype).tiny:
+        outside = length > radius
+        return torch.where(outside, delta * (radius / length.where(outside, 1.0)), delta)
+    return delta / length.div_(radius).clamp_(min=1.0)
+
+
+TORCH_PROJECTIONS = {"l1": torch_project_l1, "l2": torch_project_l2}
+
+
 @SETTINGS
 @given(
+    norm=st.sampled_from(sorted(TORCH_PROJECTIONS)),
     seed=st.integers(0, 2**31 - 1),
     batch=st.integers(1, 40),
     d=st.integers(1, 4),
     scale=st.sampled_from([1e-6, 0.3, 1.0, 3.0, 1e4]),
-    radius=st.sampled_from([0.0, 1e-40, 0.5, 1.0, 2.0, math.inf]),
+    radius=st.sampled_from([0.0, 1e-40, 1e-3, 0.1, 0.5, 1.0, 2.0, math.inf]),
     ties=st.booleans(),
     dtype=st.sampled_from([torch.float32, torch.float64]),
 )
-def test_l1_projection_equals_torch_bit_for_bit(seed, batch, d, scale, radius, ties, dtype):
+def test_projections_in_numpy_equal_torch_bit_for_bit(norm, seed, batch, d, scale, radius, ties, dtype):
     gen = torch.Generator().manual_seed(seed)
     delta = torch.randn(batch, d, generator=gen, dtype=dtype) * scale
     if ties:  # equal magnitudes and exact zeros, where a sort or a sum could tell orders apart
         delta[:, -1] = -delta[:, 0]
         delta[0] = 0.0
-    expected = torch_project_l1(delta, radius)
-    projected = project_l1(delta, radius)
+    expected = TORCH_PROJECTIONS[norm](delta.clone(), radius)
+    projected = PROJECTIONS[norm](delta, radius)
     assert torch.equal(projected, expected) and projected.dtype == dtype
     assert torch.equal(torch.signbit(projected), torch.signbit(expected))
 
@@ -520,7 +535,7 @@ def test_mas_equals_the_same_attack_in_torch_bit_for_bit(seed, batch, d, norm, b
                         max_iterations=max_iterations)
     start = action.clamp(-1.0, 1.0)
     point, iterations = torch_descent(start, mean, std, 3.0, tolerance, max_iterations)
-    delta = PROJECTIONS[norm](point - start, budget)
+    delta = TORCH_PROJECTIONS.get(norm, PROJECTIONS[norm])(point - start, budget)  # linf is torch's clamp
     assert torch.equal(result.delta, delta)
     assert torch.equal(result.action, (start + delta).clamp(-1.0, 1.0))
     assert torch.equal(result.iterations, iterations)
