@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from study.config import RunConfig
+from study.config import ConfigError, RunConfig
 from study.envs import LanderVector, make_gymnasium_vector_env, make_vector_env
 from study.tracking import write_json_atomic
 
@@ -102,6 +102,11 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
                "robust_l2": RunConfig(agent="robust-l2", episodes=10**9),
                "authors_nominal": _recipe("authors", "nominal"),
                "authors_manual_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "manual"})}
+    # a rate is measured between the ends of two rollouts, so a measurement spans two at least
+    least = 2 * max(config.ppo.rollout_steps * config.env.num_envs for config in configs.values())
+    if steps < least or rounds < 1:
+        raise ConfigError(f"--steps must be at least {least:,} (two rollouts of every recipe) and --rounds at "
+                          f"least 1, got --steps {steps:,} --rounds {rounds}")
     measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium", *configs)}
     outside_env = {key: [] for key in configs}  # steps per second of training's own time
     for _ in range(rounds):
@@ -131,6 +136,12 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
                 measured["nominal"], outside_env["nominal"], measured["robust_l2"], outside_env["robust_l2"])]),
         "train_robust_l2_vs_nominal_cost_outside_env": _spread(
             [n / r for n, r in zip(outside_env["nominal"], outside_env["robust_l2"])]),
+        # The environments step slower inside training than under the raw measurement's uniform
+        # actions; the second figure is the ratio the training code alone would give.
+        "env_stepping_in_nominal_training_vs_raw_cost": _spread(
+            [(1 / n - 1 / no) * raw for n, no, raw in zip(measured["nominal"], outside_env["nominal"], measured["raw"])]),
+        "train_nominal_vs_raw_env_at_raw_env_speed": _spread(
+            [1 / (1 + raw / no) for no, raw in zip(outside_env["nominal"], measured["raw"])]),
         "train_authors_nominal_steps_per_s": _spread(measured["authors_nominal"], 0),
         "train_authors_manual_gradients_nominal_steps_per_s": _spread(measured["authors_manual_nominal"], 0),
         "train_authors_manual_gradients_speedup": _spread(ratio("authors_manual_nominal", "authors_nominal")),

@@ -38,6 +38,15 @@ def test_bad_config_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("argv, named", [(["--steps", "5000"], "--steps"), (["--rounds", "0"], "--rounds")])
+def test_a_bench_too_short_to_measure_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, named):
+    """A rate is taken between two rollouts' ends: fewer steps than two rollouts measure nothing."""
+    assert main(["bench", *argv, "--results-dir", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and named in err and "8,192" in err
+    assert not (tmp_path / "r").exists()
+
+
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     results = tmp_path_factory.mktemp("store") / "results"
