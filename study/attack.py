@@ -141,9 +141,10 @@ def _project_l2(delta: torch.Tensor, radius: float) -> torch.Tensor:
     # the division and the maximum are correctly rounded or exact, so numpy gives torch's bits at
     # a fifth of the cost on the attack's (16, 2) batch.
     scale = length.detach().numpy()
-    np.true_divide(scale, radius, out=scale)
-    np.maximum(scale, 1.0, out=scale)
-    return torch.from_numpy(np.divide(delta.detach().numpy(), scale))
+    with np.errstate(over="ignore", invalid="ignore"):  # torch's silence for huge or inf rows
+        np.true_divide(scale, radius, out=scale)
+        np.maximum(scale, 1.0, out=scale)
+        return torch.from_numpy(np.divide(delta.detach().numpy(), scale))
 
 
 def _project_linf(delta: torch.Tensor, radius: float) -> torch.Tensor:
