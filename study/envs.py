@@ -80,11 +80,11 @@ class LanderVector(gym.vector.VectorEnv):
         final_obs = None
         for i in stepped:
             env = envs[i]
-            obs, rewards[i], done, _, _ = env.step(actions[i])
+            obs, rewards[i], terminal, _, _ = env.step(actions[i])
             elapsed[i] += 1
             cut = elapsed[i] >= limit
-            if done or cut:
-                terminated[i], truncated[i] = done, cut
+            if terminal or cut:
+                terminated[i], truncated[i] = terminal, cut
                 if final_obs is None:
                     final_obs = np.full(self.num_envs, None, dtype=object)
                 final_obs[i] = obs

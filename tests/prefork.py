@@ -243,8 +243,7 @@ def _run_job(job: _BecomeJob) -> None:
     sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), line_buffering=os.isatty(1),
                                   write_through=unbuffered)
     sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), line_buffering=True, errors="backslashreplace")
-    for number in (signal.SIGCHLD, signal.SIGINT, *FORWARDED_SIGNALS):
-        signal.signal(number, signal.default_int_handler if number == signal.SIGINT else signal.SIG_DFL)
+    # signal dispositions need no reset: the server installs no handler, so the job has Python's own
 
     def watch_caller(conn: socket.socket = job.conn) -> None:
         # the caller forwards its signals as bytes; its death (EOF) kills the job, as a killed
