@@ -45,8 +45,10 @@ def _backward(layers: list[tuple], d_out: torch.Tensor) -> None:
 
 
 def _linear_grads(weight: torch.Tensor, bias: torch.Tensor, x: torch.Tensor, d_pre: torch.Tensor) -> None:
-    torch.mm(d_pre.t(), x, out=weight.grad)
-    torch.sum(d_pre, 0, out=bias.grad)
+    # Computed into fresh tensors and copied, as autograd accumulates them: the sum written with
+    # out= into the flat buffer's view rounds differently at some offsets.
+    weight.grad.copy_(torch.mm(d_pre.t(), x))
+    bias.grad.copy_(d_pre.sum(0, keepdim=True).view(-1))
 
 
 def ppo_loss_gradients(agent: ActorCritic, obs: torch.Tensor, actions: torch.Tensor, old_log_probs: torch.Tensor,
@@ -74,32 +76,49 @@ def ppo_loss_gradients(agent: ActorCritic, obs: torch.Tensor, actions: torch.Ten
             log_std = 0.5 * torch.log(variance)
         else:
             log_std = agent.log_std
-            variance = torch.exp(2.0 * log_std)
         value_weight, value_bias = linear_parameters(agent.value_head)
         value = torch.addmm(value_bias, value_hidden, value_weight.t()).squeeze(-1)
 
-        z = (actions - mean) * torch.exp(-log_std)
+        # forward: study.agent.gaussian_log_prob and study.ppo.ppo_update's loss, operation for operation
+        difference = actions - mean
+        inv_std = torch.exp(-log_std)
+        z = difference * inv_std
         log_ratio = (-0.5 * z.square() - log_std - LOG_SQRT_2PI).sum(-1) - old_log_probs
         ratio = log_ratio.exp()
-        unclipped, clipped = -advantages * ratio, -advantages * ratio.clamp(1.0 - clip, 1.0 + clip)
+        minus_advantages = -advantages
+        clipped_ratio = ratio.clamp(1.0 - clip, 1.0 + clip)
+        unclipped, clipped = minus_advantages * ratio, minus_advantages * clipped_ratio
         policy_loss = torch.max(unclipped, clipped).mean()
         value_error = value - returns
         value_loss = 0.5 * value_error.square().mean()
 
-        # d policy loss / d log pi: -A r where the unclipped term is the max. Where the two are equal
-        # the ratio is inside the range (both terms then have that slope) or A = 0; where the clipped
-        # term is larger, the ratio is outside the range and the slope is 0.
-        d_log_prob = torch.where(unclipped >= clipped, unclipped, 0.0) / n
-        d_mean = d_log_prob[:, None] * (actions - mean) / variance
-        d_log_std = (d_log_prob[:, None] * (z.square() - 1.0)).sum(0) - entropy_coef
-        if bounded:  # log_std = 0.5 log softplus(v): d/dv = 0.5 sigmoid(v) / softplus(v)
-            agent.var_param.grad.copy_(d_log_std * 0.5 * torch.sigmoid(agent.var_param) / variance)
-            d_mean = d_mean * (1.0 - mean * mean)
+        # backward: autograd's derivative formulas (derivatives.yaml), in its order
+        one = torch.ones(())
+        d_policy_mean = one.expand(n) / n  # mean: expand, then divide by the count
+        ties = unclipped == clipped  # maximum: a tie splits the gradient in halves
+        d_max = torch.where(ties, d_policy_mean / 2, d_policy_mean)
+        d_unclipped = d_max.masked_fill(unclipped < clipped, 0)
+        d_clipped = d_max.masked_fill(unclipped > clipped, 0)
+        inside = (ratio >= 1.0 - clip).logical_and_(ratio <= 1.0 + clip)  # clamp passes inside its range
+        d_ratio = d_unclipped * minus_advantages + torch.where(inside, d_clipped * minus_advantages, 0.0)
+        d_log_prob = (d_ratio * ratio).unsqueeze(-1).expand(n, mean.shape[1])  # exp; sum over actions
+        d_z = (d_log_prob * -0.5) * (2.0 * z)  # -0.5 z^2
+        d_mean = -(d_z * inv_std)
+        d_inv_std = (d_z * difference).sum(0, keepdim=True).view(-1)
+        d_log_std = (-d_log_prob).sum(0, keepdim=True).view(-1)  # - log_std
+        if entropy_coef:  # its gradient reaches log_std first (the entropy was the last term built)
+            d_log_std = (one * -entropy_coef).expand(d_log_std.shape) + d_log_std
+        d_log_std = d_log_std + -(d_inv_std * inv_std)  # exp(-log_std)
+        if bounded:  # log_std = 0.5 log softplus(v)
+            agent.var_param.grad.copy_(torch.ops.aten.softplus_backward(
+                (d_log_std * 0.5) / variance, agent.var_param, 1.0, 20.0))
+            d_mean = torch.ops.aten.tanh_backward(d_mean, mean)
         else:
             agent.log_std.grad.copy_(d_log_std)
-        d_value = (value_coef / n) * value_error[:, None]
+        d_value = (((one * value_coef) * 0.5).expand(n) / n) * (2.0 * value_error)
 
         _linear_grads(mean_weight, mean_bias, policy_hidden, d_mean)
+        d_value = d_value.unsqueeze(-1)
         _linear_grads(value_weight, value_bias, value_hidden, d_value)
         if shared:
             _backward(trunk, d_mean @ mean_weight + d_value @ value_weight)
