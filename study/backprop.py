@@ -1,4 +1,4 @@
-"""The gradient of PPO's minibatch loss written out by hand: `--ppo.gradients manual`.
+"""The gradient of PPO's minibatch loss written out by hand: `--ppo.gradients manual`, the default.
 
 The authors' recipe takes 320 minibatch steps per 2,048 samples on two 3 x 128 networks, and
 autograd's graph and engine cost as much as the arithmetic at that size. Here the forward pass
@@ -8,9 +8,13 @@ keeps each layer's input and output and the backward pass is the chain rule of t
          + value_coef * 0.5 * mean_i (V(s_i) - R_i)^2               (value)
          - entropy_coef * H(pi)                                     (entropy)
 
-with r_i = exp(log pi(a_i|s_i) - log pi_old(a_i|s_i)). The results equal autograd's up to float
-rounding (the sums run in another order), so a run is not bit-identical to one with
-`--ppo.gradients autograd`; tests/test_backprop.py checks the gradients against autograd in float64.
+with r_i = exp(log pi(a_i|s_i) - log pi_old(a_i|s_i)). Each derivative is the formula autograd
+uses (torch's derivatives.yaml: a tie in the max splits the gradient in halves, the mean's
+gradient is 1/n expanded, a sum's is computed by the same reduction), taken in the order its
+engine takes them, so the gradient is autograd's bit for bit and a run equals one with
+`--ppo.gradients autograd` (tests/test_backprop.py checks both, the gradient and whole trainings).
+A change to the loss in study/ppo.py's autograd branch must be made here too; that test fails
+until it is.
 """
 
 from __future__ import annotations
@@ -45,8 +49,9 @@ def _backward(layers: list[tuple], d_out: torch.Tensor) -> None:
 
 
 def _linear_grads(weight: torch.Tensor, bias: torch.Tensor, x: torch.Tensor, d_pre: torch.Tensor) -> None:
-    # Computed into fresh tensors and copied, as autograd accumulates them: the sum written with
-    # out= into the flat buffer's view rounds differently at some offsets.
+    # Computed into fresh tensors and copied, as autograd accumulates them: the product written
+    # with out= into FlatAdam's view of its buffer rounds differently at some offsets (the BLAS
+    # picks its kernel by alignment; tests/test_backprop.py catches it).
     weight.grad.copy_(torch.mm(d_pre.t(), x))
     bias.grad.copy_(d_pre.sum(0, keepdim=True).view(-1))
 
@@ -93,7 +98,7 @@ def ppo_loss_gradients(agent: ActorCritic, obs: torch.Tensor, actions: torch.Ten
         value_loss = 0.5 * value_error.square().mean()
 
         # backward: autograd's derivative formulas (derivatives.yaml), in its order
-        one = torch.ones(())
+        one = torch.ones((), dtype=obs.dtype)
         d_policy_mean = one.expand(n) / n  # mean: expand, then divide by the count
         ties = unclipped == clipped  # maximum: a tie splits the gradient in halves
         d_max = torch.where(ties, d_policy_mean / 2, d_policy_mean)

@@ -2,11 +2,12 @@
 
 Raw stepping with random actions is the ceiling; training (rollout, attack, PPO update, logging
 excluded) is reported against it, for the study's agent (recipe authors-head, the defaults) and
-for the authors' whole agent (recipe authors), whose update dominates its time, with autograd and
-with the loss's gradient written out by hand (`--ppo.gradients manual`). Measurements are
-interleaved in several short rounds (raw, nominal, robust-l1, robust-l2, authors, authors
-manual, raw, ...) so that a drift of the machine's speed hits every figure alike; each ratio is
-taken within a round and reported as its median and range over the rounds. Results merge into
+for the authors' whole agent (recipe authors), whose update dominates its time; both also with
+autograd's backward instead of the hand-written gradient (`--ppo.gradients autograd`, the same
+bits), whose speed-up they show. Measurements are interleaved in several short rounds (raw,
+nominal, robust-l1, robust-l2, nominal with autograd, authors, authors with autograd, raw, ...)
+so that a drift of the machine's speed hits every figure alike; each ratio is taken within a
+round and reported as its median and range over the rounds. Results merge into
 `<results>/bench.json`.
 """
 
@@ -100,8 +101,9 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
     configs = {"nominal": RunConfig(agent="nominal", episodes=10**9),
                "robust_l1": RunConfig(agent="robust-l1", episodes=10**9),
                "robust_l2": RunConfig(agent="robust-l2", episodes=10**9),
+               "nominal_autograd": _recipe("authors-head", "nominal", **{"ppo.gradients": "autograd"}),
                "authors_nominal": _recipe("authors", "nominal"),
-               "authors_manual_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "manual"})}
+               "authors_autograd_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "autograd"})}
     # a rate is measured between the ends of two rollouts, so a measurement spans two at least
     least = 2 * max(config.ppo.rollout_steps * config.env.num_envs for config in configs.values())
     if steps < least or rounds < 1:
@@ -142,9 +144,11 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
             [(1 / n - 1 / no) * raw for n, no, raw in zip(measured["nominal"], outside_env["nominal"], measured["raw"])]),
         "train_nominal_vs_raw_env_at_raw_env_speed": _spread(
             [1 / (1 + raw / no) for no, raw in zip(outside_env["nominal"], measured["raw"])]),
+        "train_nominal_autograd_steps_per_s": _spread(measured["nominal_autograd"], 0),
+        "train_nominal_manual_gradients_speedup": _spread(ratio("nominal", "nominal_autograd")),
         "train_authors_nominal_steps_per_s": _spread(measured["authors_nominal"], 0),
-        "train_authors_manual_gradients_nominal_steps_per_s": _spread(measured["authors_manual_nominal"], 0),
-        "train_authors_manual_gradients_speedup": _spread(ratio("authors_manual_nominal", "authors_nominal")),
+        "train_authors_autograd_nominal_steps_per_s": _spread(measured["authors_autograd_nominal"], 0),
+        "train_authors_manual_gradients_speedup": _spread(ratio("authors_nominal", "authors_autograd_nominal")),
     }
     path = Path(results_dir) / "bench.json"
     write_json_atomic(path, {**numbers, "num_envs": configs["nominal"].env.num_envs, "steps_per_measurement": steps,

@@ -91,8 +91,8 @@ class PPOConfig:
     """at the 1000-step limit: 'bootstrap' V(final observation), or treat it as 'terminal' (ChainerRL, the authors')"""
     normalizer_update: str = "step"
     """update the observation normaliser every 'step', or once per 'rollout' at update time (the authors')"""
-    gradients: str = "autograd"
-    """how the loss's gradient is computed: 'autograd' (torch's backward) or 'manual' (study/backprop.py: the same gradient written out, faster, equal up to float rounding)"""
+    gradients: str = "manual"
+    """how the loss's gradient is computed: 'manual' (study/backprop.py: autograd's formulas written out, the same bits, faster) or 'autograd' (torch's backward, the reference)"""
 
 
 @dataclass(frozen=True)

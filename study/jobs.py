@@ -6,6 +6,7 @@ as the job's target, so a job killed half way leaves no receipt and is redone.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import tempfile
 import time
@@ -143,7 +144,9 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
         source_config = tracking.load_training_config(config.init_from, results_dir)
         if source_config.seed != config.seed:
             problems.append(f"its seed is {source_config.seed}, not {config.seed}")
-        if source_config.ppo != config.ppo or source_config.env != config.env:
+        # how the gradient is computed is not an agent setting: both ways give the same bits
+        source_ppo = dataclasses.replace(source_config.ppo, gradients=config.ppo.gradients)
+        if source_ppo != config.ppo or source_config.env != config.env:
             problems.append("its agent settings (ppo.*, env.*) differ from this run's")
     if problems:
         raise tracking.StoreError(f"init_from {config.init_from}: " + "; ".join(problems))

@@ -63,7 +63,7 @@ def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PP
     per_minibatch = config.advantage_normalization == "minibatch"
     clip_grad = math.isfinite(config.max_grad_norm)
     clip = config.clip_coef if clip_range is None else clip_range
-    manual = config.gradients == "manual"  # writes the gradient itself: no zero_grad, no graph
+    manual = config.gradients == "manual"  # autograd's gradient, bit for bit, without the graph (study/backprop.py)
     sums = torch.zeros(4)  # policy loss, value loss, approx KL, clip fraction
     n_steps = 0
     for _ in range(config.update_epochs):
