@@ -30,7 +30,7 @@ def _forward(net: torch.nn.Sequential, x: torch.Tensor) -> tuple[torch.Tensor, l
     layers = []
     steps = mlp_steps(net)
     for (weight, bias), activation in zip(steps[::2], steps[1::2]):
-        out = activation(torch.addmm(bias, x, weight.t()))
+        out = activation(F.linear(x, weight, bias))
         layers.append((weight, bias, x, activation, out))
         x = out
     return x, layers
@@ -49,11 +49,11 @@ def _backward(layers: list[tuple], d_out: torch.Tensor) -> None:
 
 
 def _linear_grads(weight: torch.Tensor, bias: torch.Tensor, x: torch.Tensor, d_pre: torch.Tensor) -> None:
-    # Computed into fresh tensors and copied, as autograd accumulates them: the product written
-    # with out= into FlatAdam's view of its buffer rounds differently at some offsets (the BLAS
-    # picks its kernel by alignment; tests/test_backprop.py catches it).
+    # The product into a fresh tensor, copied, as autograd accumulates it: written with out= into
+    # FlatAdam's view of its buffer it rounds differently at some offsets (the BLAS picks its
+    # kernel by alignment; tests/test_backprop.py catches it). The sum has no such dependence.
     weight.grad.copy_(torch.mm(d_pre.t(), x))
-    bias.grad.copy_(d_pre.sum(0, keepdim=True).view(-1))
+    torch.sum(d_pre, 0, out=bias.grad)
 
 
 def ppo_loss_gradients(agent: ActorCritic, obs: torch.Tensor, actions: torch.Tensor, old_log_probs: torch.Tensor,
@@ -73,7 +73,7 @@ def ppo_loss_gradients(agent: ActorCritic, obs: torch.Tensor, actions: torch.Ten
             policy_hidden, policy_layers = _forward(agent.policy_net, obs)
             value_hidden, value_layers = _forward(agent.value_net, obs)
         mean_weight, mean_bias = linear_parameters(agent.mean_head)
-        mean = torch.addmm(mean_bias, policy_hidden, mean_weight.t())
+        mean = F.linear(policy_hidden, mean_weight, mean_bias)
         bounded = agent.policy_head == "tanh-softplus"
         if bounded:
             mean = torch.tanh(mean)
@@ -82,7 +82,7 @@ def ppo_loss_gradients(agent: ActorCritic, obs: torch.Tensor, actions: torch.Ten
         else:
             log_std = agent.log_std
         value_weight, value_bias = linear_parameters(agent.value_head)
-        value = torch.addmm(value_bias, value_hidden, value_weight.t()).squeeze(-1)
+        value = F.linear(value_hidden, value_weight, value_bias).squeeze(-1)
 
         # forward: study.agent.gaussian_log_prob and study.ppo.ppo_update's loss, operation for operation
         difference = actions - mean
@@ -104,8 +104,8 @@ def ppo_loss_gradients(agent: ActorCritic, obs: torch.Tensor, actions: torch.Ten
         d_max = torch.where(ties, d_policy_mean / 2, d_policy_mean)
         d_unclipped = d_max.masked_fill(unclipped < clipped, 0)
         d_clipped = d_max.masked_fill(unclipped > clipped, 0)
-        inside = (ratio >= 1.0 - clip).logical_and_(ratio <= 1.0 + clip)  # clamp passes inside its range
-        d_ratio = d_unclipped * minus_advantages + torch.where(inside, d_clipped * minus_advantages, 0.0)
+        outside = clipped_ratio != ratio  # clamp passes its gradient inside its range, ends included
+        d_ratio = d_unclipped * minus_advantages + (d_clipped * minus_advantages).masked_fill_(outside, 0.0)
         d_log_prob = (d_ratio * ratio).unsqueeze(-1).expand(n, mean.shape[1])  # exp; sum over actions
         d_z = (d_log_prob * -0.5) * (2.0 * z)  # -0.5 z^2
         d_mean = -(d_z * inv_std)

@@ -99,8 +99,9 @@ def ppo_update(agent: ActorCritic, optimizer: FlatAdam, batch: Batch, config: PP
             optimizer.step()
 
             with torch.no_grad():  # summed as tensors: one float() per update, not four per step
-                sums += torch.stack([policy_loss, value_loss, ((ratio - 1.0) - log_ratio).mean(),
-                                     ((ratio - 1.0).abs() > clip).float().mean()])
+                excess = ratio - 1.0
+                sums += torch.stack([policy_loss, value_loss, (excess - log_ratio).mean(),
+                                     (excess.abs() > clip).float().mean()])
             n_steps += 1
     means = (sums / max(n_steps, 1)).tolist()
     with torch.no_grad():
