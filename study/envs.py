@@ -7,6 +7,7 @@ import numpy as np
 from gymnasium.vector.utils import batch_space
 
 from study.config import EnvConfig
+from study.lander import continuous_step, fast_step_applies
 
 
 def make_vector_env(config: EnvConfig, num_envs: int | None = None) -> gym.vector.VectorEnv:
@@ -37,9 +38,10 @@ class LanderVector(gym.vector.VectorEnv):
 
     Why not gymnasium's SyncVectorEnv: its generic per-step machinery (action iteration, info
     merging, observation concatenation and copies, three wrappers per environment) costs about a
-    fifth of the stepping time; here each environment is the bare Box2D environment and the loop
-    does only what this study needs. Observations, rewards, terminations, truncations and final
-    observations are identical to SyncVectorEnv's, seed for seed (tests/test_envs.py).
+    fifth of the stepping time; here each environment is the bare Box2D environment, stepped by
+    study/lander.py's Python-float copy of its step where that applies (1.7 times faster), and the
+    loop does only what this study needs. Observations, rewards, terminations, truncations and
+    final observations are identical to SyncVectorEnv's, seed for seed (tests/test_envs.py).
     """
 
     def __init__(self, env_id: str, num_envs: int, max_episode_steps: int | None = None):
@@ -56,6 +58,9 @@ class LanderVector(gym.vector.VectorEnv):
         self.spec = spec
         self._elapsed = [0] * num_envs  # steps into each environment's episode
         self._obs = np.zeros((num_envs,) + self.single_observation_space.shape, dtype=np.float32)
+        # gymnasium's step, or the same step on Python floats where it applies (study/lander.py)
+        self._steps = [(lambda action, env=env: continuous_step(env, action)) if fast_step_applies(env)
+                       else (lambda action, env=env: env.step(action)[:3]) for env in self.envs]
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         """seed: an int (environment i gets seed + i, as SyncVectorEnv), a list of seeds, or None."""
@@ -76,11 +81,11 @@ class LanderVector(gym.vector.VectorEnv):
         truncated = np.zeros(self.num_envs, dtype=bool)
         stepped = range(self.num_envs) if skip is None else np.flatnonzero(~skip).tolist()
         # Python ints and bools inside the loop: it runs 16 times per step, numpy scalars cost more
-        elapsed, limit, envs, observations = self._elapsed, self.max_episode_steps, self.envs, self._obs
+        elapsed, limit, envs, steps, observations = self._elapsed, self.max_episode_steps, self.envs, self._steps, self._obs
         final_obs = None
         for i in stepped:
             env = envs[i]
-            obs, rewards[i], terminal, _, _ = env.step(actions[i])
+            obs, rewards[i], terminal = steps[i](actions[i])
             elapsed[i] += 1
             cut = elapsed[i] >= limit
             if terminal or cut:

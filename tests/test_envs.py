@@ -34,3 +34,42 @@ def test_lander_vector_equals_gymnasium_sync_vector_env():
         assert ends > 10 and truncations > 0  # both kinds of episode end were exercised
     ours.close()
     reference.close()
+
+
+def test_the_python_float_step_is_gymnasiums_step_bit_for_bit():
+    """study/lander.py against LunarLander.step itself: twin environments, the same actions (edge
+    values included: 0, -0, the side engine's 0.5 threshold, the bounds, far outside them), every
+    observation, reward, termination and random draw equal, over crashes, flights off the screen
+    and landings that come to rest."""
+    import gymnasium as gym
+    from gymnasium.envs.box2d.lunar_lander import heuristic
+
+    from study.lander import continuous_step, fast_step_applies
+
+    ours, reference = (gym.make("LunarLanderContinuous-v3", render_mode=None).unwrapped for _ in range(2))
+    assert fast_step_applies(ours)
+    rng = np.random.default_rng(1)
+    edges = np.array([0.0, -0.0, 0.5, -0.5, np.nextafter(0.5, 1), -np.nextafter(0.5, 1), 1.0, -1.0, 1.5, -3.0, 1e9],
+                     dtype=np.float32)
+    rewards = {"crash or off screen": 0, "at rest": 0}
+    for episode in range(60):
+        seed = 1000 + episode
+        expected_obs = reference.reset(seed=seed)[0]
+        np.testing.assert_array_equal(ours.reset(seed=seed)[0], expected_obs)
+        style = episode % 3  # random thrust; edge values; gymnasium's landing controller (it comes to rest)
+        for _ in range(1000):
+            if style == 0:
+                action = rng.uniform(-1.2, 1.2, 2).astype(np.float32)
+            elif style == 1:
+                action = rng.choice(edges, 2)
+            else:
+                action = np.asarray(heuristic(reference, expected_obs), dtype=np.float32)
+            obs, reward, terminated = continuous_step(ours, action)
+            expected_obs, expected_reward, expected_terminated, _, _ = reference.step(action)
+            assert obs.dtype == expected_obs.dtype and obs.tobytes() == expected_obs.tobytes()
+            assert reward == expected_reward and terminated == expected_terminated
+            assert ours.np_random.bit_generator.state == reference.np_random.bit_generator.state
+            if terminated:
+                rewards["at rest" if reward == 100 else "crash or off screen"] += 1
+                break
+    assert all(count >= 3 for count in rewards.values()), rewards
