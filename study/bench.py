@@ -72,7 +72,8 @@ def training_steps_per_s(config: RunConfig, steps: int) -> tuple[float, float]:
         if env_steps >= steps:
             raise _Enough
 
-    study.train.make_vector_env = lambda env_config: _TimedLanderVector(env_config.env_id, env_config.num_envs)
+    study.train.make_vector_env = lambda env_config: _TimedLanderVector(env_config.env_id, env_config.num_envs,
+                                                                        lander_step=env_config.lander_step)
     try:
         train(config, on_episodes)
     except _Enough:

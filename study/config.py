@@ -39,6 +39,8 @@ class EnvConfig:
     """gymnasium environment id (Box2D, 1000-step limit)"""
     num_envs: int = 16
     """environments stepped together in one synchronous vector"""
+    lander_step: str = "python"
+    """LunarLander's step: 'python' (study/lander.py: gymnasium's arithmetic on Python floats, the same bits, 1.7 times faster) or 'gymnasium' (its own LunarLander.step)"""
 
 
 @dataclass(frozen=True)
@@ -333,6 +335,7 @@ def validate(config: RunConfig) -> None:
     _require_choice("ppo.time_limit", ppo.time_limit, ("bootstrap", "terminal"))
     _require_choice("ppo.normalizer_update", ppo.normalizer_update, ("step", "rollout"))
     _require_choice("ppo.gradients", ppo.gradients, ("autograd", "manual"))
+    _require_choice("env.lander_step", config.env.lander_step, ("python", "gymnasium"))
     if ppo.minibatch_size > ppo.rollout_steps * config.env.num_envs:
         raise ConfigError(
             f"ppo.minibatch_size {ppo.minibatch_size} exceeds the batch "

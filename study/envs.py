@@ -12,7 +12,7 @@ from study.lander import continuous_step, fast_step_applies
 
 def make_vector_env(config: EnvConfig, num_envs: int | None = None) -> gym.vector.VectorEnv:
     """A synchronous vector of `num_envs` environments (default: config.num_envs): `LanderVector`."""
-    return LanderVector(config.env_id, num_envs or config.num_envs)
+    return LanderVector(config.env_id, num_envs or config.num_envs, lander_step=config.lander_step)
 
 
 def make_gymnasium_vector_env(config: EnvConfig, num_envs: int | None = None, **env_kwargs) -> gym.vector.VectorEnv:
@@ -44,7 +44,9 @@ class LanderVector(gym.vector.VectorEnv):
     final observations are identical to SyncVectorEnv's, seed for seed (tests/test_envs.py).
     """
 
-    def __init__(self, env_id: str, num_envs: int, max_episode_steps: int | None = None):
+    def __init__(self, env_id: str, num_envs: int, max_episode_steps: int | None = None, lander_step: str = "python"):
+        if lander_step not in ("python", "gymnasium"):
+            raise ValueError(f"lander_step must be 'python' or 'gymnasium', got {lander_step!r}")
         spec = gym.spec(env_id)
         self.envs = [gym.make(env_id, render_mode=None, disable_env_checker=True).unwrapped for _ in range(num_envs)]
         self.max_episode_steps = max_episode_steps or spec.max_episode_steps
@@ -58,8 +60,9 @@ class LanderVector(gym.vector.VectorEnv):
         self.spec = spec
         self._elapsed = [0] * num_envs  # steps into each environment's episode
         self._obs = np.zeros((num_envs,) + self.single_observation_space.shape, dtype=np.float32)
-        # gymnasium's step, or the same step on Python floats where it applies (study/lander.py)
-        self._steps = [(lambda action, env=env: continuous_step(env, action)) if fast_step_applies(env)
+        # the same step on Python floats where it applies (study/lander.py), else gymnasium's
+        self._steps = [(lambda action, env=env: continuous_step(env, action))
+                       if lander_step == "python" and fast_step_applies(env)
                        else (lambda action, env=env: env.step(action)[:3]) for env in self.envs]
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):

@@ -73,3 +73,49 @@ def test_the_python_float_step_is_gymnasiums_step_bit_for_bit():
                 rewards["at rest" if reward == 100 else "crash or off screen"] += 1
                 break
     assert all(count >= 3 for count in rewards.values()), rewards
+
+
+def test_training_and_evaluation_with_gymnasiums_own_step_are_the_same_runs():
+    """`--env.lander-step gymnasium`, the faithful value one flag away, changes nothing but the time."""
+    import dataclasses
+
+    import pytest
+    import torch
+
+    from study.cli import build_config, with_recipe
+    from study.config import ConfigError, EvalConfig, RunConfig
+    from study.evaluate import evaluate
+    from study.train import train
+
+    runs = {}
+    for step in ("python", "gymnasium"):
+        config = build_config(RunConfig, with_recipe({"agent": "robust-l1", "profile": "smoke", "episodes": 40,
+                                                      "env.lander_step": step}))
+        result = train(config)
+        runs[step] = (result, evaluate(result.agent, EvalConfig(environment="mas-l2", episodes=16), config.env))
+    (ours, ours_eval), (reference, reference_eval) = runs["python"], runs["gymnasium"]
+    assert [dataclasses.astuple(e) for e in ours.episodes] == [dataclasses.astuple(e) for e in reference.episodes]
+    state = reference.agent.state_dict()
+    assert all(torch.equal(value, state[key]) for key, value in ours.agent.state_dict().items())
+    assert ours_eval == reference_eval
+    with pytest.raises(ConfigError, match="lander_step"):
+        build_config(RunConfig, with_recipe({"env.lander_step": "numba"}))
+
+
+def test_the_lander_step_flag_chooses_whose_step_runs():
+    calls = {}
+    for step in ("python", "gymnasium"):
+        vector = LanderVector(EnvConfig().env_id, 2, lander_step=step)
+        vector.reset(seed=0)
+        env = vector.envs[0]
+        real_step = env.step
+        calls[step] = 0
+
+        def counting_step(action, real_step=real_step, step=step):
+            calls[step] += 1
+            return real_step(action)
+
+        env.step = counting_step
+        for _ in range(5):
+            vector.step(np.zeros((2, 2), dtype=np.float32))
+    assert calls == {"python": 0, "gymnasium": 5}
