@@ -1,18 +1,20 @@
 """Throughput in environment steps per second, measured in one process on this machine.
 
-Raw stepping with random actions is the ceiling; training (rollout, attack, PPO update, logging
-excluded) is reported against it, for the study's agent (recipe authors-head, the defaults) and
+Raw stepping with random actions is the ceiling (through the study's vector, with its
+Python-float LunarLander step and with gymnasium's own, and through gymnasium's SyncVectorEnv);
+training (rollout, attack, PPO update, logging excluded) is reported against it, for the study's agent (recipe authors-head, the defaults) and
 for the authors' whole agent (recipe authors), whose update dominates its time; both also with
 autograd's backward instead of the hand-written gradient (`--ppo.gradients autograd`, the same
 bits), whose speed-up they show. Measurements are interleaved in several short rounds (raw,
 nominal, robust-l1, robust-l2, nominal with autograd, authors, authors with autograd, raw, ...)
 so that a drift of the machine's speed hits every figure alike; each ratio is taken within a
-round and reported as its median and range over the rounds. Results merge into
+round and reported as its median and range over the rounds. Results are written to
 `<results>/bench.json`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import statistics
@@ -32,7 +34,8 @@ class _Enough(Exception):
 
 
 def raw_env_steps_per_s(config: RunConfig, steps: int, gymnasium: bool = False) -> float:
-    """Random actions through the study's vector (LanderVector) or gymnasium's SyncVectorEnv."""
+    """Random actions through the study's vector (LanderVector, with config.env's lander step) or
+    gymnasium's SyncVectorEnv."""
     envs = (make_gymnasium_vector_env if gymnasium else make_vector_env)(config.env)
     envs.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -110,10 +113,13 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
     if steps < least or rounds < 1:
         raise ConfigError(f"--steps must be at least {least:,} (two rollouts of every recipe) and --rounds at "
                           f"least 1, got --steps {steps:,} --rounds {rounds}")
-    measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium", *configs)}
+    gymnasium_step = dataclasses.replace(configs["nominal"], env=dataclasses.replace(
+        configs["nominal"].env, lander_step="gymnasium"))
+    measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium_step", "raw_gymnasium", *configs)}
     outside_env = {key: [] for key in configs}  # steps per second of training's own time
     for _ in range(rounds):
         measured["raw"].append(raw_env_steps_per_s(configs["nominal"], steps))
+        measured["raw_gymnasium_step"].append(raw_env_steps_per_s(gymnasium_step, steps))
         measured["raw_gymnasium"].append(raw_env_steps_per_s(configs["nominal"], steps, gymnasium=True))
         for key, config in configs.items():
             whole, own = training_steps_per_s(config, steps)
@@ -124,11 +130,14 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
     ratio = lambda a, b: [r[keys.index(a)] / r[keys.index(b)] for r in per_round]  # noqa: E731
     numbers = {
         "raw_env_steps_per_s": _spread(measured["raw"], 0),
+        "raw_env_gymnasium_step_steps_per_s": _spread(measured["raw_gymnasium_step"], 0),
         "raw_gymnasium_sync_env_steps_per_s": _spread(measured["raw_gymnasium"], 0),
         "train_nominal_steps_per_s": _spread(measured["nominal"], 0),
         "train_robust_l1_steps_per_s": _spread(measured["robust_l1"], 0),
         "train_robust_l2_steps_per_s": _spread(measured["robust_l2"], 0),
         "train_nominal_vs_raw_env": _spread(ratio("nominal", "raw")),
+        # against the study's vector stepping with gymnasium's own LunarLander.step (as before study/lander.py)
+        "train_nominal_vs_raw_env_gymnasium_step": _spread(ratio("nominal", "raw_gymnasium_step")),
         "train_nominal_vs_raw_gymnasium_env": _spread(ratio("nominal", "raw_gymnasium")),
         "train_robust_vs_nominal_cost": _spread(ratio("nominal", "robust_l2")),
         "train_robust_l1_vs_nominal_cost": _spread(ratio("nominal", "robust_l1")),
