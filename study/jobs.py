@@ -144,9 +144,11 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
         source_config = tracking.load_training_config(config.init_from, results_dir)
         if source_config.seed != config.seed:
             problems.append(f"its seed is {source_config.seed}, not {config.seed}")
-        # how the gradient is computed is not an agent setting: both ways give the same bits
+        # how the gradient and the lander's step are computed are not agent settings: either way
+        # gives the same bits
         source_ppo = dataclasses.replace(source_config.ppo, gradients=config.ppo.gradients)
-        if source_ppo != config.ppo or source_config.env != config.env:
+        source_env = dataclasses.replace(source_config.env, lander_step=config.env.lander_step)
+        if source_ppo != config.ppo or source_env != config.env:
             problems.append("its agent settings (ppo.*, env.*) differ from this run's")
     if problems:
         raise tracking.StoreError(f"init_from {config.init_from}: " + "; ".join(problems))

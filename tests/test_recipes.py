@@ -97,8 +97,10 @@ def test_stored_log_prob_equals_log_pi_old_of_stored_action_at_first_minibatch(m
 def test_robust_run_fine_tuned_from_nominal_starts_from_its_weights_and_normaliser(tmp_path, monkeypatch):
     results = tmp_path / "results"
     common = ["--profile", "smoke", "--recipe", "authors-head", "--results-dir", str(results), "--no-progress"]
-    # trained with autograd's gradient, fine-tuned with the hand-written one: the same agent settings
-    assert main(["train", "--agent", "nominal", "--seed", "0", "--ppo.gradients", "autograd", *common]) == 0
+    # trained with autograd's gradient and gymnasium's lander step, fine-tuned with the hand-written
+    # gradient and the Python-float step: the same agent settings
+    assert main(["train", "--agent", "nominal", "--seed", "0", "--ppo.gradients", "autograd",
+                 "--env.lander-step", "gymnasium", *common]) == 0
     receipt = results / "smoke/receipts/train/nominal-seed0.json"
     nominal = tracking.load_agent(json.loads(receipt.read_text())["run_id"], results).state_dict()
     started_from = {}
