@@ -13,8 +13,12 @@ from __future__ import annotations
 
 import math
 
+import gymnasium
 import numpy as np
 from gymnasium.envs.box2d import lunar_lander as ll
+
+COPIED_FROM = "1.4"
+"""the gymnasium release whose LunarLander.step this copies; under any other, gymnasium's own step runs"""
 
 _MAIN_Y = ll.MAIN_ENGINE_Y_LOCATION / ll.SCALE
 _HALF_W = ll.VIEWPORT_W / ll.SCALE / 2
@@ -24,9 +28,9 @@ _PAD_OFFSET = ll.LEG_DOWN / ll.SCALE
 
 def fast_step_applies(env) -> bool:
     """Whether `continuous_step` is this environment's step: the bare continuous LunarLander of
-    gymnasium 1.x, not rendering, without wind."""
-    return (type(env) is ll.LunarLander and env.continuous and not env.enable_wind
-            and env.render_mode is None)
+    the gymnasium release it was copied from, not rendering, without wind."""
+    return (gymnasium.__version__.startswith(COPIED_FROM + ".") and type(env) is ll.LunarLander
+            and env.continuous and not env.enable_wind and env.render_mode is None)
 
 
 def _clip(x: float, low: float, high: float) -> float:
