@@ -119,3 +119,17 @@ def test_the_lander_step_flag_chooses_whose_step_runs():
         for _ in range(5):
             vector.step(np.zeros((2, 2), dtype=np.float32))
     assert calls == {"python": 0, "gymnasium": 5}
+
+
+def test_another_gymnasium_release_runs_its_own_step(monkeypatch):
+    """The Python-float step copies gymnasium 1.4's; under another release gymnasium's step runs."""
+    import gymnasium as gym
+
+    from study.lander import fast_step_applies
+
+    env = gym.make("LunarLanderContinuous-v3", render_mode=None).unwrapped
+    assert fast_step_applies(env)
+    assert not fast_step_applies(gym.make("LunarLander-v3", render_mode=None).unwrapped)  # the discrete lander
+    assert not fast_step_applies(gym.make("LunarLanderContinuous-v3", render_mode="rgb_array").unwrapped)
+    monkeypatch.setattr(gym, "__version__", "1.5.0")
+    assert not fast_step_applies(env)
