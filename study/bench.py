@@ -2,9 +2,9 @@
 
 Raw stepping with random actions is the ceiling (through the study's vector, with its
 Python-float LunarLander step and with gymnasium's own, and through gymnasium's SyncVectorEnv);
-training (rollout, attack, PPO update, logging excluded) is reported against it, for the study's agent (recipe authors-head, the defaults) and
-for the authors' whole agent (recipe authors), whose update dominates its time; both also with
-autograd's backward instead of the hand-written gradient (`--ppo.gradients autograd`, the same
+training (rollout, attack, PPO update, logging excluded) is reported against it, for the study's
+agent (recipe authors-head, the defaults) and for the authors' whole agent (recipe authors),
+whose update dominates its time; both also with autograd's backward instead of the hand-written gradient (`--ppo.gradients autograd`, the same
 bits), whose speed-up they show. Measurements are interleaved in several short rounds (raw,
 nominal, robust-l1, robust-l2, nominal with autograd, authors, authors with autograd, raw, ...)
 so that a drift of the machine's speed hits every figure alike; each ratio is taken within a

@@ -31,6 +31,10 @@ class ConfigError(ValueError):
     """A configuration value is out of range; the message names the value."""
 
 
+LANDER_STEPS = ("python", "gymnasium")
+"""EnvConfig.lander_step's choices"""
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """The environment and how it is vectorised."""
@@ -335,7 +339,7 @@ def validate(config: RunConfig) -> None:
     _require_choice("ppo.time_limit", ppo.time_limit, ("bootstrap", "terminal"))
     _require_choice("ppo.normalizer_update", ppo.normalizer_update, ("step", "rollout"))
     _require_choice("ppo.gradients", ppo.gradients, ("autograd", "manual"))
-    _require_choice("env.lander_step", config.env.lander_step, ("python", "gymnasium"))
+    _require_choice("env.lander_step", config.env.lander_step, LANDER_STEPS)
     if ppo.minibatch_size > ppo.rollout_steps * config.env.num_envs:
         raise ConfigError(
             f"ppo.minibatch_size {ppo.minibatch_size} exceeds the batch "

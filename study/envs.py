@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector.utils import batch_space
 
-from study.config import EnvConfig
+from study.config import LANDER_STEPS, EnvConfig
 from study.lander import continuous_step, fast_step_applies
 
 
@@ -45,8 +45,8 @@ class LanderVector(gym.vector.VectorEnv):
     """
 
     def __init__(self, env_id: str, num_envs: int, max_episode_steps: int | None = None, lander_step: str = "python"):
-        if lander_step not in ("python", "gymnasium"):
-            raise ValueError(f"lander_step must be 'python' or 'gymnasium', got {lander_step!r}")
+        if lander_step not in LANDER_STEPS:
+            raise ValueError(f"lander_step must be one of {LANDER_STEPS}, got {lander_step!r}")
         spec = gym.spec(env_id)
         self.envs = [gym.make(env_id, render_mode=None, disable_env_checker=True).unwrapped for _ in range(num_envs)]
         self.max_episode_steps = max_episode_steps or spec.max_episode_steps
