@@ -343,3 +343,39 @@ status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE, tim
 # the analysis refuses as a duplicate until one of them is deleted (in the UI).
 clean-profile: ## delete the receipts, logs, tables and figures of PROFILE (the MLflow runs stay)
 	rm -rf $(R) $(F)
+
+# ---- The authors' released agent (study/released.py; docs/method.md, "The authors' released agent"):
+# imported from the folder AUTHORS_AGENT names (their files are not ours to commit), evaluated like the
+# study's agents; their recipe calibrated against it; robust agents made from it and with that recipe.
+AUTHORS_AGENT ?=
+RELEASED_SIZE ?= full
+RR := $(RESULTS)/released
+RELEASED_STORE := $(RR)/store.json
+RELEASED_RULES := $(RR)/rules-$(RELEASED_SIZE).mk
+RELEASED_AGENT_EVAL := $(RR)/receipts/evaluate/released/nominal-seed0.json
+
+ifneq ($(filter authors-%,$(MAKECMDGOALS)),)
+include $(RELEASED_RULES)
+endif
+
+$(RELEASED_RULES): study/released.py
+	@mkdir -p $(RR)
+	@$(PYTHON) study/released.py $(RESULTS) $(RELEASED_SIZE) > $@.tmp && mv $@.tmp $@
+
+$(RELEASED_STORE): | $(NEED_PY)
+	@mkdir -p $(RR)/logs
+	@$(PY) -m study init-store --profile released --results-dir $(RESULTS) > $(RR)/logs/init-store.log 2>&1 \
+	  || $(call show_failure,init-store,$(RR)/logs/init-store.log)
+	@echo '{"profile": "released"}' > $@.tmp && mv $@.tmp $@
+
+# $(1) the log's name (arm/kind-seedN.stage), $(2) the job's `python -m study` arguments
+define released_job
+@mkdir -p $(dir $(RR)/logs/$(1))
+@echo "$(1) (released): log in $(RR)/logs/$(1).log"
+@$(PY) -m study $(2) --results-dir $(RESULTS) > $(RR)/logs/$(1).log 2>&1 || $(call show_failure,$(1),$(RR)/logs/$(1).log)
+@tail -n 1 $(RR)/logs/$(1).log
+endef
+
+authors-agent-jobs: $(RELEASED_AGENT_EVAL) ## import the authors' released agent (AUTHORS_AGENT=<folder>) and evaluate it
+authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS) ## their recipe's settings trained for the released agent's 294 updates
+authors-robust-jobs: $(RELEASED_ARM_RECEIPTS) ## robust agents from the released agent and with the fitted recipe, with snapshot selection

@@ -16,8 +16,16 @@ from torch.nn import functional as F
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
+COUNT_PRIOR = 1e-8
+"""the normaliser's initial sample count: the first batch sets mean and variance almost alone"""
+
+
 class ObservationNormalizer(nn.Module):
-    """Running mean and variance of observations (parallel Welford), applied as clip((x - mu) / sigma)."""
+    """Running mean and variance of observations (parallel Welford), applied as
+    clip((x - mu) / sqrt(var + epsilon), -clip, clip).
+
+    epsilon: 1e-8 (the study's agents) or 1e-2 (ChainerRL's EmpiricalNormalization, the authors'
+    released agent); a setting, not state: the weights do not carry it, the run's config does."""
 
     def __init__(self, size: int, clip: float, epsilon: float = 1e-8):
         super().__init__()
@@ -25,7 +33,7 @@ class ObservationNormalizer(nn.Module):
         self.epsilon = epsilon
         self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
         self.register_buffer("var", torch.ones(size, dtype=torch.float64))
-        self.register_buffer("count", torch.tensor(epsilon, dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(COUNT_PRIOR, dtype=torch.float64))
         self._refresh()
 
     def _refresh(self) -> None:
@@ -95,11 +103,11 @@ class ActorCritic(nn.Module):
 
     def __init__(self, obs_size: int, action_size: int, hidden_sizes: tuple[int, ...],
                  obs_clip: float, init_log_std: float, *, architecture: str = "shared",
-                 policy_head: str = "linear"):
+                 policy_head: str = "linear", obs_norm_epsilon: float = 1e-8):
         super().__init__()
         self.architecture = architecture
         self.policy_head = policy_head
-        self.normalizer = ObservationNormalizer(obs_size, obs_clip)
+        self.normalizer = ObservationNormalizer(obs_size, obs_clip, obs_norm_epsilon)
         if architecture == "shared":
             self.trunk = _mlp(obs_size, hidden_sizes, nn.Tanh, init="orthogonal")
             self.mean_head = _orthogonal(nn.Linear(hidden_sizes[-1], action_size), 0.01)
@@ -123,7 +131,8 @@ class ActorCritic(nn.Module):
     def from_config(cls, config, obs_size: int = 8, action_size: int = 2) -> "ActorCritic":
         ppo = config.ppo
         return cls(obs_size, action_size, tuple(ppo.hidden_sizes), ppo.obs_clip, ppo.init_log_std,
-                   architecture=ppo.architecture, policy_head=ppo.policy_head)
+                   architecture=ppo.architecture, policy_head=ppo.policy_head,
+                   obs_norm_epsilon=ppo.obs_norm_epsilon)
 
     def gaussian_log_std(self) -> torch.Tensor:
         """Log standard deviation of the Gaussian, (act,), whichever parameterisation the head has."""

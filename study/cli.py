@@ -117,10 +117,19 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--run-id", help="only this training run")
     evaluate.add_argument("--environments", nargs="+", choices=EVAL_ENVIRONMENTS, default=list(EVAL_ENVIRONMENTS),
                           help="environments to evaluate in (default: all)")
+    evaluate.add_argument("--policy-seeds", type=int, nargs="+",
+                          help="evaluate once per action-sampling seed (runs <environment>-p<seed>); default: --policy-seed")
     evaluate.add_argument("--sweep", action="store_true",
                           help="a cell of the budget sweep (make sweep): stage 'sweep', receipt per budget")
     add_config_flags(evaluate, EvalConfig, skip=("environment",))
     common(evaluate)
+
+    chainer = commands.add_parser("import-chainerrl",
+                                  help="import a ChainerRL PPO checkpoint (the authors' released agent) as a nominal training run")
+    chainer.add_argument("--from", dest="source", type=Path, required=True,
+                         help="folder of model.npz, obs_normalizer.npz and optionally optimizer.npz")
+    add_config_flags(chainer, RunConfig)
+    common(chainer)
 
     export = commands.add_parser("export", help="write the profile's finished runs to <results>/<profile>/exported-runs/")
     export.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
@@ -149,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     command = command_line(argv)
     values = {key: value for key, value in vars(args).items()
-              if key not in ("command", "results_dir", "no_progress", "init_from_receipt")}
+              if key not in ("command", "results_dir", "no_progress", "init_from_receipt", "source")}
     try:
         if args.command == "init-store":
             from study.tracking import ensure_experiment
@@ -177,13 +186,28 @@ def main(argv: list[str] | None = None) -> int:
             if args.train_receipt is not None:
                 run_id = read_receipt(args.train_receipt)["run_id"]
             eval_values = {k: v for k, v in values.items()
-                           if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id", "sweep")}
-            configs = [build_config(EvalConfig, eval_values, {"environment": env, "episodes": profile.eval_episodes})
-                       for env in args.environments]
+                           if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id", "sweep",
+                                        "policy_seeds")}
+            policy_seeds = args.policy_seeds or [eval_values.pop("policy_seed", None)]
+            eval_values.pop("policy_seed", None)
+            configs = [build_config(EvalConfig, {**eval_values, "policy_seed": policy_seed},
+                                    {"environment": env, "episodes": profile.eval_episodes})
+                       for env in args.environments for policy_seed in policy_seeds]
             from study.jobs import evaluate_job
 
             evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
                          run_id=run_id, progress=not args.no_progress, command=command, sweep=args.sweep)
+            return 0
+        if args.command == "import-chainerrl":
+            profile = get_profile(values.get("profile") or "paper")
+            config = build_config(RunConfig, with_recipe(values), {"episodes": profile.train_episodes})
+            from study.chainerrl import CheckpointError
+            from study.jobs import import_chainerrl_job
+
+            try:
+                import_chainerrl_job(args.source, config, args.results_dir, command=command)
+            except CheckpointError as error:
+                raise ConfigError(str(error)) from error
             return 0
         if args.command == "export":
             from study.transfer import export_dir, export_runs

@@ -31,6 +31,12 @@ class ConfigError(ValueError):
     """A configuration value is out of range; the message names the value."""
 
 
+SNAPSHOTS = ("final", "best")
+"""EvalConfig.snapshot's choices"""
+
+NORMALIZER_UPDATES = ("step", "rollout", "rollout-before-epochs")
+"""PPOConfig.normalizer_update's choices"""
+
 LANDER_STEPS = ("python", "gymnasium")
 """EnvConfig.lander_step's choices"""
 
@@ -89,6 +95,8 @@ class PPOConfig:
     """rewards are multiplied by this before learning (the authors' 0.01)"""
     obs_clip: float = 5.0
     """normalised observations are clipped to [-obs_clip, obs_clip]"""
+    obs_norm_epsilon: float = 1e-8
+    """added to the observation variance before its square root (ChainerRL's, the authors' released agent: 1e-2)"""
     init_log_std: float = 0.0
     """initial log standard deviation of the Gaussian actor"""
     advantage_normalization: str = "minibatch"
@@ -96,7 +104,9 @@ class PPOConfig:
     time_limit: str = "bootstrap"
     """at the 1000-step limit: 'bootstrap' V(final observation), or treat it as 'terminal' (ChainerRL, the authors')"""
     normalizer_update: str = "step"
-    """update the observation normaliser every 'step', or once per 'rollout' at update time (the authors')"""
+    """update the observation normaliser every 'step'; once per 'rollout', after the update's epochs; or 'rollout-before-epochs': on the rollout before the epochs, which then normalise anew (ChainerRL's order: old log-probabilities and values from the normaliser as it was)"""
+    adam_epsilon: float = 1e-5
+    """Adam's epsilon (the authors' scripts: 1e-5)"""
     gradients: str = "manual"
     """how the loss's gradient is computed: 'manual' (study/backprop.py: autograd's formulas written out, the same bits, faster) or 'autograd' (torch's backward, the reference)"""
 
@@ -139,6 +149,12 @@ class RunConfig:
     """run id of a FINISHED nominal training run (same seed and recipe) to start from; empty: a fresh policy (Algorithm 1)"""
     episodes: int = 15_000
     """training episodes (the profile sets it)"""
+    max_updates: int = 0
+    """stop after this many PPO updates, if before `episodes` (0: no limit); the authors' released agent had 294"""
+    select_every: int = 0
+    """score the agent every this many PPO updates on `select_episodes` fixed episodes under its own training attack and keep the best snapshot beside the final one (study/selection.py; 0: never)"""
+    select_episodes: int = 10
+    """episodes of each selection score"""
     torch_threads: int = 1
     """torch intra-op threads; one per job keeps runs bit-identical and lets jobs run side by side"""
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -175,6 +191,8 @@ class EvalConfig:
     """environments evaluated together"""
     policy_seed: int = 0
     """seed of the action sampling and of the random control"""
+    snapshot: str = "final"
+    """which weights of the training run: 'final', or 'best' (the snapshot its selection kept, study/selection.py)"""
     attack: AttackConfig = field(default_factory=AttackConfig)
 
     def __post_init__(self) -> None:
@@ -185,6 +203,8 @@ class EvalConfig:
         _require_positive("episodes", self.episodes)
         _require_positive("num_envs", self.num_envs)
         _require_non_negative("env_seed", self.env_seed)
+        _require_non_negative("policy_seed", self.policy_seed)
+        _require_choice("snapshot", self.snapshot, SNAPSHOTS)
         _validate_attack(self.attack)
 
 
@@ -203,6 +223,8 @@ PROFILES = {
     "paper": Profile("paper", 15_000, tuple(range(7)), 100, "5.3 hours of 2-core time measured (640 job-minutes), about 3.5 on a fast machine; README"),
     "quick": Profile("quick", 3_000, (0, 1), 50, "about 40 minutes on 2 cores"),
     "smoke": Profile("smoke", 40, (0,), 4, "seconds; for the tests"),
+    # The authors' released agent and the agents made from it or with their recipe (study/released.py).
+    "released": Profile("released", 15_000, (0,), 100, "study/released.py; the import is seconds"),
     # The ablation's arms set their own episodes and seeds (study/ablation.py); these are its defaults.
     "ablation": Profile("ablation", 10_000, (0, 1, 2), 100, "hours on 2 cores (make ablation)"),
 }
@@ -316,15 +338,16 @@ def validate(config: RunConfig) -> None:
     _require_choice("adversary", config.adversary, TRAIN_ADVERSARIES)
     if config.variant and not all(c.isalnum() or c in "-_" for c in config.variant):
         raise ConfigError(f"variant must be letters, digits, '-' or '_', got {config.variant!r}")
-    if config.init_from and config.agent == "nominal":
-        raise ConfigError("init_from: only a robust agent starts from a trained nominal agent")
     _require_positive("episodes", config.episodes)
     _require_non_negative("seed", config.seed)
     _require_positive("torch_threads", config.torch_threads)
     _require_positive("env.num_envs", config.env.num_envs)
     ppo = config.ppo
+    _require_non_negative("max_updates", config.max_updates)
+    _require_non_negative("select_every", config.select_every)
+    _require_positive("select_episodes", config.select_episodes)
     for name in ("rollout_steps", "minibatch_size", "update_epochs", "learning_rate", "max_grad_norm",
-                 "reward_scale", "obs_clip"):
+                 "reward_scale", "obs_clip", "obs_norm_epsilon", "adam_epsilon"):
         _require_positive(f"ppo.{name}", getattr(ppo, name))
     if not ppo.hidden_sizes or min(ppo.hidden_sizes) < 1:
         raise ConfigError(f"ppo.hidden_sizes must be positive widths, got {ppo.hidden_sizes!r}")
@@ -337,7 +360,7 @@ def validate(config: RunConfig) -> None:
     _require_choice("ppo.policy_head", ppo.policy_head, ("linear", "tanh-softplus"))
     _require_choice("ppo.advantage_normalization", ppo.advantage_normalization, ("minibatch", "batch", "none"))
     _require_choice("ppo.time_limit", ppo.time_limit, ("bootstrap", "terminal"))
-    _require_choice("ppo.normalizer_update", ppo.normalizer_update, ("step", "rollout"))
+    _require_choice("ppo.normalizer_update", ppo.normalizer_update, NORMALIZER_UPDATES)
     _require_choice("ppo.gradients", ppo.gradients, ("autograd", "manual"))
     _require_choice("env.lander_step", config.env.lander_step, LANDER_STEPS)
     if ppo.minibatch_size > ppo.rollout_steps * config.env.num_envs:

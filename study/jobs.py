@@ -18,6 +18,7 @@ import pandas as pd
 from study import tracking
 from study.config import RunConfig, config_hash
 from study.diagnostics import OUTCOMES
+from study.fingerprint import fingerprint
 from study.optim import detached_state
 
 RECENT = 100  # episodes in the "recent mean return" of progress bars and receipts
@@ -87,7 +88,9 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
     from study.train import train
 
     experiment_id = tracking.ensure_experiment(config.profile, results_dir)
-    initial_state = initial_agent_state(config, experiment_id, results_dir) if config.init_from else None
+    initial_state, initial_optimizer = None, None
+    if config.init_from:
+        initial_state, initial_optimizer = initial_agent_state(config, experiment_id, results_dir)
     store = tracking.client(results_dir)
     with tracking.TrackedRun(store, experiment_id, config.run_name, tracking.training_tags(config, command or tracking.command_line())) as run:
         tracking.log_config(run, config)
@@ -104,7 +107,8 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
             bar.update([e.env_return for e in new], env_steps)
 
         result_updates: list[dict] = []
-        result = train(config, on_episodes, initial_state, updates=result_updates)
+        result = train(config, on_episodes, initial_state, updates=result_updates,
+                       initial_optimizer=initial_optimizer)
         bar.close()
         final_mean = float(np.mean([e.env_return for e in result.episodes[-RECENT:]]))
         run.log_metrics([{"final_mean_return": final_mean, "env_steps": result.env_steps,
@@ -113,6 +117,14 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
         log_table(run, episodes_frame(result.episodes), "episodes.parquet")
         log_table(run, pd.DataFrame(result.updates), "updates.parquet")
         tracking.save_weights(run, detached_state(result.agent))
+        run.log_metrics([fingerprint(result.agent, result.optimizer_state, config)], [len(result.updates)])
+        selection = result.selection
+        if selection.scores:
+            run.log_metrics([{"selection_return": score} for _, score in selection.scores],
+                            [update for update, _ in selection.scores])
+            run.log_metrics([{"selection_best_return": selection.best_score,
+                              "selection_best_update": selection.best_update}], [len(result.updates)])
+            tracking.save_weights(run, selection.best_state, "best.pt")
 
     receipt = {
         "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
@@ -120,6 +132,9 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
         "config_hash": config_hash(config), "episodes": len(result.episodes), "env_steps": result.env_steps,
         "seconds": round(result.seconds, 1), "final_mean_return": round(final_mean, 3),
     }
+    if result.selection.scores:
+        receipt["selection"] = {"best_update": result.selection.best_update,
+                                "best_return": round(result.selection.best_score, 3), "updates": len(result.updates)}
     tracking.write_json_atomic(tracking.receipt_path(results_dir, config.profile, "train", config.run_name),
                                receipt)
     print(f"{config.run_name}: {len(result.episodes)} episodes, {result.env_steps:,} steps in "
@@ -128,9 +143,15 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
     return receipt
 
 
-def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path) -> dict:
-    """Weights and normaliser of the nominal run `config.init_from`, after checking it is the right one:
-    a FINISHED nominal training run of the same experiment, seed, recipe and agent settings."""
+NETWORK_FIELDS = ("architecture", "hidden_sizes", "policy_head", "obs_clip", "obs_norm_epsilon")
+"""the ppo.* fields that shape the network: all an imported agent (study/chainerrl.py) must share"""
+
+
+def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path) -> tuple[dict, dict | None]:
+    """Weights and normaliser of the nominal run `config.init_from`, and its Adam state where it has
+    one, after checking it is the right run: a FINISHED nominal training run of the same experiment,
+    seed, recipe and agent settings; for an imported agent (the authors' released one, which has no
+    seed and whose training settings are not known) the same experiment and network."""
     source = tracking.get_run(config.init_from, results_dir)
     tags = source.data.tags
     problems = []
@@ -140,7 +161,12 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
         problems.append("it is not a nominal training run")
     if source.info.status != "FINISHED":
         problems.append(f"it is {source.info.status}, not FINISHED")
-    if not problems:
+    imported = tags.get(tracking.TAG_SOURCE, "") != ""
+    if not problems and imported:
+        source_config = tracking.load_training_config(config.init_from, results_dir)
+        if any(getattr(source_config.ppo, f) != getattr(config.ppo, f) for f in NETWORK_FIELDS):
+            problems.append(f"its network ({', '.join(f'ppo.{f}' for f in NETWORK_FIELDS)}) differs from this run's")
+    elif not problems:
         source_config = tracking.load_training_config(config.init_from, results_dir)
         if source_config.seed != config.seed:
             problems.append(f"its seed is {source_config.seed}, not {config.seed}")
@@ -152,7 +178,10 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
             problems.append("its agent settings (ppo.*, env.*) differ from this run's")
     if problems:
         raise tracking.StoreError(f"init_from {config.init_from}: " + "; ".join(problems))
-    return tracking.load_agent(config.init_from, results_dir).state_dict()
+    # An imported agent goes on with the Adam state it was saved with (the authors' code would);
+    # a run of the study's starts a fresh Adam, as fine-tuning always has here.
+    optimizer = tracking.load_optimizer_state(config.init_from, results_dir) if imported else None
+    return tracking.load_agent(config.init_from, results_dir).state_dict(), optimizer
 
 
 def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None, seed: int | None) -> list:
@@ -179,9 +208,15 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
 
     sweep: a cell of the budget sweep: its runs have stage 'sweep' (the study's tables never
     count them), their names and receipts carry the budget (receipts/sweep/<run>/b<budget>.json).
+    Configs of several policy seeds give one run per (environment, policy seed), named and keyed
+    `<environment>-p<seed>` for seeds other than 0. All configs evaluate one snapshot; the best one's
+    runs end in `-best` and its receipt is receipts/evaluate/<run>/best.json.
     """
     stage = "sweep" if sweep else "evaluate"
-    suffix = f"-b{configs[0].attack.budget:g}" if sweep else ""
+    snapshot = configs[0].snapshot
+    if any(config.snapshot != snapshot for config in configs):
+        raise tracking.StoreError("one evaluation job evaluates one snapshot ('final' or 'best')")
+    suffix = (f"-b{configs[0].attack.budget:g}" if sweep else "") + ("-best" if snapshot == "best" else "")
     from study.evaluate import evaluate
 
     if run_id is not None:
@@ -200,10 +235,11 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
     for training_run in training_runs:
         train_tags = training_run.data.tags
         name = training_run.info.run_name
-        policy = tracking.load_agent(training_run.info.run_id, results_dir)
+        policy = tracking.load_agent(training_run.info.run_id, results_dir, snapshot)
         train_config = tracking.load_training_config(training_run.info.run_id, results_dir)
         summary = {}
         for config in configs:
+            cell = config.environment + (f"-p{config.policy_seed}" if config.policy_seed else "")
             tags = tracking.run_tags(config, stage, command or tracking.command_line(), profile=profile, **{
                 tracking.TAG_AGENT: train_tags[tracking.TAG_AGENT], tracking.TAG_SEED: train_tags[tracking.TAG_SEED],
                 tracking.TAG_ENVIRONMENT: config.environment, tracking.TAG_TRAINING_RUN: training_run.info.run_id,
@@ -213,11 +249,12 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
                 tracking.TAG_TRAINING_BUDGET: str(train_config.attack.budget) if train_config.attack_norm else "",
                 tracking.TAG_EVAL_BUDGET: str(config.attack.budget),
                 "study.training_config_hash": train_tags.get(tracking.TAG_HASH, ""),
+                tracking.TAG_SNAPSHOT: snapshot,
             })
             start = time.perf_counter()
             earlier = tracking.finished_runs(profile, stage, results_dir, training_run_id=training_run.info.run_id,
                                              environment=config.environment, config_hash=tags[tracking.TAG_HASH])
-            with tracking.TrackedRun(store, experiment_id, f"eval-{name}-{config.environment}{suffix}", tags) as run:
+            with tracking.TrackedRun(store, experiment_id, f"eval-{name}-{cell}{suffix}", tags) as run:
                 tracking.supersede(store, earlier, run.run_id)  # left by an earlier attempt of this job
                 tracking.log_config(run, config)
                 episodes = evaluate(policy, config, train_config.env)
@@ -225,19 +262,23 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
                 mean_return = float(np.mean([e.env_return for e in episodes]))
                 run.log_metrics([{"mean_return": mean_return}], [len(episodes)])
                 log_table(run, episodes_frame(episodes), "episodes.parquet")
-            summary[config.environment] = {"run_id": run.run_id, "mean_return": round(mean_return, 3),
-                                           "episodes": len(episodes), "seconds": time.perf_counter() - start}
+            summary[cell] = {"run_id": run.run_id, "mean_return": round(mean_return, 3),
+                             "episodes": len(episodes), "seconds": time.perf_counter() - start}
             if progress:
-                print(f"  {name} in {config.environment}: mean return {mean_return:.1f} over {len(episodes)} "
-                      f"episodes ({summary[config.environment]['seconds']:.1f} s)", file=sys.stderr, flush=True)
+                print(f"  {name} in {cell}: mean return {mean_return:.1f} over {len(episodes)} "
+                      f"episodes ({summary[cell]['seconds']:.1f} s)", file=sys.stderr, flush=True)
         receipt = {
             "stage": stage, "profile": profile, "training_run_id": training_run.info.run_id,
             "seconds": round(sum(cell.pop("seconds") for cell in summary.values()), 1),
             "run_name": name, "git_commit": tracking.git_commit(),
-            "config_hashes": {config.environment: config_hash(config) for config in configs},
+            "config_hashes": {config.environment + (f"-p{config.policy_seed}" if config.policy_seed else ""):
+                              config_hash(config) for config in configs},
             "environments": summary,
         }
         receipt_name = f"{name}/b{configs[0].attack.budget:g}" if sweep else name
+        if snapshot == "best":
+            receipt_name += "/best"
+            receipt["snapshot"] = "best"
         if sweep:
             receipt["budget"] = configs[0].attack.budget
         tracking.write_json_atomic(tracking.receipt_path(results_dir, profile, stage, receipt_name), receipt)
@@ -245,3 +286,44 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
               flush=True)
         receipts.append(receipt)
     return receipts
+
+
+def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, command: str | None = None) -> dict:
+    """Import a ChainerRL PPO checkpoint (study/chainerrl.py) as a FINISHED nominal training run of
+    `config` (its network; docs/method.md says what is known of how it was trained); return (and
+    write) its receipt. Its params name the source folder, the files' sha256 and the update count."""
+    from study import chainerrl
+    from study.agent import ActorCritic
+
+    checkpoint = chainerrl.read_checkpoint(folder)  # refuses a folder that does not fit, before the store
+    agent = ActorCritic.from_config(config)
+    agent.load_state_dict(chainerrl.agent_state(checkpoint))
+    optimizer = chainerrl.optimizer_state(checkpoint) if checkpoint.optimizer is not None else None
+    experiment_id = tracking.ensure_experiment(config.profile, results_dir)
+    store = tracking.client(results_dir)
+    tags = tracking.training_tags(config, command or tracking.command_line())
+    tags[tracking.TAG_SOURCE] = "chainerrl"
+    source = {"source.folder": str(Path(folder).resolve()), "source.format": "chainerrl-0.7-ppo",
+              "source.updates": str(checkpoint.updates), "source.normalizer_count": str(int(checkpoint.normalizer["count"])),
+              "source.adam_steps": str(int(checkpoint.optimizer["t"])) if optimizer is not None else "",
+              "source.is_the_released_agent": str(checkpoint.sha256 == {k: chainerrl.RELEASED_SHA256[k]
+                                                                        for k in checkpoint.sha256})}
+    source.update({f"source.sha256.{name}": digest for name, digest in checkpoint.sha256.items()})
+    with tracking.TrackedRun(store, experiment_id, config.run_name, tags) as run:
+        tracking.log_config(run, config)
+        run.log_params(source)
+        run.log_metrics([fingerprint(agent, optimizer, config)], [checkpoint.updates or 0])
+        tracking.save_weights(run, {key: value.detach().clone() for key, value in agent.state_dict().items()})
+        if optimizer is not None:
+            tracking.save_weights(run, optimizer, "optimizer.pt")
+    receipt = {
+        "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
+        "agent": config.agent, "seed": config.seed, "git_commit": tracking.git_commit(),
+        "config_hash": config_hash(config), "source": "chainerrl", "sha256": checkpoint.sha256,
+        "updates": checkpoint.updates, "seconds": 0.0,
+    }
+    tracking.write_json_atomic(tracking.receipt_path(results_dir, config.profile, "train", config.run_name), receipt)
+    print(f"{config.run_name}: imported {folder} ({checkpoint.updates} updates; "
+          f"{'the authors released agent' if source['source.is_the_released_agent'] == 'True' else 'not the released files'}), "
+          f"run {run.run_id}", flush=True)
+    return receipt

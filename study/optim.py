@@ -59,6 +59,22 @@ class FlatAdam:
         self.flat.addcdiv_(self.exp_avg, denom, value=-step_size)
 
 
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Adam's moments (flat, in the order of `parameters`) and its step count, as tensors."""
+        return {"exp_avg": self.exp_avg.clone(), "exp_avg_sq": self.exp_avg_sq.clone(),
+                "steps": torch.tensor(self.steps, dtype=torch.int64)}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Go on from `state_dict()`'s output (of an optimizer over parameters of the same shapes)."""
+        for key in ("exp_avg", "exp_avg_sq"):
+            if state[key].shape != self.exp_avg.shape:
+                raise ValueError(f"optimizer state {key} has shape {tuple(state[key].shape)}, "
+                                 f"expected {tuple(self.exp_avg.shape)}")
+        self.exp_avg.copy_(state["exp_avg"])
+        self.exp_avg_sq.copy_(state["exp_avg_sq"])
+        self.steps = int(state["steps"])
+
+
 def detached_state(module: nn.Module) -> dict[str, torch.Tensor]:
     """module.state_dict() with every tensor in storage of its own (not a view of FlatAdam's buffer)."""
     return {key: value.detach().clone() for key, value in module.state_dict().items()}

@@ -41,6 +41,8 @@ TAG_TRAINING_ATTACK = "study.training_attack"  # on evaluation runs: 'none', 'ma
 TAG_TRAINING_BUDGET = "study.training_budget"
 TAG_EVAL_BUDGET = "study.eval_budget"
 TAG_SUPERSEDED_BY = "study.superseded_by"  # on a run its job's rerun replaced (and marked KILLED)
+TAG_SOURCE = "study.source"  # on an imported agent: where its weights came from ('chainerrl:<folder>')
+TAG_SNAPSHOT = "study.snapshot"  # on evaluation runs: which weights of the training run ('final' or 'best')
 TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run they evaluated
 EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 
@@ -246,12 +248,13 @@ def log_config(run: TrackedRun, config) -> None:
     run.log_json(to_dict(config), "config.json")
 
 
-def save_weights(run: TrackedRun, state_dict: dict[str, torch.Tensor]) -> None:
-    """The state dict alone (tensors only), so it loads with torch.load(weights_only=True)."""
+def save_weights(run: TrackedRun, state_dict: dict[str, torch.Tensor], name: str = "weights.pt") -> None:
+    """A dict of tensors alone under model/, so it loads with torch.load(weights_only=True):
+    weights.pt the final agent, best.pt the selection's best snapshot, optimizer.pt Adam's state."""
     import torch  # here, not at the top: `python -m study --help`, a bad flag and `status` need no torch
 
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "weights.pt"
+        path = Path(tmp) / name
         torch.save(state_dict, path)
         run.log_file(path, "model")
 
@@ -291,8 +294,10 @@ def load_training_config(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> Ru
         return from_dict(RunConfig, json.loads(Path(path).read_text()))
 
 
-def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS):
-    """Rebuild the trained policy of a training run from the store (no unpickling of code)."""
+def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS, snapshot: str = "final"):
+    """Rebuild the trained policy of a training run from the store (no unpickling of code).
+
+    snapshot: 'final' (model/weights.pt) or 'best' (model/best.pt, the selection's best snapshot)."""
     import torch
 
     from study.agent import ActorCritic
@@ -300,8 +305,25 @@ def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS):
     get_run(run_id, results_dir)
     config = load_training_config(run_id, results_dir)
     agent = ActorCritic.from_config(config)
+    artifact = "model/best.pt" if snapshot == "best" else "model/weights.pt"
     with tempfile.TemporaryDirectory() as tmp:
-        path = client(results_dir).download_artifacts(run_id, "model/weights.pt", tmp)
+        try:
+            path = client(results_dir).download_artifacts(run_id, artifact, tmp)
+        except Exception as error:
+            raise StoreError(f"run {run_id} has no {artifact}"
+                             + (" (it was trained without --select-every)" if snapshot == "best" else "")) from error
         agent.load_state_dict(torch.load(path, weights_only=True))
     agent.eval()
     return agent
+
+
+def load_optimizer_state(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> dict | None:
+    """Adam's state saved with a training run (model/optimizer.pt), or None if it has none."""
+    import torch
+
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            path = client(results_dir).download_artifacts(run_id, "model/optimizer.pt", tmp)
+        except Exception:
+            return None
+        return torch.load(path, weights_only=True)

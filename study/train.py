@@ -23,6 +23,7 @@ from study.diagnostics import EpisodeDiagnostics
 from study.envs import make_vector_env
 from study.optim import FlatAdam
 from study.ppo import Batch, compute_gae, ppo_update
+from study.selection import SnapshotSelector
 
 @dataclass(frozen=True)
 class Episode:
@@ -49,6 +50,10 @@ class TrainResult:
     seconds: float
     updates: list[dict]
     """statistics of every PPO update (study.ppo.ppo_update), with its env_steps"""
+    optimizer_state: dict[str, torch.Tensor]
+    """Adam's state at the end (study.optim.FlatAdam.state_dict), saved beside the weights"""
+    selection: SnapshotSelector
+    """the selection's scores and best snapshot (none kept unless config.select_every)"""
 
 
 def seed_everything(seed: int, torch_threads: int) -> torch.Generator:
@@ -76,20 +81,24 @@ def build_envs(config: RunConfig, agent: ActorCritic):
 
 def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] | None = None,
           initial_state: dict[str, torch.Tensor] | None = None,
-          updates: list[dict] | None = None) -> TrainResult:
+          updates: list[dict] | None = None,
+          initial_optimizer: dict[str, torch.Tensor] | None = None) -> TrainResult:
     """Train until `config.episodes` episodes have finished.
 
     on_episodes(new_episodes, env_steps) is called after every rollout with the episodes that
     finished in it (logging and progress live there, not here). initial_state: a state dict
     (weights and observation normaliser) to start from instead of a fresh policy. updates: a list
     the statistics of each PPO update are appended to as they happen (a new one by default).
+    initial_optimizer: Adam's state to go on from (FlatAdam.state_dict; a fresh Adam by default).
     """
     generator = seed_everything(config.seed, config.torch_threads)
     ppo, n_envs, horizon = config.ppo, config.env.num_envs, config.ppo.rollout_steps
     agent = ActorCritic.from_config(config)
     if initial_state is not None:
         agent.load_state_dict(initial_state)
-    optimizer = FlatAdam(agent.parameters(), lr=ppo.learning_rate, eps=1e-5)
+    optimizer = FlatAdam(agent.parameters(), lr=ppo.learning_rate, eps=ppo.adam_epsilon)
+    if initial_optimizer is not None:
+        optimizer.load_state_dict(initial_optimizer)
     envs = build_envs(config, agent)
     attacked = config.attack_norm is not None
     store_executed = attacked and config.attack.buffer_action == "executed"
@@ -110,6 +119,7 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
 
     episodes: list[Episode] = []
     updates = [] if updates is None else updates
+    selector = SnapshotSelector(config)
     diagnostics = EpisodeDiagnostics(n_envs, NORM_ORDERS.get(config.attack_norm, 2.0))
     running_return = np.zeros(n_envs)
     running_length = np.zeros(n_envs, dtype=np.int64)
@@ -207,12 +217,23 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
         if ppo.anneal_learning_rate:
             optimizer.lr = ppo.learning_rate * remaining
         clip_range = ppo.clip_coef * remaining if ppo.anneal_clip_range else ppo.clip_coef
+        if ppo.normalizer_update == "rollout-before-epochs":
+            # ChainerRL: the old log-probabilities and values came from the normaliser as it was;
+            # it learns from the rollout now, and the epochs see the observations normalised anew.
+            raw_obs = raw_obs_buf.reshape(horizon * n_envs, -1)
+            agent.normalizer.update(raw_obs)
+            batch = batch._replace(obs=agent.normalizer(torch.from_numpy(raw_obs.astype(np.float32))))
         stats = ppo_update(agent, optimizer, batch, ppo, generator, clip_range)
-        if not normalize_every_step:  # the authors': the normaliser learns from the rollout at update time
+        if ppo.normalizer_update == "rollout":  # the normaliser learns from the rollout after the epochs
             agent.normalizer.update(raw_obs_buf.reshape(horizon * n_envs, -1))
         updates.append({"update": len(updates) + 1, "env_steps": env_steps, "learning_rate": optimizer.lr,
                         "clip_range": clip_range, **stats})
+        if selector.due(len(updates)):  # plays episodes of its own: training's random streams are untouched
+            selector.check(agent, len(updates))
+        if config.max_updates and len(updates) >= config.max_updates:
+            break
 
     envs.close()
     return TrainResult(agent=agent, episodes=episodes, env_steps=env_steps,
-                       seconds=time.perf_counter() - start, updates=updates)
+                       seconds=time.perf_counter() - start, updates=updates,
+                       optimizer_state=optimizer.state_dict(), selection=selector)

@@ -1,0 +1,214 @@
+"""The authors' released agent in the study: its import, the calibration of their recipe against
+it, and the robust agents made as their code would make them; profile `released`, its own
+MLflow experiment (docs/method.md, "The authors' released agent").
+
+This module is the one list of the experiment's jobs. Like study/ablation.py it uses only the
+standard library, so that make can turn it into rules before the virtual environment exists:
+`python3 study/released.py <results> <size>` prints them.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+PROFILE = "released"
+RELEASED = "released"
+"""the run-name prefix (variant) of the imported agent: released/nominal-seed0"""
+
+CHAINERRL = ("--recipe", "authors", "--ppo.obs-norm-epsilon", "0.01", "--ppo.normalizer-update",
+             "rollout-before-epochs", "--ppo.adam-epsilon", "1e-05", "--ppo.reward-scale", "1")
+"""What the released files and ChainerRL's source fix beyond `--recipe authors`: the normaliser's
+eps 1e-2 and its update after the batch's log-probabilities, Adam's eps 1e-5, rewards unscaled
+(the released critic predicts raw returns)."""
+ONE_ENV = ("--env.num-envs", "1", "--ppo.rollout-steps", "2048")
+"""one environment x 2,048 steps per update, as the authors' scripts run it"""
+RELEASED_UPDATES = 294
+"""PPO updates behind the released agent (602,112 normaliser samples / 2,048)"""
+
+SETTINGS = {
+    "advantages": {"std": ("--ppo.advantage-normalization", "batch"), "raw": ("--ppo.advantage-normalization", "none")},
+    "entropy": {"ent0": ("--ppo.entropy-coef", "0"), "ent0275": ("--ppo.entropy-coef", "0.0275")},
+    "lr": {"lr3e-4": ("--ppo.learning-rate", "3e-4"), "lr1e-4": ("--ppo.learning-rate", "1e-4")},
+    "layout": {"1x2048": ONE_ENV, "16x128": ("--env.num-envs", "16", "--ppo.rollout-steps", "128")},
+}
+"""The settings the evidence leaves open, each with its flags: advantages standardised over the
+batch or raw, entropy coefficient 0 (the authors' inference script) or 0.0275 (their training
+script), lr 3e-4 or 1e-4 (the same two), 1 x 2,048 or 16 x 128 samples per update."""
+
+CALIBRATION_SEEDS = (0, 1)
+"""seeds of the screen: every combination of SETTINGS on one environment x 2,048 steps (the
+authors' scripts step one environment); the chosen one then runs on FITTED_SEEDS, and on 16 x 128
+on the screen's seeds"""
+FITTED: str | None = None
+"""the calibration's choice (results/released/calibration.md says why), the recipe of the arms
+below; None until the screen has run"""
+FITTED_SEEDS = tuple(range(7))
+
+ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
+"""where the arms' agents are evaluated (the ablation's set: unattacked, MAS, noise of the same size)"""
+CALIBRATION_ENVIRONMENTS = ("nominal", "mas-l1")
+RELEASED_POLICY_SEEDS = tuple(range(7))
+"""the released agent is one agent: its evaluation repeats the paired episodes with 7 action-sampling seeds"""
+SELECT_EVERY = 10
+"""updates between two selection scores of the arms' agents (study/selection.py)"""
+FINETUNE_UPDATES = 294
+"""fine-tuning from the released agent: as many updates again as it had"""
+FINETUNE_SEEDS = (0, 1, 2)
+
+
+def combination_flags(name: str) -> tuple[str, ...]:
+    """'raw-ent0-lr3e-4-1x2048' -> the flags of those settings."""
+    parts = name.split("-")
+    labels = [parts[0], parts[1], f"{parts[2]}-{parts[3]}", parts[4]]
+    flags: list[str] = []
+    for (setting, choices), label in zip(SETTINGS.items(), labels):
+        if label not in choices:
+            raise ValueError(f"{name}: {setting} has no choice {label!r}; known: {', '.join(choices)}")
+        flags += choices[label]
+    return tuple(flags)
+
+
+def combinations() -> list[str]:
+    """The screen's combinations (layout 1x2048), then the chosen one on 16x128."""
+    open_settings = [list(choices) for choices in SETTINGS.values()]
+    open_settings[-1] = ["1x2048"]
+    screen = ["-".join(labels) for labels in itertools.product(*open_settings)]
+    return screen + ([FITTED.replace("-1x2048", "-16x128")] if FITTED else [])
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One group of training jobs of the experiment."""
+
+    name: str
+    """run-name prefix and `study.variant` of its runs"""
+    question: str
+    flags: tuple[str, ...]
+    kinds: tuple[str, ...]
+    seeds: tuple[int, ...]
+    environments: tuple[str, ...] = ENVIRONMENTS
+    from_released: bool = False
+    """start from the imported released agent (its weights, normaliser and Adam state)"""
+    select: bool = False
+    """score snapshots during training and evaluate the best one too"""
+
+
+def arms() -> list[Arm]:
+    out = [Arm(f"cal-{name}", f"calibration: {name}", (*CHAINERRL, *combination_flags(name),
+                                                       "--max-updates", str(RELEASED_UPDATES)),
+               ("nominal",), CALIBRATION_SEEDS if name != FITTED else FITTED_SEEDS, CALIBRATION_ENVIRONMENTS)
+           for name in combinations()]
+    if FITTED is None:
+        return out
+    fitted = (*CHAINERRL, *combination_flags(FITTED))
+    selecting = ("--select-every", str(SELECT_EVERY))
+    out += [
+        Arm("finetune", "the released agent trained on, under MAS (robust) or without attack (the control)",
+            (*fitted, "--max-updates", str(FINETUNE_UPDATES), *selecting), ("nominal", "robust-l1", "robust-l2"),
+            FINETUNE_SEEDS, from_released=True, select=True),
+        Arm("fitted", "the fitted recipe from scratch for the released agent's length",
+            (*fitted, "--max-updates", str(RELEASED_UPDATES), *selecting), ("robust-l1", "robust-l2"),
+            FINETUNE_SEEDS, select=True),
+    ]
+    return out
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    name: str
+    """arm/kind-seedN"""
+    kind: str
+    train_receipt: str
+    eval_receipts: tuple[str, ...]
+    """final snapshot's; with selection, the best's after it"""
+    source: str
+    train_argv: tuple[str, ...]
+    eval_argvs: tuple[tuple[str, ...], ...]
+
+
+SIZES = ("full", "smoke")
+
+
+def released_receipt(results: str) -> str:
+    return f"{results}/{PROFILE}/receipts/train/{RELEASED}/nominal-seed0.json"
+
+
+def released_eval_receipt(results: str) -> str:
+    return f"{results}/{PROFILE}/receipts/evaluate/{RELEASED}/nominal-seed0.json"
+
+
+def import_argv() -> tuple[str, ...]:
+    """`python -m study` arguments that import the released agent (without --from): its network
+    and what its files fix of its training (CHAINERRL, ONE_ENV); the rest is recorded as unknown."""
+    return ("import-chainerrl", "--agent", "nominal", "--seed", "0", "--profile", PROFILE, "--variant", RELEASED,
+            *CHAINERRL, *ONE_ENV, "--max-updates", str(RELEASED_UPDATES))
+
+
+def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
+    """The experiment's training jobs with their evaluations, calibration first."""
+    if size not in SIZES:
+        raise SystemExit(f"unknown size {size!r}; known: {', '.join(SIZES)}")
+    root = f"{results}/{PROFILE}"
+    smoke = size == "smoke"
+    specs = []
+    for a in arms():
+        if smoke and a.name not in (f"cal-{FITTED or combinations()[0]}", "finetune"):
+            continue
+        for seed in a.seeds[:1] if smoke else a.seeds:
+            for kind in a.kinds:
+                name = f"{a.name}/{kind}-seed{seed}"
+                train = f"{root}/receipts/train/{name}.json"
+                flags = list(a.flags)
+                if smoke:  # one short update of 2,048 samples, a selection score after it
+                    flags += ["--max-updates", "1"] + (["--select-every", "1", "--select-episodes", "2"] if a.select else [])
+                argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", PROFILE, *flags,
+                        "--variant", a.name, *(("--init-from-receipt", released_receipt(results)) if a.from_released else ()))
+                evals = [("evaluate", "--profile", PROFILE, "--train-receipt", train, "--environments", *a.environments,
+                          "--episodes", "4" if smoke else "100")]
+                receipts = [f"{root}/receipts/evaluate/{name}.json"]
+                if a.select:
+                    evals.append((*evals[0], "--snapshot", "best"))
+                    receipts.append(f"{root}/receipts/evaluate/{name}/best.json")
+                specs.append(JobSpec(name, kind, train, tuple(receipts),
+                                     released_receipt(results) if a.from_released else "", argv,
+                                     tuple(evals)))
+    return specs
+
+
+def make_rules(results: str = "results", size: str = "full") -> str:
+    """The make rules of the experiment's jobs (receipts are the targets, as in the study)."""
+    import shlex
+
+    specs = job_specs(results, size)
+    smoke = size == "smoke"
+    lines = ["# Generated from study/released.py by `python3 study/released.py`; do not edit.", ""]
+    for spec in specs:
+        lines += [f"{spec.train_receipt}: {spec.source} | $(RELEASED_STORE) $(NEED_PY)",
+                  f"\t$(call released_job,{spec.name}.train,{shlex.join(spec.train_argv)})"]
+        for receipt, argv in zip(spec.eval_receipts, spec.eval_argvs):
+            label = "evaluate-best" if receipt.endswith("/best.json") else "evaluate"
+            lines += [f"{receipt}: {spec.train_receipt} | $(RELEASED_STORE) $(NEED_PY)",
+                      f"\t$(call released_job,{spec.name}.{label},{shlex.join(argv)})"]
+        lines.append("")
+    calibration = [r for s in specs if s.name.startswith("cal-") for r in s.eval_receipts]
+    robust = [r for s in specs if not s.name.startswith("cal-") for r in s.eval_receipts]
+    released_eval = ("evaluate", "--profile", PROFILE, "--train-receipt", released_receipt(results), "--policy-seeds",
+                     *map(str, RELEASED_POLICY_SEEDS), "--episodes", "4" if smoke else "100")
+    lines += [f"{released_receipt(results)}: | $(RELEASED_STORE) $(NEED_PY)",
+              "\t@test -n \"$(AUTHORS_AGENT)\" || { echo \"set AUTHORS_AGENT=<folder holding the authors' model.npz, "
+              "obs_normalizer.npz, optimizer.npz> (docs/method.md)\" >&2; exit 2; }",
+              f"\t$(call released_job,{RELEASED}/nominal-seed0.import,{shlex.join(import_argv())} --from $(AUTHORS_AGENT))",
+              f"{released_eval_receipt(results)}: {released_receipt(results)} | $(RELEASED_STORE) $(NEED_PY)",
+              f"\t$(call released_job,{RELEASED}/nominal-seed0.evaluate,{shlex.join(released_eval)})", ""]
+    lines += ["RELEASED_CALIBRATION_RECEIPTS := " + " ".join(calibration),
+              "RELEASED_ARM_RECEIPTS := " + " ".join(robust),
+              f"RELEASED_POLICY_SEEDS := {' '.join(map(str, RELEASED_POLICY_SEEDS))}",
+              f"RELEASED_EVAL_EPISODES := {4 if size == 'smoke' else 100}", ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(make_rules(*sys.argv[1:3]))

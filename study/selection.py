@@ -1,0 +1,55 @@
+"""Snapshot selection, the way a researcher picks "the best agent": every `select_every` PPO
+updates the agent plays `select_episodes` fixed episodes in the environment it trains in (its own
+training attack, or none), and the snapshot with the best mean return is kept beside the final one.
+
+The score is measured on the same few environment seeds every time (SELECT_ENV_SEED + i), which is
+what makes it an optimistic estimate of the snapshot it picks; both snapshots are then evaluated
+on the study's protocol, whose seeds (EvalConfig.env_seed + i) these never touch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from study.config import EvalConfig, RunConfig
+
+SELECT_ENV_SEED = 50_000
+"""first environment seed of the selection episodes (the study's evaluation starts at 10,000)"""
+
+
+def selection_environment(config: RunConfig) -> str:
+    """Where a run's snapshots are scored: under its own training attack, else unattacked."""
+    if config.attack_norm is None:
+        return "nominal"
+    return f"{'mas' if config.adversary == 'mas' else 'random-full'}-{config.attack_norm}"
+
+
+@dataclass
+class SnapshotSelector:
+    """Scores the agent when asked and keeps a copy of the best-scoring weights."""
+
+    config: RunConfig
+    best_score: float = float("-inf")
+    best_update: int = 0
+    best_state: dict[str, torch.Tensor] | None = None
+    scores: list[tuple[int, float]] = field(default_factory=list)
+    """(update, mean return of the selection episodes) of every check"""
+
+    def due(self, update: int) -> bool:
+        return self.config.select_every > 0 and update % self.config.select_every == 0
+
+    def check(self, agent, update: int) -> float:
+        from study.evaluate import evaluate  # noqa: PLC0415
+
+        eval_config = EvalConfig(environment=selection_environment(self.config),
+                                 episodes=self.config.select_episodes, env_seed=SELECT_ENV_SEED,
+                                 attack=self.config.attack)
+        episodes = evaluate(agent, eval_config, self.config.env)
+        score = sum(e.env_return for e in episodes) / len(episodes)
+        self.scores.append((update, score))
+        if score > self.best_score:
+            self.best_score, self.best_update = score, update
+            self.best_state = {key: value.detach().clone() for key, value in agent.state_dict().items()}
+        return score
