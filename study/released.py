@@ -37,9 +37,11 @@ batch or raw, entropy coefficient 0 (the authors' inference script) or 0.0275 (t
 script), lr 3e-4 or 1e-4 (the same two), 1 x 2,048 or 16 x 128 samples per update."""
 
 CALIBRATION_SEEDS = (0, 1)
-"""seeds of the screen: every combination of SETTINGS on one environment x 2,048 steps (the
-authors' scripts step one environment); the chosen one then runs on FITTED_SEEDS, and on 16 x 128
-on the screen's seeds"""
+"""seeds of the screen: every combination of SETTINGS on 16 environments x 128 steps (the same
+samples per update, 2.7 times faster to step here: 3,500 against 1,300 steps/s); the chosen one
+then runs on FITTED_SEEDS, and on one environment x 2,048 steps (the authors' scripts) on
+ONE_ENV_SEEDS, to check that the layout does not change the fit"""
+ONE_ENV_SEEDS = (0, 1, 2)
 FITTED: str | None = None
 """the calibration's choice (results/released/calibration.md says why), the recipe of the arms
 below; None until the screen has run"""
@@ -70,11 +72,11 @@ def combination_flags(name: str) -> tuple[str, ...]:
 
 
 def combinations() -> list[str]:
-    """The screen's combinations (layout 1x2048), then the chosen one on 16x128."""
+    """The screen's combinations (layout 16x128), then the chosen one on 1x2048."""
     open_settings = [list(choices) for choices in SETTINGS.values()]
-    open_settings[-1] = ["1x2048"]
+    open_settings[-1] = ["16x128"]
     screen = ["-".join(labels) for labels in itertools.product(*open_settings)]
-    return screen + ([FITTED.replace("-1x2048", "-16x128")] if FITTED else [])
+    return screen + ([FITTED.replace("-16x128", "-1x2048")] if FITTED else [])
 
 
 @dataclass(frozen=True)
@@ -94,10 +96,16 @@ class Arm:
     """score snapshots during training and evaluate the best one too"""
 
 
+def _calibration_seeds(name: str) -> tuple[int, ...]:
+    if name == FITTED:
+        return FITTED_SEEDS
+    return ONE_ENV_SEEDS if name.endswith("-1x2048") else CALIBRATION_SEEDS
+
+
 def arms() -> list[Arm]:
     out = [Arm(f"cal-{name}", f"calibration: {name}", (*CHAINERRL, *combination_flags(name),
                                                        "--max-updates", str(RELEASED_UPDATES)),
-               ("nominal",), CALIBRATION_SEEDS if name != FITTED else FITTED_SEEDS, CALIBRATION_ENVIRONMENTS)
+               ("nominal",), _calibration_seeds(name), CALIBRATION_ENVIRONMENTS)
            for name in combinations()]
     if FITTED is None:
         return out
