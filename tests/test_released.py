@@ -1,0 +1,151 @@
+"""The settings that fit the authors' recipe to their released agent, snapshot selection, and the
+experiment's plan (study/released.py)."""
+
+import dataclasses
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from study import released
+from study.agent import ActorCritic
+from study.cli import build_config, with_recipe
+from study.config import ConfigError, EvalConfig, RunConfig
+from study.evaluate import evaluate
+from study.selection import SELECT_ENV_SEED, selection_environment
+from study.train import train
+
+
+def small_authors(**overrides) -> RunConfig:
+    """The authors' network on two short updates of 2 x 256 samples."""
+    values = {"recipe": "authors", "profile": "smoke", "episodes": 10_000, "env.num_envs": 2,
+              "ppo.rollout_steps": 256, "ppo.minibatch_size": 64, "ppo.update_epochs": 2, "max_updates": 2,
+              "ppo.obs_norm_epsilon": 1e-2, **overrides}
+    return build_config(RunConfig, with_recipe(values))
+
+
+def test_max_updates_stops_training_there():
+    result = train(small_authors())
+    assert len(result.updates) == 2 and result.env_steps == 2 * 512
+
+
+def test_rollout_before_epochs_is_chainerrls_order():
+    """Both orders learn the normaliser from the same rollouts (the same statistics after them), and
+    the old log-probabilities are the same; only what the epochs see differs, so the weights do."""
+    after = train(small_authors(**{"ppo.normalizer_update": "rollout", "max_updates": 1}))
+    before = train(small_authors(**{"ppo.normalizer_update": "rollout-before-epochs", "max_updates": 1}))
+    for key in ("normalizer.mean", "normalizer.var", "normalizer.count"):
+        assert torch.equal(after.agent.state_dict()[key], before.agent.state_dict()[key])
+    assert before.episodes == after.episodes  # the first rollout acts on the same normaliser
+    assert not torch.equal(after.agent.state_dict()["var_param"], before.agent.state_dict()["var_param"])
+
+
+def _first_update_batch(monkeypatch, normalizer_update: str):
+    """The observations the first PPO update is given, and the normaliser's statistics then."""
+    import study.train as train_module
+
+    seen = {}
+    real_update = train_module.ppo_update
+
+    def record(agent, optimizer, batch, *args, **kwargs):
+        seen.setdefault("obs", batch.obs.clone().numpy().astype(np.float64))
+        seen.setdefault("stats", (agent.normalizer.mean.numpy().copy(), agent.normalizer.var.numpy().copy()))
+        return real_update(agent, optimizer, batch, *args, **kwargs)
+
+    monkeypatch.setattr(train_module, "ppo_update", record)
+    train(small_authors(**{"ppo.normalizer_update": normalizer_update, "max_updates": 1}))
+    return seen["obs"], seen["stats"]
+
+
+def test_rollout_before_epochs_update_sees_observations_normalised_anew(monkeypatch):
+    """'rollout' hands the epochs the observations as the fresh normaliser saw them (mean 0, var 1);
+    'rollout-before-epochs' the same raw observations through the normaliser updated on them."""
+    old_obs, (old_mean, old_var) = _first_update_batch(monkeypatch, "rollout")
+    new_obs, (new_mean, new_var) = _first_update_batch(monkeypatch, "rollout-before-epochs")
+    assert np.all(old_mean == 0) and np.all(old_var == 1) and np.all(new_var != 1)
+    eps, clip = 1e-2, 5.0
+    raw = old_obs * np.sqrt(1 + eps)  # the rollout's raw observations, where the fresh normaliser did not clip
+    expected = np.clip((raw - new_mean) / np.sqrt(new_var + eps), -clip, clip)
+    usable = np.abs(old_obs) < clip
+    assert usable.mean() > 0.95
+    np.testing.assert_allclose(new_obs[usable], expected[usable], rtol=1e-5, atol=1e-5)
+
+
+def test_adam_epsilon_is_used():
+    base = train(small_authors(max_updates=1))
+    other = train(small_authors(max_updates=1, **{"ppo.adam_epsilon": 1e-2}))
+    assert not torch.equal(base.agent.state_dict()["var_param"], other.agent.state_dict()["var_param"])
+
+
+@pytest.mark.parametrize("field, value", [("max_updates", -1), ("select_every", -2), ("select_episodes", 0),
+                                          ("ppo.obs_norm_epsilon", 0.0), ("ppo.adam_epsilon", -1e-5),
+                                          ("ppo.normalizer_update", "sometimes")])
+def test_new_settings_out_of_range_are_config_errors_naming_them(field, value):
+    with pytest.raises(ConfigError, match=field.split(".")[-1]):
+        small_authors(**{field: value})
+
+
+def test_evaluation_snapshot_and_policy_seed_are_checked():
+    with pytest.raises(ConfigError, match="snapshot"):
+        EvalConfig(snapshot="middle")
+    with pytest.raises(ConfigError, match="policy_seed"):
+        EvalConfig(policy_seed=-1)
+
+
+@pytest.mark.parametrize("agent", ["nominal", "robust-l2"])
+def test_selection_keeps_the_best_snapshot_and_leaves_training_as_it_was(agent):
+    plain = train(small_authors(agent=agent, max_updates=3))
+    config = small_authors(agent=agent, max_updates=3, select_every=1, select_episodes=3)
+    selecting = train(config)
+    # the selection plays episodes of its own: training's episodes and weights are untouched
+    assert plain.episodes == selecting.episodes
+    assert all(torch.equal(v, selecting.agent.state_dict()[k]) for k, v in plain.agent.state_dict().items())
+    selection = selecting.selection
+    assert [u for u, _ in selection.scores] == [1, 2, 3]
+    best_update, best_score = max(selection.scores, key=lambda s: s[1])
+    assert (selection.best_update, selection.best_score) == (best_update, best_score)
+    # the kept snapshot scores its recorded score again, on the selection's own episodes
+    snapshot = ActorCritic.from_config(config)
+    snapshot.load_state_dict(selection.best_state)
+    episodes = evaluate(snapshot, EvalConfig(environment=selection_environment(config), episodes=3,
+                                             env_seed=SELECT_ENV_SEED, attack=config.attack), config.env)
+    assert np.mean([e.env_return for e in episodes]) == pytest.approx(best_score, abs=1e-9)
+
+
+def test_selection_scores_under_the_runs_own_training_attack():
+    assert selection_environment(small_authors()) == "nominal"
+    assert selection_environment(small_authors(agent="robust-l1")) == "mas-l1"
+    assert selection_environment(small_authors(agent="robust-l2", adversary="random-full")) == "random-full-l2"
+
+
+def test_combination_names_give_their_settings_flags():
+    flags = released.combination_flags("raw-ent0275-lr1e-4-16x128")
+    assert flags == ("--ppo.advantage-normalization", "none", "--ppo.entropy-coef", "0.0275",
+                     "--ppo.learning-rate", "1e-4", "--env.num-envs", "16", "--ppo.rollout-steps", "128")
+    with pytest.raises(ValueError, match="lr9"):
+        released.combination_flags("raw-ent0-lr9-4-16x128")
+    assert len(released.combinations()) >= 8 and all(released.combination_flags(c) for c in released.combinations())
+
+
+def test_every_job_of_the_plan_parses_as_a_valid_config():
+    """Each training job's flags build a RunConfig the CLI accepts (so no make run fails on a typo)."""
+    from study.cli import make_parser
+
+    parser = make_parser()
+    for spec in released.job_specs("results", "full"):
+        args = vars(parser.parse_args(list(spec.train_argv)))
+        values = {k: v for k, v in args.items() if k not in ("command", "results_dir", "no_progress", "init_from_receipt")}
+        config = build_config(RunConfig, with_recipe(values), {"episodes": 15_000})
+        assert config.profile == "released" and config.ppo.obs_norm_epsilon == 1e-2 and config.ppo.reward_scale == 1
+        for argv in spec.eval_argvs:
+            parser.parse_args(list(argv))
+
+
+def test_rules_are_generated_with_the_standard_library_alone():
+    out = subprocess.run([sys.executable, "-S", "-I", "study/released.py", "R", "smoke"], capture_output=True, text=True,
+                         check=True, cwd=released.__file__.rsplit("/study/", 1)[0]).stdout
+    assert "R/released/receipts/train/released/nominal-seed0.json:" in out
+    assert "RELEASED_CALIBRATION_RECEIPTS := R/released/receipts/evaluate/cal-" in out
+    assert dataclasses.is_dataclass(released.Arm)
