@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 from analysis import stats
 from analysis.figures import KIND_COLORS, convergence_curves, style
 from analysis.stats import stable_seed
-from analysis.loader import LoaderError, MissingRunsError
+from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from study import ablation, tracking
 from study.diagnostics import OUTCOMES, STEP_FEATURES
 
@@ -35,15 +35,6 @@ def _receipt(path: Path) -> dict:
         return json.loads(path.read_text())
     except (OSError, ValueError) as error:
         raise LoaderError(f"cannot read receipt {path}: {error}") from error
-
-
-def _episodes(store, run_id: str, tmp: str) -> pd.DataFrame:
-    run = store.get_run(run_id)
-    if run.info.status != "FINISHED":
-        raise LoaderError(f"run {run_id} named by a receipt is {run.info.status}, not FINISHED")
-    target = Path(tmp) / run_id
-    target.mkdir()
-    return pd.read_parquet(store.download_artifacts(run_id, "episodes.parquet", str(target)))
 
 
 def evaluated_jobs(results_dir: Path, size: str = "full") -> list[tuple[ablation.Arm, str, int]]:
@@ -77,10 +68,10 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
             if evaluated["training_run_id"] != trained["run_id"]:
                 raise LoaderError(f"{a.name}/{name}: the evaluation receipt is of another training run "
                                   f"({evaluated['training_run_id']}, trained {trained['run_id']}); rerun make")
-            frame = _episodes(store, trained["run_id"], tmp)
+            frame = finished_run_episodes(store, trained["run_id"], tmp)
             train_parts.append(frame.assign(arm=a.name, kind=kind, seed=seed))
             for environment, cell in evaluated["environments"].items():
-                frame = _episodes(store, cell["run_id"], tmp)
+                frame = finished_run_episodes(store, cell["run_id"], tmp)
                 eval_parts.append(frame.assign(arm=a.name, kind=kind, seed=seed, environment=environment))
     train = pd.concat(train_parts, ignore_index=True)
     keep = ["arm", "kind", "seed", "episode", "return_scaled", "length", *STEP_FEATURES, "outcome"]

@@ -17,6 +17,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
   rollouts     <figures>/<p>/rollouts-l1.gif, rollouts-l2.gif (2 x 2 animations; needs the store's agents)
   ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
                <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
+  released     results/released/released.md, released_agent.csv, calibration.csv, arms.csv, arms_tests.csv,
+               selection.csv, <figures>/released/histograms-released.{png,pdf} (the authors' released agent)
 """
 
 from __future__ import annotations
@@ -94,6 +96,16 @@ def make_parser() -> argparse.ArgumentParser:
                      help="folder of the tracking store (default: $STUDY_RESULTS_DIR or results)")
     sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
                      help="folder of the figures (default: paper_figures)")
+    sub = commands.add_parser("released", help="the authors' released agent: its table, the calibration, the robust arms")
+    sub.add_argument("--size", default="full", choices=("full", "smoke"), help="the experiment's size (default: full)")
+    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
+                     help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
+    sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
+                     help="folder of the figures (default: paper_figures)")
+    sub.add_argument("--rebuild-snapshot", action="store_true", help="rebuild the snapshot from the store")
+    sub.add_argument("--available", action="store_true",
+                     help="a preliminary look at the jobs evaluated so far, written under "
+                          "<results>/partial/released/ and <figures>/partial/released/")
     sub = commands.add_parser("ablation", help="the ablation's tables, diagnostics and training curves")
     sub.add_argument("--size", default="full", choices=("full", "smoke"), help="the ablation's size (default: full)")
     sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
@@ -132,6 +144,38 @@ def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
                        "under results/ablation/.")
     files: dict[Path, bytes] = {}
     for name, product in ablation.outputs(tables, size, preliminary).items():
+        if isinstance(product, pd.DataFrame):
+            files[root / name] = csv_bytes(product)
+        elif isinstance(product, str):
+            files[root / name] = product.encode()
+        else:
+            for fmt in FIGURE_FORMATS:
+                files[figures_root / f"{name}.{fmt}"] = render_figure(product, fmt)
+    for path, data in files.items():
+        write_bytes_atomic(path, data)
+    return list(paths.values()) + list(files)
+
+
+def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
+    """The released experiment's outputs, from its snapshot (built from the store when missing or
+    asked for); beside the study's nominal agents of the committed `paper` snapshot when it exists.
+
+    available: only the jobs evaluated so far, always from the store, written apart under partial/."""
+    from analysis import released
+
+    root = Path(results_dir) / ("partial/released" if available else "released")
+    figures_root = Path(figures_dir) / ("partial/released" if available else "released")
+    paths = {"eval": root / released.EVAL_FILE, "runs": root / released.RUNS_FILE}
+    if available or rebuild or not all(path.exists() for path in paths.values()):
+        tables = released.load(results_dir, size, available_only=available)
+        for part, path in paths.items():
+            loader.write_parquet_atomic(tables[part], path)
+    tables = {part: pd.read_parquet(path) for part, path in paths.items()}
+    study_snapshot = loader.snapshot_paths("paper", results_dir)["eval"]
+    study_eval = pd.read_parquet(study_snapshot) if study_snapshot.exists() else None
+    preliminary = "the jobs evaluated so far (`python -m analysis released --available`)" if available else ""
+    files: dict[Path, bytes] = {}
+    for name, product in released.outputs(tables, study_eval, preliminary, size).items():
         if isinstance(product, pd.DataFrame):
             files[root / name] = csv_bytes(product)
         elif isinstance(product, str):
@@ -356,6 +400,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "rollouts":
             for path in run_rollouts(get_profile(args.profile), args.seed, args.env_seed, args.results_dir,
                                      args.figures_dir, args.variant):
+                print(path)
+            return 0
+        if args.command == "released":
+            for path in run_released(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
+                                     args.available):
                 print(path)
             return 0
         if args.command == "ablation":

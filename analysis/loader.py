@@ -267,6 +267,16 @@ def _download_episodes(store, record: RunRecord, tmp: str) -> pd.DataFrame:
     return pd.read_parquet(path)
 
 
+def finished_run_episodes(store, run_id: str, tmp: str) -> pd.DataFrame:
+    """The episodes.parquet of a run a receipt names, refusing a run that is not FINISHED."""
+    run = store.get_run(run_id)
+    if run.info.status != "FINISHED":
+        raise LoaderError(f"run {run_id} named by a receipt is {run.info.status}, not FINISHED")
+    target = Path(tmp) / run_id
+    target.mkdir()
+    return pd.read_parquet(store.download_artifacts(run_id, EPISODES_ARTIFACT, str(target)))
+
+
 def _train_frame(store, selection: Selection, tmp: str) -> pd.DataFrame:
     frames = []
     for (kind, seed), record in sorted(selection.train.items(), key=lambda item: (_kind_order(item[0][0]), item[0][1])):

@@ -66,6 +66,9 @@ def episode_metrics(episodes) -> tuple[list[dict[str, float | None]], list[int]]
 
 
 def episodes_frame(episodes) -> pd.DataFrame:
+    if not episodes:  # a run stopped by --max-updates before any episode ended
+        return pd.DataFrame({"episode": pd.Series(dtype="int64"), "return": pd.Series(dtype="float64"),
+                             "length": pd.Series(dtype="int64"), "return_scaled": pd.Series(dtype="float64")})
     rows = []
     for e in episodes:
         row = {key: value for key, value in vars(e).items() if key != "diagnostics"}
@@ -110,7 +113,8 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
         result = train(config, on_episodes, initial_state, updates=result_updates,
                        initial_optimizer=initial_optimizer)
         bar.close()
-        final_mean = float(np.mean([e.env_return for e in result.episodes[-RECENT:]]))
+        recent = [e.env_return for e in result.episodes[-RECENT:]]
+        final_mean = float(np.mean(recent)) if recent else float("nan")
         run.log_metrics([{"final_mean_return": final_mean, "env_steps": result.env_steps,
                           "train_seconds": result.seconds,
                           "steps_per_second": result.env_steps / result.seconds}], [len(result.episodes)])
@@ -130,7 +134,7 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
         "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
         "agent": config.agent, "seed": config.seed, "git_commit": tracking.git_commit(),
         "config_hash": config_hash(config), "episodes": len(result.episodes), "env_steps": result.env_steps,
-        "seconds": round(result.seconds, 1), "final_mean_return": round(final_mean, 3),
+        "seconds": round(result.seconds, 1), "final_mean_return": round(final_mean, 3) if recent else None,
     }
     if result.selection.scores:
         receipt["selection"] = {"best_update": result.selection.best_update,

@@ -50,6 +50,8 @@ FITTED_SEEDS = tuple(range(7))
 ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
 """where the arms' agents are evaluated (the ablation's set: unattacked, MAS, noise of the same size)"""
 CALIBRATION_ENVIRONMENTS = ("nominal", "mas-l1")
+"""where the calibration's agents are evaluated (the chosen setting's in ENVIRONMENTS: they are the
+`fitted` arm's controls)"""
 RELEASED_POLICY_SEEDS = tuple(range(7))
 """the released agent is one agent: its evaluation repeats the paired episodes with 7 action-sampling seeds"""
 SELECT_EVERY = 10
@@ -71,12 +73,12 @@ def combination_flags(name: str) -> tuple[str, ...]:
     return tuple(flags)
 
 
-def combinations() -> list[str]:
+def combinations(fitted: str | None = FITTED) -> list[str]:
     """The screen's combinations (layout 16x128), then the chosen one on 1x2048."""
     open_settings = [list(choices) for choices in SETTINGS.values()]
     open_settings[-1] = ["16x128"]
     screen = ["-".join(labels) for labels in itertools.product(*open_settings)]
-    return screen + ([FITTED.replace("-16x128", "-1x2048")] if FITTED else [])
+    return screen + ([fitted.replace("-16x128", "-1x2048")] if fitted else [])
 
 
 @dataclass(frozen=True)
@@ -96,20 +98,22 @@ class Arm:
     """score snapshots during training and evaluate the best one too"""
 
 
-def _calibration_seeds(name: str) -> tuple[int, ...]:
-    if name == FITTED:
+def _calibration_seeds(name: str, fitted: str | None) -> tuple[int, ...]:
+    if name == fitted:
         return FITTED_SEEDS
     return ONE_ENV_SEEDS if name.endswith("-1x2048") else CALIBRATION_SEEDS
 
 
-def arms() -> list[Arm]:
+def arms(fitted_setting: str | None = FITTED) -> list[Arm]:
+    """The calibration's arms, then (once a setting is chosen) the robust arms with it."""
     out = [Arm(f"cal-{name}", f"calibration: {name}", (*CHAINERRL, *combination_flags(name),
                                                        "--max-updates", str(RELEASED_UPDATES)),
-               ("nominal",), _calibration_seeds(name), CALIBRATION_ENVIRONMENTS)
-           for name in combinations()]
-    if FITTED is None:
+               ("nominal",), _calibration_seeds(name, fitted_setting),
+               ENVIRONMENTS if name == fitted_setting else CALIBRATION_ENVIRONMENTS)
+           for name in combinations(fitted_setting)]
+    if fitted_setting is None:
         return out
-    fitted = (*CHAINERRL, *combination_flags(FITTED))
+    fitted = (*CHAINERRL, *combination_flags(fitted_setting))
     selecting = ("--select-every", str(SELECT_EVERY))
     out += [
         Arm("finetune", "the released agent trained on, under MAS (robust) or without attack (the control)",
@@ -160,8 +164,9 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
     root = f"{results}/{PROFILE}"
     smoke = size == "smoke"
     specs = []
-    for a in arms():
-        if smoke and a.name not in (f"cal-{FITTED or combinations()[0]}", "finetune"):
+    smoke_setting = FITTED or combinations()[0]  # a smoke run has every kind of arm, chosen or not
+    for a in (arms(smoke_setting) if smoke else arms()):
+        if smoke and a.name not in (f"cal-{smoke_setting}", "finetune", "fitted"):
             continue
         for seed in a.seeds[:1] if smoke else a.seeds:
             for kind in a.kinds:
