@@ -340,9 +340,12 @@ status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE, tim
 	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS)
 
 # The runs stay in MLflow: retraining then adds a second FINISHED run of the same config, which
-# the analysis refuses as a duplicate until one of them is deleted (in the UI).
-clean-profile: ## delete the receipts, logs, tables and figures of PROFILE (the MLflow runs stay)
-	rm -rf $(R) $(F)
+# the analysis refuses as a duplicate until one of them is deleted (in the UI). Only what git does
+# not track goes (receipts, logs, local outputs); committed runs, snapshots, tables and figures stay.
+clean-profile: ## delete what git does not track under PROFILE's results and figures (receipts, logs, local outputs)
+	@git rev-parse --is-inside-work-tree > /dev/null 2>&1 || { echo "clean-profile needs a git checkout (it keeps what git tracks)" >&2; exit 2; }
+	@git clean -d -x --force -- $(R) $(F) | sed 's/^Removing /removed /'
+	@echo "kept what git tracks under $(R) and $(F)"
 
 # ---- The authors' released agent (study/released.py; docs/method.md, "The authors' released agent"):
 # imported from the folder AUTHORS_AGENT names (their files are not ours to commit), evaluated like the

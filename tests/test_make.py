@@ -329,3 +329,26 @@ def test_a_second_reproduce_runs_nothing(scenario):
     assert second["runs"] == first["runs"]
     assert second["mtimes"] == first["mtimes"] and len(first["mtimes"]) == 2 * len(RUNS) + len(scenario["outputs"])
     assert scenario["seconds"]["reproduce_again"] < 10
+
+
+def test_clean_profile_deletes_only_what_git_does_not_track(tmp_path):
+    """With the default PROFILE=paper the profile's folder holds the committed runs, snapshot and
+    tables: clean-profile removes the receipts and logs beside them and leaves the checkout clean."""
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", "--no-hardlinks", str(ROOT), str(clone)], check=True)
+    receipt = clone / "results/paper/receipts/train/nominal-seed0.json"
+    log = clone / "results/paper/logs/train-nominal-seed0.log"
+    for path in (receipt, log):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("{}\n")
+    tracked = subprocess.run(["git", "ls-files", "results/paper", "paper_figures/paper"], cwd=clone, check=True,
+                             capture_output=True, text=True).stdout.split()
+    assert tracked
+    done = subprocess.run(["make", "-C", str(clone), "--no-print-directory", "clean-profile"], env=clean_env(),
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "removed results/paper/receipts/" in done.stdout and "removed results/paper/logs/" in done.stdout
+    assert not receipt.exists() and not log.exists()
+    assert all((clone / path).exists() for path in tracked)
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=clone, check=True, capture_output=True, text=True)
+    assert status.stdout == ""
