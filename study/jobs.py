@@ -95,7 +95,12 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
     if config.init_from:
         initial_state, initial_optimizer = initial_agent_state(config, experiment_id, results_dir)
     store = tracking.client(results_dir)
-    with tracking.TrackedRun(store, experiment_id, config.run_name, tracking.training_tags(config, command or tracking.command_line())) as run:
+    tags = tracking.training_tags(config, command or tracking.command_line())
+    if config.init_from:  # weights that may not be redistributed stay so in what is trained from them
+        withheld = tracking.get_run(config.init_from, results_dir).data.tags.get(tracking.TAG_WEIGHTS_WITHHELD, "")
+        if withheld:
+            tags[tracking.TAG_WEIGHTS_WITHHELD] = withheld
+    with tracking.TrackedRun(store, experiment_id, config.run_name, tags) as run:
         tracking.log_config(run, config)
         bar = Progress(config.episodes, config.run_name, progress)
         logged_updates = 0
@@ -145,6 +150,9 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
           f"{result.seconds:.0f} s ({result.env_steps / result.seconds:,.0f} steps/s), "
           f"last-{RECENT} mean return {final_mean:.1f}, run {run.run_id}", flush=True)
     return receipt
+
+
+WITHHELD_REASON = "the authors' released agent or trained from it: their repository has no licence to redistribute it"
 
 
 NETWORK_FIELDS = ("architecture", "hidden_sizes", "policy_head", "obs_clip", "obs_norm_epsilon")
@@ -307,6 +315,7 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
     store = tracking.client(results_dir)
     tags = tracking.training_tags(config, command or tracking.command_line())
     tags[tracking.TAG_SOURCE] = "chainerrl"
+    tags[tracking.TAG_WEIGHTS_WITHHELD] = WITHHELD_REASON
     source = {"source.folder": str(Path(folder).resolve()), "source.format": "chainerrl-0.7-ppo",
               "source.updates": str(checkpoint.updates), "source.normalizer_count": str(int(checkpoint.normalizer["count"])),
               "source.adam_steps": str(int(checkpoint.optimizer["t"])) if optimizer is not None else "",

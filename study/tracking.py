@@ -42,6 +42,7 @@ TAG_TRAINING_BUDGET = "study.training_budget"
 TAG_EVAL_BUDGET = "study.eval_budget"
 TAG_SUPERSEDED_BY = "study.superseded_by"  # on a run its job's rerun replaced (and marked KILLED)
 TAG_SOURCE = "study.source"  # on an imported agent: where its weights came from ('chainerrl:<folder>')
+TAG_WEIGHTS_WITHHELD = "study.weights_withheld"  # why `make export` leaves this run's model/ out ('' or absent: it exports them)
 TAG_SNAPSHOT = "study.snapshot"  # on evaluation runs: which weights of the training run ('final' or 'best')
 TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run they evaluated
 EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"

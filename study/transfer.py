@@ -5,7 +5,9 @@ runs the pipeline made; stray or unfinished runs are left out) becomes a folder
 `<results>/<profile>/exported-runs/<run id>/` holding `run.json` (name, status, times, params,
 tags), `metrics.parquet` (every metric point: key, step, value, timestamp) and `artifacts/` (the
 config, the episode tables, the weights as a tensors-only state dict, loaded with
-`weights_only=True`). The receipts are exported beside them. Nothing needs unpickling.
+`weights_only=True`). The receipts are exported beside them. Nothing needs unpickling. A run
+tagged `study.weights_withheld` (the authors' released agent and what is trained from it) is
+exported without its `model/` folder: its episodes and metrics travel, its weights do not.
 
 Import (`python -m study import --profile P --from DIR`): each exported run becomes a run of the
 profile's experiment in the current store (local SQLite or a server), with its params, tags,
@@ -95,7 +97,10 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
         metrics = pd.DataFrame(rows, columns=["key", "step", "value", "timestamp"])
         metrics.sort_values(["key", "step", "timestamp"], kind="stable").to_parquet(
             staging / "metrics.parquet", index=False)
+        withheld = run.data.tags.get(tracking.TAG_WEIGHTS_WITHHELD, "")
         for item in store.list_artifacts(run_id):
+            if withheld and item.path == "model":  # not ours to redistribute (the tag says why)
+                continue
             store.download_artifacts(run_id, item.path, str(staging / "artifacts"))
         tags = {k: exported_ids.get(v, v) if k in RUN_ID_TAGS else v for k, v in run.data.tags.items()
                 if k != TAG_ORIGINAL and (not k.startswith("mlflow.") or k in KEPT_MLFLOW_TAGS)}

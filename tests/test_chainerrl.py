@@ -189,3 +189,18 @@ def test_an_imported_agent_cannot_seed_a_run_of_another_network(imported, capsys
     code = main(["train", "--agent", "robust-l1", "--seed", "0", "--profile", "released", "--recipe", "authors",
                  "--init-from", receipt["run_id"], "--max-updates", "1", "--results-dir", str(results), "--no-progress"])
     assert code == 2 and "ppo.obs_norm_epsilon" in capsys.readouterr().err
+
+
+def test_export_leaves_out_the_weights_of_the_released_agent_and_of_what_is_trained_from_it(imported, tmp_path):
+    from study.transfer import export_runs
+
+    folder, results, receipt = imported
+    export_runs("released", results)
+    exported = results / "released/exported-runs"
+    runs = {json.loads(p.read_text())["run_name"]: p.parent for p in exported.glob("*/run.json")}
+    assert {"released/nominal-seed0", "ft/robust-l1-seed2"} <= set(runs)
+    for name in ("released/nominal-seed0", "ft/robust-l1-seed2"):
+        assert (runs[name] / "artifacts/episodes.parquet").exists() or name == "released/nominal-seed0"
+        assert not (runs[name] / "artifacts/model").exists()
+        assert json.loads((runs[name] / "run.json").read_text())["tags"][tracking.TAG_WEIGHTS_WITHHELD]
+    assert not list(exported.rglob("*.pt"))
