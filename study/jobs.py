@@ -97,7 +97,7 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
     store = tracking.client(results_dir)
     tags = tracking.training_tags(config, command or tracking.command_line())
     if config.init_from:  # weights that may not be redistributed stay so in what is trained from them
-        withheld = tracking.get_run(config.init_from, results_dir).data.tags.get(tracking.TAG_WEIGHTS_WITHHELD, "")
+        withheld = tracking.weights_withheld(tracking.get_run(config.init_from, results_dir).data.tags)
         if withheld:
             tags[tracking.TAG_WEIGHTS_WITHHELD] = withheld
     with tracking.TrackedRun(store, experiment_id, config.run_name, tags) as run:

@@ -48,6 +48,14 @@ TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run
 EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 
 
+def weights_withheld(tags: dict[str, str]) -> str:
+    """Why a run's weights may not be redistributed ('' if they may): its own tag, or being an
+    imported agent (runs imported before the tag existed carry only study.source)."""
+    if tags.get(TAG_WEIGHTS_WITHHELD):
+        return tags[TAG_WEIGHTS_WITHHELD]
+    return f"imported ({tags[TAG_SOURCE]}): not the study's to redistribute" if tags.get(TAG_SOURCE) else ""
+
+
 class StoreError(RuntimeError):
     """The tracking store is missing, broken, or lacks the run asked for."""
 

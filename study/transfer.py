@@ -97,7 +97,7 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
         metrics = pd.DataFrame(rows, columns=["key", "step", "value", "timestamp"])
         metrics.sort_values(["key", "step", "timestamp"], kind="stable").to_parquet(
             staging / "metrics.parquet", index=False)
-        withheld = run.data.tags.get(tracking.TAG_WEIGHTS_WITHHELD, "")
+        withheld = tracking.weights_withheld(run.data.tags)
         for item in store.list_artifacts(run_id):
             if withheld and item.path == "model":  # not ours to redistribute (the tag says why)
                 continue
