@@ -307,7 +307,7 @@ endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names
 # (without it, a local Ray instance), one driver on this machine writing the receipts; then the
-# analysis as above, with every receipt in place. See README, "On a cluster".
+# analysis as above, with every receipt in place. See docs/cluster.md.
 ifeq ($(EXECUTOR),ray)
 CLUSTER = $(PY) -m study.cluster $(1) --profile $(PROFILE) --size $(ABLATION_SIZE) --results-dir $(RESULTS) \
 	  --train-flags '$(TRAIN_FLAGS)' --eval-flags '$(EVAL_FLAGS)'

@@ -220,7 +220,7 @@ class Profile:
 
 
 PROFILES = {
-    "paper": Profile("paper", 15_000, tuple(range(7)), 100, "5.3 hours of 2-core time measured (640 job-minutes), about 3.5 on a fast machine; README"),
+    "paper": Profile("paper", 15_000, tuple(range(7)), 100, "5.3 hours of 2-core time measured (640 job-minutes), about 3.5 on a fast machine; docs/performance.md"),
     "quick": Profile("quick", 3_000, (0, 1), 50, "about 40 minutes on 2 cores"),
     "smoke": Profile("smoke", 40, (0,), 4, "seconds; for the tests"),
     # The authors' released agent and the agents made from it or with their recipe (study/released.py).

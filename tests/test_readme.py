@@ -1,5 +1,6 @@
-"""The README's numbers come from generated files: each table it shows is a quote, line for line,
-of a file the pipeline wrote and the repository commits, between
+"""The documents' numbers come from generated files: each table the README and the pages under
+docs/ and results/ show is a quote, line for line, of a file the pipeline wrote and the
+repository commits, between
 
     <!-- quote: results/paper/findings.md -->
     ...
@@ -23,15 +24,23 @@ def test_quotes_are_parsed_and_checked():
     assert quotes(text) == [("x.md", ["| 1 |", "| 2 |"])]
 
 
+DOCUMENTS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md")),
+             *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "results").glob("*/README.md"))]
+
+
 def test_every_quoted_line_is_in_the_generated_file():
-    readme = (ROOT / "README.md").read_text()
-    found = quotes(readme)
-    assert readme.count("<!-- quote:") == len(found), "a quote block without its end marker"
-    quoted = {path for path, _ in found}
-    # once the paper study's pages are committed, the README shows their answer
-    required = {"results/paper/findings.md", "results/paper/summary.md", "results/paper/sweep.md"}
-    assert {path for path in required if (ROOT / path).exists()} <= quoted
-    for path, lines in found:
-        source = set((ROOT / path).read_text().splitlines())
-        missing = [line for line in lines if line not in source]
-        assert not missing, f"README quotes lines that {path} does not hold: {missing[:3]}"
+    quoted = {}
+    for document in DOCUMENTS:
+        text = (ROOT / document).read_text()
+        found = quotes(text)
+        assert text.count("<!-- quote:") == len(found), f"{document}: a quote block without its end marker"
+        for path, lines in found:
+            source = set((ROOT / path).read_text().splitlines())
+            missing = [line for line in lines if line not in source]
+            assert not missing, f"{document} quotes lines that {path} does not hold: {missing[:3]}"
+            quoted.setdefault(path, set()).add(document)
+    # once the paper study's pages are committed, the README shows their answer and docs/results.md the rest
+    assert "README.md" in quoted.get("results/paper/findings.md", set())
+    for path in ("results/paper/summary.md", "results/paper/sweep.md"):
+        if (ROOT / path).exists():
+            assert "docs/results.md" in quoted.get(path, set()), path
