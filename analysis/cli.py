@@ -32,7 +32,7 @@ from pathlib import Path
 import pandas as pd
 
 from analysis import loader
-from study.cli import OneLineParser
+from study.oneline import OneLineParser
 from study.config import ConfigError, Profile, get_profile, PROFILES
 from study.tracking import DEFAULT_RESULTS, StoreError, write_bytes_atomic
 
@@ -49,6 +49,29 @@ NEEDS = {
 }
 
 
+def _common(sub: argparse.ArgumentParser, *, profile: bool = True, figures: bool = True, rebuild: str = "",
+            seeds: str = "", available: str = "") -> None:
+    """The flags the analysis steps share, declared once; a step takes those it uses."""
+    if profile:
+        sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
+    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
+                     help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
+    if figures:
+        sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
+                         help="folder of the figures (default: paper_figures)")
+    if rebuild:
+        sub.add_argument("--rebuild-snapshot", action="store_true", help=rebuild)
+    if seeds:
+        sub.add_argument("--seeds", type=int, nargs="+",
+                         help=f"a preliminary look at only these seeds of the profile, while the others {seeds}; "
+                              "everything is written under <results>/partial/seeds-.../ and "
+                              "<figures>/partial/seeds-.../, never over the full study's outputs")
+    if available:
+        sub.add_argument("--available", action="store_true",
+                         help=f"a preliminary look at the jobs evaluated so far, written under <results>/partial/{available}/ "
+                              f"and <figures>/partial/{available}/")
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="python -m analysis", description=__doc__.splitlines()[0],
                            formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -63,60 +86,22 @@ def make_parser() -> argparse.ArgumentParser:
         "table": "summary table (Table I), controls, significance tests, convergence.csv",
         "all": "every table and figure",
     }
+    rebuild = "rebuild the snapshot from the store before the analysis"
     for name in COMMANDS:
-        sub = commands.add_parser(name, help=helps[name])
-        sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
-        sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
-                         help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
-        sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
-                         help="folder of the figures (default: paper_figures)")
-        if name != "snapshot":
-            sub.add_argument("--rebuild-snapshot", action="store_true",
-                             help="rebuild the snapshot from the store before the analysis")
-        sub.add_argument("--seeds", type=int, nargs="+",
-                         help="a preliminary look at only these seeds of the profile, while the others train; "
-                              "everything is written under <results>/partial/seeds-.../ and "
-                              "<figures>/partial/seeds-.../, never over the full study's outputs")
-    sub = commands.add_parser("sweep", help="robustness curves of the budget sweep and the budgets where agents fail")
-    sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
-    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
-                     help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
-    sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
-                     help="folder of the figures (default: paper_figures)")
-    sub.add_argument("--rebuild-snapshot", action="store_true", help="rebuild the sweep's snapshot from the store")
-    sub.add_argument("--seeds", type=int, nargs="+",
-                     help="a preliminary look at only these seeds of the profile, while the others run; written "
-                          "under <results>/partial/seeds-.../ and <figures>/partial/seeds-.../")
+        _common(commands.add_parser(name, help=helps[name]), rebuild="" if name == "snapshot" else rebuild,
+                seeds="train")
+    _common(commands.add_parser("sweep", help="robustness curves of the budget sweep and the budgets where agents fail"),
+            rebuild="rebuild the sweep's snapshot from the store", seeds="run")
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
-    sub.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)} (default: paper)")
+    _common(sub)
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
     sub.add_argument("--env-seed", type=int, default=10_000, help="environment seed of every panel (default: 10000)")
     sub.add_argument("--variant", default="", help="an ablation arm (with --profile ablation), e.g. authors-head")
-    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
-                     help="folder of the tracking store (default: $STUDY_RESULTS_DIR or results)")
-    sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
-                     help="folder of the figures (default: paper_figures)")
-    sub = commands.add_parser("released", help="the authors' released agent: its table, the calibration, the robust arms")
-    sub.add_argument("--size", default="full", choices=("full", "smoke"), help="the experiment's size (default: full)")
-    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
-                     help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
-    sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
-                     help="folder of the figures (default: paper_figures)")
-    sub.add_argument("--rebuild-snapshot", action="store_true", help="rebuild the snapshot from the store")
-    sub.add_argument("--available", action="store_true",
-                     help="a preliminary look at the jobs evaluated so far, written under "
-                          "<results>/partial/released/ and <figures>/partial/released/")
-    sub = commands.add_parser("ablation", help="the ablation's tables, diagnostics and training curves")
-    sub.add_argument("--size", default="full", choices=("full", "smoke"), help="the ablation's size (default: full)")
-    sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
-                     help="folder of the tracking store and of the tables (default: $STUDY_RESULTS_DIR or results)")
-    sub.add_argument("--figures-dir", type=Path, default=DEFAULT_FIGURES,
-                     help="folder of the figures (default: paper_figures)")
-    sub.add_argument("--rebuild-snapshot", action="store_true",
-                     help="rebuild the snapshot from the store before the analysis")
-    sub.add_argument("--available", action="store_true",
-                     help="a preliminary look at the jobs evaluated so far, written under "
-                          "<results>/partial/ablation/ and <figures>/partial/ablation/")
+    for name, helped in (("released", "the authors' released agent: its table, the calibration, the robust arms"),
+                         ("ablation", "the ablation's tables, diagnostics and training curves")):
+        sub = commands.add_parser(name, help=helped)
+        sub.add_argument("--size", default="full", choices=("full", "smoke"), help=f"the {name} experiment's size (default: full)")
+        _common(sub, profile=False, rebuild="rebuild the snapshot from the store", available=name)
     return parser
 
 

@@ -89,7 +89,7 @@ def training_steps_per_s(config: RunConfig, steps: int) -> tuple[float, float]:
 
 
 def _recipe(name: str, agent: str, **flags) -> RunConfig:
-    from study.cli import build_config, with_recipe
+    from study.config import build_config, with_recipe
 
     return build_config(RunConfig, with_recipe({"recipe": name, "agent": agent, "episodes": 10**9, **flags}))
 

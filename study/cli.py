@@ -12,16 +12,12 @@ import json
 import sys
 from pathlib import Path
 
-from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, RECIPES, ConfigError, EvalConfig, RunConfig,
-                          field_docs, get_profile)
+from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, ConfigError, EvalConfig, RunConfig,
+                          build_config, field_docs, get_profile, with_recipe)
+from study.oneline import OneLineParser
 from study.tracking import DEFAULT_RESULTS, StoreError, command_line
 
 SIZE_FIELDS = {"episodes"}  # set by the profile unless given
-
-
-class OneLineParser(argparse.ArgumentParser):
-    def error(self, message: str):  # argparse prints the whole usage; one line is enough
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def _flag_type(annotation: str):
@@ -53,34 +49,6 @@ def add_config_flags(parser: argparse.ArgumentParser, cls, prefix: str = "", ski
             help_text += f" (default: {default})"
         group.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None, help=help_text,
                            **_flag_type(f.type))
-
-
-def build_config(cls, values: dict, fixed: dict | None = None):
-    """cls(**defaults overridden by the flags given), nested by the dotted flag names."""
-    nested: dict = dict(fixed or {})
-    for key, value in values.items():
-        if value is None:
-            continue
-        *parents, leaf = key.split(".")
-        target = nested
-        for parent in parents:
-            target = target.setdefault(parent, {})
-        target[leaf] = tuple(value) if isinstance(value, list) else value
-    kwargs = {}
-    for f in dataclasses.fields(cls):
-        if f.name in nested:
-            value = nested[f.name]
-            kwargs[f.name] = f.default_factory(**value) if isinstance(value, dict) else value
-    return cls(**kwargs)
-
-
-def with_recipe(values: dict) -> dict:
-    """The flags given, on top of the values of the recipe they name (RECIPES)."""
-    recipe = values.get("recipe") or RunConfig.recipe
-    if recipe not in RECIPES:
-        raise ConfigError(f"unknown recipe {recipe!r}; known: {', '.join(RECIPES)}")
-    given = {key: value for key, value in values.items() if value is not None}
-    return {**RECIPES[recipe], **given}
 
 
 def read_receipt(path: Path) -> dict:

@@ -371,6 +371,37 @@ def validate(config: RunConfig) -> None:
     _validate_attack(config.attack)
 
 
+def build_config(cls, values: dict, fixed: dict | None = None):
+    """cls(**defaults overridden by the values given), nested by the dotted names ({'ppo.gamma': 0.99});
+    `fixed` holds values set unless given (a profile's sizes). The one way a config is built from
+    flags: the command line, the bench and the tests call it."""
+    nested: dict = dict(fixed or {})
+    for key, value in values.items():
+        if value is None:
+            continue
+        *parents, leaf = key.split(".")
+        target = nested
+        for parent in parents:
+            target = target.setdefault(parent, {})
+        target[leaf] = tuple(value) if isinstance(value, list) else value
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in nested:
+            value = nested[f.name]
+            kwargs[f.name] = f.default_factory(**value) if isinstance(value, dict) else value
+    return cls(**kwargs)
+
+
+def with_recipe(values: dict) -> dict:
+    """The flags given (dotted field -> value, None: not given), on top of the values of the recipe
+    they name (RECIPES)."""
+    recipe = values.get("recipe") or RunConfig.recipe
+    if recipe not in RECIPES:
+        raise ConfigError(f"unknown recipe {recipe!r}; known: {', '.join(RECIPES)}")
+    given = {key: value for key, value in values.items() if value is not None}
+    return {**RECIPES[recipe], **given}
+
+
 def to_dict(config) -> dict:
     return dataclasses.asdict(config)
 

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from study.agent import ActorCritic, gaussian_entropy, gaussian_log_prob
 from study.backprop import ppo_loss_gradients
-from study.cli import build_config, with_recipe
+from study.config import build_config, with_recipe
 from study.config import RunConfig
 from study.optim import FlatAdam
 from study.train import train

@@ -106,9 +106,10 @@ def test_robust_run_fine_tuned_from_nominal_starts_from_its_weights_and_normalis
     started_from = {}
     real_train = study.train.train
 
-    def spying_train(config, on_episodes=None, initial_state=None, updates=None):
+    def spying_train(config, on_episodes=None, initial_state=None, updates=None, initial_optimizer=None):
         started_from.update(initial_state)
-        return real_train(config, on_episodes, initial_state, updates)
+        assert initial_optimizer is None  # a run of the study's own starts a fresh Adam
+        return real_train(config, on_episodes, initial_state, updates, initial_optimizer)
 
     monkeypatch.setattr(study.train, "train", spying_train)
     assert main(["train", "--agent", "robust-l1", "--seed", "0", "--init-from-receipt", str(receipt), *common]) == 0

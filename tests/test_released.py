@@ -11,7 +11,7 @@ import torch
 
 from study import released
 from study.agent import ActorCritic
-from study.cli import build_config, with_recipe
+from study.config import build_config, with_recipe
 from study.config import ConfigError, EvalConfig, RunConfig
 from study.evaluate import evaluate
 from study.selection import SELECT_ENV_SEED, selection_environment
