@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 from analysis import stats
 from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from analysis.paper import PAPER_TABLE, ZONES
+from analysis.table import cell_stats
 from study import released, tracking
 from study.config import EVAL_ENVIRONMENTS
 
@@ -128,12 +129,10 @@ def released_agent_table(evaluation: pd.DataFrame, study_eval: pd.DataFrame | No
                "mean": values.mean(), "std": values.std(ddof=1), "ci_low": low, "ci_high": high,
                "policy_seed_min": seed_means.min(), "policy_seed_max": seed_means.max(),
                "paper_nominal": PAPER_NOMINAL.get(environment, math.nan)}
-        if study_eval is not None:
-            study = study_eval[(study_eval["kind"] == "nominal") & (study_eval["environment"] == environment)]
-            study_means = study.groupby("seed")["return_scaled"].mean().to_numpy()
-            s_low, s_high = _interval(study_means, 100 + i)
-            row.update({"study_nominal_seeds": len(study_means), "study_nominal_mean": study_means.mean(),
-                        "study_nominal_ci_low": s_low, "study_nominal_ci_high": s_high})
+        if study_eval is not None:  # as the study's own summary.md gives it
+            study = cell_stats(study_eval, "nominal", environment)
+            row.update({"study_nominal_seeds": study["n_seeds"], "study_nominal_mean": study["mean"],
+                        "study_nominal_ci_low": study["seed_ci_low"], "study_nominal_ci_high": study["seed_ci_high"]})
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -306,7 +305,7 @@ def released_markdown(table: pd.DataFrame) -> list[str]:
              "7 action-sampling (policy) seeds x the study's 100 paired episodes per environment (environment "
              "seed 10000 + i), sampled actions, budget 1. CI: 95% bootstrap over episodes; the policy seeds "
              "only resample the action noise of one agent, so their range is not a spread over trained agents. "
-             "The study's nominal agents: its 7 seeds of recipe `authors-head` (results/paper), CI over seed means.", "",
+             "The study's nominal agents: its 7 seeds of recipe `authors-head`, as results/paper/summary.md gives them (CI over seed means).", "",
              "| environment | released agent: mean ± std | 95% CI | policy-seed means | paper's nominal agent "
              "| the study's nominal agents [CI] |", "|---|---|---|---|---|---|"]
     for row in table.itertuples():
