@@ -51,6 +51,17 @@ def add_config_flags(parser: argparse.ArgumentParser, cls, prefix: str = "", ski
                            **_flag_type(f.type))
 
 
+def require_clean_tree(profile, allow_dirty: bool) -> None:
+    """A job of a committed profile starts only from a commit (its runs' code must be checkable out)."""
+    if profile.committed and not allow_dirty:
+        from study.tracking import git_commit
+
+        commit = git_commit()
+        if commit.endswith("-dirty"):
+            raise ConfigError(f"the tree has uncommitted changes ({commit}): a run of profile {profile.name!r} is "
+                              "committed and must come from a commit; commit them, or pass --allow-dirty")
+
+
 def read_receipt(path: Path) -> dict:
     try:
         return json.loads(Path(path).read_text())
@@ -62,10 +73,14 @@ def make_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="python -m study", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
-    def common(sub):
+    def common(sub, job: bool = False):
         sub.add_argument("--results-dir", type=Path, default=DEFAULT_RESULTS,
                          help="folder of the SQLite store, receipts and logs (default: results)")
         sub.add_argument("--no-progress", action="store_true", help="no progress bar")
+        if job:
+            sub.add_argument("--allow-dirty", action="store_true",
+                             help="run a job of a committed profile (paper, ablation, released) from a tree with "
+                                  "uncommitted changes; its commit tag then ends in -dirty")
 
     init = commands.add_parser("init-store", help="create the store and the profile's experiment once")
     init.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
@@ -75,7 +90,7 @@ def make_parser() -> argparse.ArgumentParser:
     add_config_flags(train, RunConfig)
     train.add_argument("--init-from-receipt", type=Path,
                        help="start from the nominal run this training receipt names (sets --init-from)")
-    common(train)
+    common(train, job=True)
 
     evaluate = commands.add_parser("evaluate", help="evaluate finished training runs in every environment")
     evaluate.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
@@ -90,14 +105,14 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--sweep", action="store_true",
                           help="a cell of the budget sweep (make sweep): stage 'sweep', receipt per budget")
     add_config_flags(evaluate, EvalConfig, skip=("environment",))
-    common(evaluate)
+    common(evaluate, job=True)
 
     chainer = commands.add_parser("import-chainerrl",
                                   help="import a ChainerRL PPO checkpoint (the authors' released agent) as a nominal training run")
     chainer.add_argument("--from", dest="source", type=Path, required=True,
                          help="folder of model.npz, obs_normalizer.npz and optionally optimizer.npz")
     add_config_flags(chainer, RunConfig)
-    common(chainer)
+    common(chainer, job=True)
 
     export = commands.add_parser("export", help="write the profile's finished runs to <results>/<profile>/exported-runs/")
     export.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
@@ -126,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     command = command_line(argv)
     values = {key: value for key, value in vars(args).items()
-              if key not in ("command", "results_dir", "no_progress", "init_from_receipt", "source")}
+              if key not in ("command", "results_dir", "no_progress", "init_from_receipt", "source", "allow_dirty")}
     try:
         if args.command == "init-store":
             from study.tracking import ensure_experiment
@@ -142,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.init_from_receipt is not None:
                 values["init_from"] = read_receipt(args.init_from_receipt)["run_id"]
             config = build_config(RunConfig, with_recipe(values), fixed)
+            require_clean_tree(profile, args.allow_dirty)
             from study.jobs import train_job
 
             train_job(config, args.results_dir, progress=not args.no_progress, command=command)
@@ -161,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             configs = [build_config(EvalConfig, {**eval_values, "policy_seed": policy_seed},
                                     {"environment": env, "episodes": profile.eval_episodes})
                        for env in args.environments for policy_seed in policy_seeds]
+            require_clean_tree(profile, args.allow_dirty)
             from study.jobs import evaluate_job
 
             evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
@@ -169,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "import-chainerrl":
             profile = get_profile(values.get("profile") or "paper")
             config = build_config(RunConfig, with_recipe(values), {"episodes": profile.train_episodes})
+            require_clean_tree(profile, args.allow_dirty)
             from study.chainerrl import CheckpointError
             from study.jobs import import_chainerrl_job
 

@@ -216,17 +216,19 @@ class Profile:
     train_episodes: int
     seeds: tuple[int, ...]
     eval_episodes: int
-    cost: str
+    committed: bool
+    """its runs and outputs are committed: its jobs refuse to start from a tree with uncommitted
+    changes (their code would be in no commit) unless told `--allow-dirty`"""
 
 
 PROFILES = {
-    "paper": Profile("paper", 15_000, tuple(range(7)), 100, "5.3 hours of 2-core time measured (640 job-minutes), about 3.5 on a fast machine; docs/performance.md"),
-    "quick": Profile("quick", 3_000, (0, 1), 50, "about 40 minutes on 2 cores"),
-    "smoke": Profile("smoke", 40, (0,), 4, "seconds; for the tests"),
+    "paper": Profile("paper", 15_000, tuple(range(7)), 100, committed=True),
+    "quick": Profile("quick", 3_000, (0, 1), 50, committed=False),
+    "smoke": Profile("smoke", 40, (0,), 4, committed=False),
     # The authors' released agent and the agents made from it or with their recipe (study/released.py).
-    "released": Profile("released", 15_000, (0,), 100, "study/released.py; the import is seconds"),
+    "released": Profile("released", 15_000, (0,), 100, committed=True),
     # The ablation's arms set their own episodes and seeds (study/ablation.py); these are its defaults.
-    "ablation": Profile("ablation", 10_000, (0, 1, 2), 100, "hours on 2 cores (make ablation)"),
+    "ablation": Profile("ablation", 10_000, (0, 1, 2), 100, committed=True),
 }
 
 OURS = {

@@ -10,11 +10,14 @@ import pandas as pd
 from study import ablation, tracking
 from test_make import make  # the same make runner, without the user's make state
 
+DIRTY_OK = ("TRAIN_FLAGS=--allow-dirty", "EVAL_FLAGS=--allow-dirty")
+"""a committed profile's jobs refuse a tree with uncommitted changes; a test runs on whatever tree it has"""
+
 
 def test_smoke_make_ablation_into_a_temporary_store(tmp_path, job_python):
     results, figures = tmp_path / "results", tmp_path / "figures"
     done = make("ablation", "ABLATION_SIZE=smoke", f"RESULTS={results}", f"FIGURES={figures}", f"PY={job_python}",
-                timeout=600)
+                *DIRTY_OK, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     jobs = ablation.jobs("smoke")
     assert len(jobs) == sum(len(ablation.arm(name).kinds) for name in ablation.SMOKE_ARMS)  # one seed each
@@ -37,5 +40,5 @@ def test_smoke_make_ablation_into_a_temporary_store(tmp_path, job_python):
     assert len(diagnostics) == len(jobs) * len(ablation.ENVIRONMENTS)
     assert (figures / "ablation" / "training-curves.png").exists()
     again = make("ablation", "ABLATION_SIZE=smoke", f"RESULTS={results}", f"FIGURES={figures}", f"PY={job_python}",
-                timeout=600)
+                *DIRTY_OK, timeout=600)
     assert again.returncode == 0 and "train " not in again.stdout  # resumable: nothing left to do

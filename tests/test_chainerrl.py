@@ -17,7 +17,7 @@ from study.cli import main
 from study.optim import FlatAdam
 from study.train import train
 
-RELEASED_FLAGS = ["--recipe", "authors", "--ppo.obs-norm-epsilon", "0.01", "--env.num-envs", "2",
+RELEASED_FLAGS = ["--allow-dirty", "--recipe", "authors", "--ppo.obs-norm-epsilon", "0.01", "--env.num-envs", "2",
                   "--ppo.rollout-steps", "1024", "--ppo.reward-scale", "1"]
 
 
@@ -186,7 +186,7 @@ def test_fine_tuning_an_imported_agent_goes_on_with_its_adam_state(imported):
 
 def test_an_imported_agent_cannot_seed_a_run_of_another_network(imported, capsys):
     _, results, receipt = imported
-    code = main(["train", "--agent", "robust-l1", "--seed", "0", "--profile", "released", "--recipe", "authors",
+    code = main(["train", "--agent", "robust-l1", "--seed", "0", "--profile", "released", "--recipe", "authors", "--allow-dirty",
                  "--init-from", receipt["run_id"], "--max-updates", "1", "--results-dir", str(results), "--no-progress"])
     assert code == 2 and "ppo.obs_norm_epsilon" in capsys.readouterr().err
 

@@ -63,10 +63,11 @@ def test_help_lists_every_target_on_one_line():
 
 
 def test_seeds_and_profiles_agree_with_the_config():
-    # the ablation is a profile of its own experiment with its own targets (make ablation)
-    assert make_var("$(PROFILES)").split() == [p for p in PROFILES if p != "ablation"]
+    # the ablation and the released agent are profiles of their own experiments with their own targets
+    own = ("ablation", "released")
+    assert make_var("$(PROFILES)").split() == [p for p in PROFILES if p not in own]
     for name, profile in PROFILES.items():
-        if name != "ablation":
+        if name not in own:
             assert [int(s) for s in make_var(f"$(SEEDS_{name})").split()] == list(profile.seeds), name
     assert make_var("$(KINDS)").split() == list(AGENT_KINDS)
 
@@ -352,3 +353,25 @@ def test_clean_profile_deletes_only_what_git_does_not_track(tmp_path):
     assert all((clone / path).exists() for path in tracked)
     status = subprocess.run(["git", "status", "--porcelain"], cwd=clone, check=True, capture_output=True, text=True)
     assert status.stdout == ""
+
+
+def test_a_job_of_a_committed_profile_refuses_a_dirty_tree_unless_told(tmp_path):
+    """A paper run's code must be in a commit: from a tree with uncommitted changes the job stops
+    before the store, naming the way out; with --allow-dirty it runs and says so in its tags."""
+    import sys
+
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    (clone / "README.md").write_text("changed\n")
+    results = tmp_path / "r"
+    argv = [sys.executable, "-m", "study", "train", "--profile", "paper", "--episodes", "2", "--no-progress",
+            "--results-dir", str(results)]
+    refused = subprocess.run(argv, cwd=clone, env=clean_env(), capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 2 and "uncommitted changes" in refused.stderr and "--allow-dirty" in refused.stderr
+    assert not results.exists()
+    allowed = subprocess.run([*argv, "--allow-dirty"], cwd=clone, env=clean_env(), capture_output=True, text=True,
+                             timeout=300)
+    assert allowed.returncode == 0, allowed.stderr[-2000:]
+    receipt = json.loads((results / "paper/receipts/train/nominal-seed0.json").read_text())
+    run = tracking.get_run(receipt["run_id"], results)
+    assert run.data.tags[tracking.TAG_COMMIT].endswith("-dirty") and "--allow-dirty" in run.data.tags[tracking.TAG_COMMAND]
