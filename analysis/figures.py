@@ -94,6 +94,8 @@ class Curve:
     window: int
     n_episodes: int
     convergence_episode: int
+    seed_convergence_episodes: tuple[int, ...]
+    """each seed's own convergence episode (its smoothed curve against its own final level)"""
 
 
 def convergence_curves(train: pd.DataFrame, *, window: int = SMOOTHING_WINDOW, n_resamples: int = 2000,
@@ -118,7 +120,8 @@ def convergence_curves(train: pd.DataFrame, *, window: int = SMOOTHING_WINDOW, n
         low, high = stats.bootstrap_curve_band(smoothed, n_resamples=n_resamples,
                                                seed=stable_seed("convergence", kind))
         converged = int(stats.convergence_episode(mean, episodes, tolerance=tolerance))
-        curves[kind] = Curve(kind, episodes, mean, low, high, smoothed, seeds, w, n, converged)
+        per_seed = tuple(int(stats.convergence_episode(curve, episodes, tolerance=tolerance)) for curve in smoothed)
+        curves[kind] = Curve(kind, episodes, mean, low, high, smoothed, seeds, w, n, converged, per_seed)
     return curves
 
 
@@ -136,6 +139,7 @@ def convergence_table(curves: dict[str, Curve]) -> pd.DataFrame:
             "final_level_ci_low": float(curve.low[-1]),
             "final_level_ci_high": float(curve.high[-1]),
             "paper_convergence_episode": PAPER_CONVERGENCE.get(kind, np.nan),
+            "seed_convergence_episodes": " ".join(str(e) for e in curve.seed_convergence_episodes),
         })
     return pd.DataFrame(rows)
 

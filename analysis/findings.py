@@ -10,17 +10,26 @@ returns the text of `results/<profile>/findings.md`. Verdicts:
   performance") the robust agent is significantly worse;
 - cannot tell at N seeds: neither; with 7 seeds only effects above the minimum detectable effect
   (about 1.6 pooled SDs) are seen reliably.
+
+"l1 converges before l2" is tested on each seed's own convergence episode (exact permutation test
+of their means, seed against seed); it is one descriptive question outside the Holm family of
+`tests.csv`, so its p is unadjusted. A seed marked only in the last tenth of training found no
+plateau (the 5% band of a low final level is narrow): then the verdict is "cannot tell".
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pandas as pd
 
+from analysis import stats
 from analysis.paper import PAPER_TABLE, PROJECTIONS
 
 ALPHA = 0.05
+LATE = 0.9
+"""a convergence episode past this share of the training episodes marks a seed that found no plateau"""
 
 
 def _seed_test(tests: pd.DataFrame, question: str) -> pd.Series | None:
@@ -87,11 +96,26 @@ def findings_markdown(summary: pd.DataFrame, tests: pd.DataFrame, convergence: p
             f"robust-{p} vs nominal agent in nominal env", +1, equivalence=True)
     by_kind = {r.kind: r for r in convergence.itertuples()} if not convergence.empty else {}
     if "robust-l1" in by_kind and "robust-l2" in by_kind:
-        l1, l2 = by_kind["robust-l1"].convergence_episode, by_kind["robust-l2"].convergence_episode
-        holds = "holds (descriptive: no test)" if l1 < l2 else "does not hold (descriptive: no test)"
-        lines.append(f"| l1-robust training converges before l2 | both | episode {l1:,} (l1) vs {l2:,} (l2), "
-                     f"final levels {by_kind['robust-l1'].final_level:.2f} and {by_kind['robust-l2'].final_level:.2f} "
-                     f"| 4,500 vs 9,000 | - | {holds} |")
-    lines += ["", "Convergence episode: the first from which the seed-mean 100-episode moving average stays within 5% "
-              "of its final level; a noisy plateau is marked late, so read it beside the figure.", ""]
+        l1, l2 = by_kind["robust-l1"], by_kind["robust-l2"]
+        seeds_l1, seeds_l2 = (np.array(r.seed_convergence_episodes.split(), dtype=float) for r in (l1, l2))
+        # a seed marked in the last tenth of training found no plateau: its episode says "not yet", not "when"
+        unsettled = [int(np.sum(s > LATE * r.n_episodes)) for s, r in ((seeds_l1, l1), (seeds_l2, l2))]
+        p_value = stats.permutation_test_means(seeds_l1, seeds_l2)
+        p_text = f"{p_value:.2g} (not adjusted)"
+        if any(unsettled):
+            said = (f"cannot tell: no plateau within 5% before the last tenth of training on {unsettled[0]} of "
+                    f"{len(seeds_l1)} l1 seeds and {unsettled[1]} of {len(seeds_l2)} l2 seeds")
+            p_text = "-"
+        elif p_value < ALPHA:
+            said = "holds" if seeds_l1.mean() < seeds_l2.mean() else "does not hold (significant, opposite direction)"
+        else:
+            said = f"cannot tell at {min(len(seeds_l1), len(seeds_l2))} seeds"
+        lines.append(f"| l1-robust training converges before l2 | both | seed-mean curves: episode "
+                     f"{l1.convergence_episode:,} (l1) vs {l2.convergence_episode:,} (l2); seeds' own: "
+                     f"{seeds_l1.mean():,.0f} [{seeds_l1.min():,.0f} to {seeds_l1.max():,.0f}] vs "
+                     f"{seeds_l2.mean():,.0f} [{seeds_l2.min():,.0f} to {seeds_l2.max():,.0f}]; final levels "
+                     f"{l1.final_level:.2f} and {l2.final_level:.2f} | 4,500 vs 9,000 | {p_text} | {said} |")
+    lines += ["", "Convergence episode: the first from which the 100-episode moving average stays within 5% of its "
+              "final level, of the seed-mean curve and of each seed's own curve (mean [min to max] over seeds); the "
+              "test compares the seeds' own episodes. A noisy plateau is marked late, so read it beside the figure.", ""]
     return "\n".join(lines)

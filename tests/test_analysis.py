@@ -291,9 +291,26 @@ def test_findings_page_on_a_synthetic_seven_seed_table():
     eval_df.loc[worse, "return_scaled"] -= 1.5
     summary = table.summary_table(eval_df, n_resamples=200)
     tests = table.tests_table(eval_df)
-    convergence = pd.DataFrame({"kind": ["nominal", "robust-l1", "robust-l2"], "convergence_episode": [1000, 4000, 8000],
-                                "final_level": [2.2, 2.1, 1.9]})
-    page = findings.findings_markdown(summary, tests, convergence, "paper")
+    def convergence_of(l1_seeds, l2_seeds):
+        return pd.DataFrame({"kind": ["nominal", "robust-l1", "robust-l2"], "convergence_episode": [1000, 4000, 8000],
+                             "final_level": [2.2, 2.1, 1.9], "n_episodes": [15_000] * 3,
+                             "seed_convergence_episodes": ["900 " * 7, l1_seeds, l2_seeds]})
+
+    def convergence_verdict(l1_seeds, l2_seeds):
+        page = findings.findings_markdown(summary, tests, convergence_of(l1_seeds, l2_seeds), "paper")
+        line = next(line for line in page.splitlines() if "converges before" in line)
+        return line.split("|")[-2].strip()
+
+    # seven seeds each way, every l1 seed earlier: p = 2 / 3432, holds
+    assert convergence_verdict("4000 4100 4200 4300 4400 4500 4600", "8000 8100 8200 8300 8400 8500 8600") == "holds"
+    assert convergence_verdict("8000 8100 8200 8300 8400 8500 8600", "4000 4100 4200 4300 4400 4500 4600").startswith(
+        "does not hold")
+    assert convergence_verdict("4000 9000 5000 8000 6000 7000 4500", "8000 4200 7500 5200 6100 4800 7900") == (
+        "cannot tell at 7 seeds")
+    # a seed marked in the last tenth of training found no plateau: no verdict on "when"
+    assert convergence_verdict("4000 4100 4200 4300 4400 4500 14_990".replace("_", ""),
+                               "8000 8100 8200 8300 8400 8500 8600").startswith("cannot tell: no plateau")
+    page = findings.findings_markdown(summary, tests, convergence_of("4000 " * 7, "8000 " * 7), "paper")
     rows = {tuple(cell.strip() for cell in line.split("|")[1:3]): line.split("|")[-2].strip()
             for line in page.splitlines() if line.startswith("| ") and "claim" not in line}
     assert rows[("the attack hurts the nominal agent", "l1")] == "holds"
@@ -301,7 +318,6 @@ def test_findings_page_on_a_synthetic_seven_seed_table():
     assert rows[("adversarial training makes the agent robust to the attack", "l1")] == "holds"
     assert rows[("robust agents keep their nominal performance", "l1")].startswith("cannot tell at 7 seeds")
     assert rows[("robust agents keep their nominal performance", "l2")] == "does not hold"
-    assert rows[("l1-robust training converges before l2", "both")].startswith("holds")
     assert "0.74" in page and "[" in page  # the paper's value and our CI stand beside each other
 
 
