@@ -41,11 +41,21 @@ def _state(job: Job, now: float) -> str:
     return "missing"
 
 
-def _duration(job: Job) -> float | None:
+def _duration(job: Job, receipt: Path | None = None) -> float | None:
     try:
-        return float(json.loads(job.receipt.read_text())["seconds"])
+        return float(json.loads((receipt or job.receipt).read_text())["seconds"])
     except (OSError, ValueError, KeyError):
         return None
+
+
+def _committed_duration(job: Job, results_dir: Path) -> float | None:
+    """How long the job took when the committed runs were made: its receipt under exported-runs/."""
+    root = Path(results_dir) / job.profile
+    try:
+        relative = job.receipt.relative_to(root / "receipts")
+    except ValueError:
+        return None
+    return _duration(job, root / "exported-runs" / "receipts" / relative)
 
 
 def report(profile: str, results_dir: Path, cores: int | None = None, now: float | None = None,
@@ -56,6 +66,9 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
     all_jobs = jobs(profile, results_dir)
     states = {job: _state(job, now) for job in all_jobs}
     durations = {job: _duration(job) for job in all_jobs if states[job] == "done"}
+    # a fresh clone has no receipts of its own: the committed runs' receipts say how long each job took
+    committed = {job: _committed_duration(job, results_dir) for job in all_jobs if states[job] != "done"}
+    by_committed = False
     lines = [f"{profile}: {sum(s == 'done' for s in states.values())} of {len(all_jobs)} jobs done"]
     left = 0.0
     unknown: list[str] = []  # stages with jobs to do and none finished to time them by
@@ -79,6 +92,8 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             if known and not same_kind and job.kind not in proxied:
                 proxied.append(job.kind)
             expected = statistics.median(known) if known else None
+            if expected is None and committed.get(job) is not None:
+                expected, by_committed = committed[job], True
             if expected is None:
                 if stage not in unknown:
                     unknown.append(stage)
@@ -96,6 +111,9 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             notes = [f"none finished yet to time {' and '.join(unknown)}"] if unknown else []
             if proxied:
                 notes.append(f"{' and '.join(proxied)} timed by other kinds' jobs")
+            if by_committed:
+                notes.append("jobs none of whose kind finished here timed by the committed runs' receipts "
+                             "(their machine's speed, not this one's)")
             lines.append(f"  time left: {bound} on {cores} cores (median duration of the finished jobs of each stage, "
                          "arm and kind" + "".join(f"; {note}" for note in notes) + ")")
     if one_line:

@@ -68,3 +68,21 @@ def test_a_stage_without_a_finished_job_makes_the_estimate_a_lower_bound(tmp_pat
 
 def test_nothing_finished_yet_makes_the_time_left_unknown(tmp_path):
     assert "time left: unknown until a job of each stage has finished" in report("smoke", tmp_path, cores=2)
+
+
+def test_a_fresh_clone_is_timed_by_the_committed_runs_receipts(tmp_path):
+    """No receipt of its own yet, but the committed exported runs say how long each job took."""
+    from pathlib import Path
+
+    committed = Path(__file__).resolve().parents[1] / "results" / "paper" / "exported-runs" / "receipts"
+    seconds = [json.loads(p.read_text())["seconds"] for stage in ("train", "evaluate")
+               for p in (committed / stage).glob("*.json")]
+    assert len(seconds) == 42  # the paper profile's 21 trainings and 21 evaluations
+    target = tmp_path / "paper" / "exported-runs" / "receipts"
+    for stage in ("train", "evaluate"):
+        (target / stage).mkdir(parents=True)
+        for path in (committed / stage).glob("*.json"):
+            (target / stage / path.name).write_text(path.read_text())
+    text = report("paper", tmp_path, cores=2)
+    assert "unknown" not in text and "timed by the committed runs' receipts" in text
+    assert f"time left: about {sum(seconds) / 2 / 60:.0f} min on 2 cores" in text
