@@ -82,6 +82,12 @@ def test_concurrent_jobs_all_finish_without_lock_errors(concurrent_store):
         assert out.strip().splitlines()[-1].startswith(f"{kind}-seed{seed}: {EPISODES} episodes")
 
 
+FINGERPRINT = ["fingerprint_policy_std_0", "fingerprint_policy_std_1", "fingerprint_v_s0_raw",
+               *[f"fingerprint_adam_sqrt_v_{part}_{i}" for part in ("std_param", "mean_bias") for i in (0, 1)],
+               "fingerprint_adam_sqrt_v_value_bias_0"]
+"""study/fingerprint.py's metrics, logged once at the end of training"""
+
+
 def test_every_run_param_and_metric_point_landed(concurrent_store):
     results, _ = concurrent_store
     store = tracking.client(results)
@@ -103,8 +109,11 @@ def test_every_run_param_and_metric_point_landed(concurrent_store):
             assert sorted(m.step for m in history) == list(range(1, EPISODES + 1)), (name, key)
         for key in SUMMARY:
             assert [m.step for m in store.get_metric_history(run.info.run_id, key)] == [EPISODES], (name, key)
-        assert set(run.data.metrics) == set(PER_EPISODE[kind] + SUMMARY + PER_UPDATE)
+        assert set(run.data.metrics) == set(PER_EPISODE[kind] + SUMMARY + PER_UPDATE + FINGERPRINT)
         updates = store.get_metric_history(run.info.run_id, "update_approx_kl")
+        for key in FINGERPRINT:  # once, at the last update (logged before its own statistics are)
+            steps = [m.step for m in store.get_metric_history(run.info.run_id, key)]
+            assert len(steps) == 1 and steps[0] >= max(m.step for m in updates), key
         assert updates and sorted(m.step for m in updates) == list(range(1, len(updates) + 1))
 
 
