@@ -74,6 +74,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs \
+        authors-agent authors-calibration authors-robust authors-agent-jobs authors-calibration-jobs authors-robust-jobs \
         tracking-server
 
 help: ## this list
@@ -325,7 +326,7 @@ tracking-server: | $(NEED_PY) $(call EXTRAS,cluster) ## MLflow server on Postgre
 	$(PY) -m study.server --data-dir $(RESULTS)/tracking-server --port $(TRACKING_PORT) $(if $(filter 1,$(AUTH)),--auth) \
 	  $(if $(HOST),--host $(HOST))
 
-EXPORT_PROFILES := $(PROFILES) ablation
+EXPORT_PROFILES := $(PROFILES) ablation released
 
 export: | $(NEED_PY) ## copy PROFILE's finished runs into results/PROFILE/exported-runs/ (to commit; PROFILE=ablation too)
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
@@ -379,6 +380,17 @@ define released_job
 @tail -n 1 $(RR)/logs/$(1).log
 endef
 
-authors-agent-jobs: $(RELEASED_AGENT_EVAL) ## import the authors' released agent (AUTHORS_AGENT=<folder>) and evaluate it
-authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS) ## their recipe's settings trained for the released agent's 294 updates
-authors-robust-jobs: $(RELEASED_ARM_RECEIPTS) ## robust agents from the released agent and with the fitted recipe, with snapshot selection
+authors-agent-jobs: $(RELEASED_AGENT_EVAL)
+authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS)
+authors-robust-jobs: $(RELEASED_ARM_RECEIPTS)
+
+# The page is rewritten from the store after the jobs (a few seconds): each part once all its jobs are in.
+authors-agent: authors-agent-jobs ## import the authors' released agent (AUTHORS_AGENT=<folder>), evaluate it, results/released/
+authors-calibration: authors-agent-jobs authors-calibration-jobs ## their recipe's open settings trained for the released agent's 294 updates
+authors-robust: authors-agent-jobs authors-robust-jobs ## robust agents from the released agent and with the fitted recipe, snapshot selection
+authors-agent authors-calibration authors-robust: | $(NEED_PY)
+	@mkdir -p $(RR)/logs
+	@echo "analysis released: log in $(RR)/logs/analysis.log"
+	@$(PY) -m analysis released --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(RELEASED_SIZE) \
+	  --rebuild-snapshot > $(RR)/logs/analysis.log 2>&1 || $(call show_failure,analysis released,$(RR)/logs/analysis.log)
+	@echo "done: $(RR)/released.md"

@@ -150,7 +150,8 @@ def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
 
     root = Path(results_dir) / ("partial/released" if available else "released")
     figures_root = Path(figures_dir) / ("partial/released" if available else "released")
-    paths = {"eval": root / released.EVAL_FILE, "runs": root / released.RUNS_FILE}
+    paths = {"eval": root / released.EVAL_FILE, "runs": root / released.RUNS_FILE,
+             "sections": root / released.SECTIONS_FILE}
     if available or rebuild or not all(path.exists() for path in paths.values()):
         tables = released.load(results_dir, size, available_only=available)
         for part, path in paths.items():

@@ -28,6 +28,7 @@ from study.config import EVAL_ENVIRONMENTS
 N_RESAMPLES = 10_000
 EVAL_FILE = "eval_episodes.parquet"
 RUNS_FILE = "runs.parquet"
+SECTIONS_FILE = "sections.parquet"
 PAPER_NOMINAL = {env: PAPER_TABLE[(proj, "nominal", env)][0] for proj, _, env in PAPER_TABLE if _ == "nominal"}
 """the paper's nominal agent, per environment (Table I)"""
 FINGERPRINTS = ("fingerprint_policy_std_0", "fingerprint_policy_std_1", "fingerprint_v_s0_raw",
@@ -36,6 +37,7 @@ FINGERPRINTS = ("fingerprint_policy_std_0", "fingerprint_policy_std_1", "fingerp
 RETURN_FINGERPRINTS = ("nominal", "mas-l1")
 EVAL_COLUMNS = ["arm", "kind", "seed", "snapshot", "environment", "policy_seed", "episode", "env_seed",
                 "return_scaled", "length", "attack_delta_norm", "outcome"]
+TARGETS = {"released agent": "agent", "calibration": "calibration", "robust arms": "robust"}
 _CELL = re.compile(r"^(?P<environment>.+?)(?:-p(?P<policy_seed>\d+))?$")
 
 
@@ -61,25 +63,40 @@ def _jobs(results_dir: Path, size: str) -> list[tuple[str, str, int, str, tuple[
     return jobs
 
 
-def load(results_dir: Path, size: str = "full", available_only: bool = False) -> dict[str, pd.DataFrame]:
-    """{'eval': episodes of every evaluation, 'runs': one row per training run with its metrics}.
+SECTIONS = ("released agent", "calibration", "robust arms")
+"""the page's parts, each written once all its jobs are evaluated (`make authors-agent`,
+`authors-calibration`, `authors-robust`)"""
 
-    Refuses, naming every job not evaluated yet, unless available_only (a preliminary look)."""
+
+def _section(arm: str) -> str:
+    if arm == released.RELEASED:
+        return SECTIONS[0]
+    return SECTIONS[1] if arm.startswith("cal-") else SECTIONS[2]
+
+
+def load(results_dir: Path, size: str = "full", available_only: bool = False) -> dict[str, pd.DataFrame]:
+    """{'eval': episodes of every evaluation, 'runs': one row per training run with its metrics,
+    'sections': each part's jobs and how many are evaluated}.
+
+    A part is loaded once every one of its jobs is evaluated (available_only: whatever is evaluated,
+    a preliminary look); refuses, naming what to run, when no part is."""
     jobs = _jobs(results_dir, size)
-    done = [job for job in jobs if all(Path(r).exists() for r in job[4])]
-    if available_only:
-        jobs = done
-    missing = [f"{arm}/{kind}-seed{seed}" for arm, kind, seed, _, receipts in jobs
-               if not all(Path(r).exists() for r in receipts)]
-    if not jobs:
-        raise MissingRunsError("no job of profile 'released' is evaluated yet; run `make authors-agent`")
-    if missing:
-        raise MissingRunsError(f"{len(missing)} of {len(jobs)} jobs of profile 'released' are not evaluated yet: "
-                               + ", ".join(missing) + "; run `make authors-agent authors-calibration authors-robust`")
+    evaluated = {job[:3]: all(Path(r).exists() for r in job[4]) for job in jobs}
+    sections = []
+    for name in SECTIONS:
+        part = [job for job in jobs if _section(job[0]) == name]
+        done = sum(evaluated[job[:3]] for job in part)
+        sections.append({"section": name, "jobs": len(part), "evaluated": done})
+    complete = {row["section"] for row in sections if row["jobs"] and row["evaluated"] == row["jobs"]}
+    wanted = [job for job in jobs if evaluated[job[:3]] and (available_only or _section(job[0]) in complete)]
+    if not wanted:
+        raise MissingRunsError("no part of profile 'released' is evaluated yet: " + "; ".join(
+            f"{row['section']} {row['evaluated']} of {row['jobs']} jobs" for row in sections)
+            + "; run `make authors-agent AUTHORS_AGENT=<folder>` first")
     store = tracking.client(results_dir)
     runs, episodes = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for arm, kind, seed, train_receipt, eval_receipts in jobs:
+        for arm, kind, seed, train_receipt, eval_receipts in wanted:
             trained = _receipt(Path(train_receipt))
             run = store.get_run(trained["run_id"])
             if run.info.status != "FINISHED":
@@ -89,12 +106,12 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
                          **{key: metrics.get(key, math.nan) for key in
                             (*FINGERPRINTS, "selection_best_return", "selection_best_update", "env_steps")}})
             for path in eval_receipts:
-                evaluated = _receipt(Path(path))
-                if evaluated["training_run_id"] != trained["run_id"]:
-                    raise LoaderError(f"{path} evaluates run {evaluated['training_run_id']}, not the training run "
+                receipt = _receipt(Path(path))
+                if receipt["training_run_id"] != trained["run_id"]:
+                    raise LoaderError(f"{path} evaluates run {receipt['training_run_id']}, not the training run "
                                       f"{trained['run_id']} of its job; rerun make")
-                snapshot = evaluated.get("snapshot", "final")
-                for cell, entry in evaluated["environments"].items():
+                snapshot = receipt.get("snapshot", "final")
+                for cell, entry in receipt["environments"].items():
                     match = _CELL.match(cell)
                     frame = finished_run_episodes(store, entry["run_id"], tmp)
                     episodes.append(frame.assign(arm=arm, kind=kind, seed=seed, snapshot=snapshot,
@@ -102,7 +119,7 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
                                                  policy_seed=int(match["policy_seed"] or 0)))
     evaluation = pd.concat(episodes, ignore_index=True)
     evaluation = evaluation[[c for c in EVAL_COLUMNS if c in evaluation.columns]]
-    return {"eval": evaluation, "runs": pd.DataFrame(runs)}
+    return {"eval": evaluation, "runs": pd.DataFrame(runs), "sections": pd.DataFrame(sections)}
 
 
 # --------------------------------------------------------------------------- the released agent
@@ -400,5 +417,11 @@ def outputs(tables: dict[str, pd.DataFrame], study_eval: pd.DataFrame | None, pr
         tests, selection = robust_tests(evaluation, fitted_setting), selection_table(runs, evaluation)
         products.update({"arms.csv": arms, "arms_tests.csv": tests, "selection.csv": selection})
         lines += arms_markdown(arms, tests, selection) + [""]
+    pending = [row for row in tables["sections"].itertuples() if row.evaluated < row.jobs or not row.jobs]
+    if pending and not preliminary:
+        lines += ["## Not run yet", ""] + [
+            f"- {row.section}: {row.evaluated} of {row.jobs} jobs evaluated (`make authors-{TARGETS[row.section]}`)"
+            if row.jobs else f"- {row.section}: planned once the calibration has chosen a setting "
+            "(`FITTED` in study/released.py)" for row in pending] + [""]
     products["released.md"] = "\n".join(lines).rstrip() + "\n"
     return products

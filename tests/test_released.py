@@ -149,3 +149,65 @@ def test_rules_are_generated_with_the_standard_library_alone():
     assert "R/released/receipts/train/released/nominal-seed0.json:" in out
     assert "RELEASED_CALIBRATION_RECEIPTS := R/released/receipts/evaluate/cal-" in out
     assert dataclasses.is_dataclass(released.Arm)
+
+
+def _episodes(arm, kind, seed, environment, mean, n=20, snapshot="final", policy_seed=0):
+    import pandas as pd
+
+    values = mean + np.linspace(-0.1, 0.1, n)
+    return pd.DataFrame({"arm": arm, "kind": kind, "seed": seed, "snapshot": snapshot, "environment": environment,
+                         "policy_seed": policy_seed, "episode": np.arange(1, n + 1), "return_scaled": values})
+
+
+def test_calibration_gap_is_zero_for_the_released_agent_and_grows_with_the_distance():
+    import pandas as pd
+
+    from analysis import released as page
+
+    fingerprints = dict(zip(page.FINGERPRINTS, (0.5, 0.31, 63.0, 0.59, 0.66)))
+    runs = pd.DataFrame([
+        {"arm": "released", "kind": "nominal", "seed": 0, **fingerprints},
+        *[{"arm": "cal-near", "kind": "nominal", "seed": s, **{k: v * 1.1 for k, v in fingerprints.items()}} for s in (0, 1)],
+        *[{"arm": "cal-far", "kind": "nominal", "seed": s, **{k: v * 3 for k, v in fingerprints.items()}} for s in (0, 1)],
+    ])
+    evaluation = pd.concat([_episodes("released", "nominal", 0, "nominal", 2.0), _episodes("released", "nominal", 0, "mas-l1", 1.0),
+                            *[_episodes(arm, "nominal", s, env, level * factor) for arm, factor in (("cal-near", 1.1), ("cal-far", 3))
+                              for s in (0, 1) for env, level in (("nominal", 2.0), ("mas-l1", 1.0))]])
+    table = page.calibration_table(runs, evaluation).set_index("setting")
+    assert table.loc["released", "gap"] == pytest.approx(0.0, abs=1e-12)
+    assert table.loc["near", "gap"] == pytest.approx(np.log(1.1), rel=1e-9)
+    assert table.loc["far", "gap"] == pytest.approx(np.log(3), rel=1e-9)
+    # a critic of the wrong sign counts as 1,000 times off
+    runs.loc[runs["arm"] == "cal-near", "fingerprint_v_s0_raw"] = -5.0
+    worse = page.calibration_table(runs, evaluation).set_index("setting").loc["near", "gap"]
+    assert worse == pytest.approx((6 * np.log(1.1) + np.log(1000)) / 7, rel=1e-9)
+
+
+def test_selection_inflation_is_the_selection_score_minus_the_picked_snapshots_fresh_score():
+    import pandas as pd
+
+    from analysis import released as page
+
+    runs = pd.DataFrame([{"arm": "finetune", "kind": "robust-l1", "seed": s, "selection_best_return": 150.0 + 10 * s,
+                          "selection_best_update": 100 + s} for s in (0, 1, 2)])
+    evaluation = pd.concat([_episodes("finetune", "robust-l1", s, "mas-l1", level, snapshot=snap)
+                            for s in (0, 1, 2) for snap, level in (("best", 1.0), ("final", 0.8))])
+    row = page.selection_table(runs, evaluation).iloc[0]
+    assert row["selection_score"] == pytest.approx(1.6) and row["best_snapshot_fresh"] == pytest.approx(1.0)
+    assert row["inflation"] == pytest.approx(0.6) and row["best_minus_final"] == pytest.approx(0.2)
+    assert row["best_updates"] == "100 101 102"
+
+
+def test_robust_arms_are_tested_against_their_controls_seed_by_seed():
+    import pandas as pd
+
+    from analysis import released as page
+
+    evaluation = pd.concat([_episodes("finetune", kind, s, env, level + 0.01 * s)
+                            for s in range(7) for kind, env, level in (
+                                ("robust-l1", "mas-l1", 1.5), ("nominal", "mas-l1", 0.8),
+                                ("robust-l1", "nominal", 2.0), ("nominal", "nominal", 2.0))])
+    tests = page.robust_tests(evaluation, None).set_index(["kind", "environment"])
+    attacked = tests.loc[("robust-l1", "mas-l1")]
+    assert attacked["p"] == pytest.approx(2 / 3432) and attacked["verdict"] == "robust agent more robust (holds)"
+    assert tests.loc[("robust-l1", "nominal"), "verdict"].startswith("no significant difference")
