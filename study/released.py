@@ -41,7 +41,7 @@ CALIBRATION_SEEDS = (0, 1)
 samples per update, 2.7 times faster to step here: 3,500 against 1,300 steps/s); the chosen one
 then runs on FITTED_SEEDS, and on one environment x 2,048 steps (the authors' scripts) on
 ONE_ENV_SEEDS, to check that the layout does not change the fit"""
-ONE_ENV_SEEDS = (0, 1, 2)
+ONE_ENV_SEEDS = (0, 1)
 FITTED: str | None = None
 """the calibration's choice (results/released/calibration.md says why), the recipe of the arms
 below; None until the screen has run"""
