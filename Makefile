@@ -74,7 +74,8 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs \
-        authors-agent authors-calibration authors-robust authors-agent-jobs authors-calibration-jobs authors-robust-jobs \
+        authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
+        authors-robust-jobs authors-paper-length-jobs \
         tracking-server
 
 help: ## this list
@@ -383,12 +384,14 @@ endef
 authors-agent-jobs: $(RELEASED_AGENT_EVAL)
 authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS)
 authors-robust-jobs: $(RELEASED_ARM_RECEIPTS)
+authors-paper-length-jobs: $(RELEASED_PAPER_LENGTH_RECEIPTS)
 
 # The page is rewritten from the store after the jobs (a few seconds): each part once all its jobs are in.
 authors-agent: authors-agent-jobs ## import the authors' released agent (AUTHORS_AGENT=<folder>), evaluate it, results/released/
 authors-calibration: authors-agent-jobs authors-calibration-jobs ## their recipe's open settings trained for the released agent's 294 updates
 authors-robust: authors-agent-jobs authors-robust-jobs ## robust agents from the released agent and with the fitted recipe, snapshot selection
-authors-agent authors-calibration authors-robust: | $(NEED_PY)
+authors-paper-length: authors-agent-jobs authors-paper-length-jobs ## the fitted recipe for the paper's 15,000 episodes (hours per job)
+authors-agent authors-calibration authors-robust authors-paper-length: | $(NEED_PY)
 	@mkdir -p $(RR)/logs
 	@echo "analysis released: log in $(RR)/logs/analysis.log"
 	@$(PY) -m analysis released --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(RELEASED_SIZE) \

@@ -37,7 +37,8 @@ FINGERPRINTS = ("fingerprint_policy_std_0", "fingerprint_policy_std_1", "fingerp
 RETURN_FINGERPRINTS = ("nominal", "mas-l1")
 EVAL_COLUMNS = ["arm", "kind", "seed", "snapshot", "environment", "policy_seed", "episode", "env_seed",
                 "return_scaled", "length", "attack_delta_norm", "outcome"]
-TARGETS = {"released agent": "agent", "calibration": "calibration", "robust arms": "robust"}
+TARGETS = {"released agent": "agent", "calibration": "calibration", "robust arms": "robust",
+           "paper length": "paper-length"}
 _CELL = re.compile(r"^(?P<environment>.+?)(?:-p(?P<policy_seed>\d+))?$")
 
 
@@ -63,7 +64,7 @@ def _jobs(results_dir: Path, size: str) -> list[tuple[str, str, int, str, tuple[
     return jobs
 
 
-SECTIONS = ("released agent", "calibration", "robust arms")
+SECTIONS = ("released agent", "calibration", "robust arms", "paper length")
 """the page's parts, each written once all its jobs are evaluated (`make authors-agent`,
 `authors-calibration`, `authors-robust`)"""
 
@@ -71,6 +72,8 @@ SECTIONS = ("released agent", "calibration", "robust arms")
 def _section(arm: str) -> str:
     if arm == released.RELEASED:
         return SECTIONS[0]
+    if arm == released.PAPER_LENGTH:
+        return SECTIONS[3]
     return SECTIONS[1] if arm.startswith("cal-") else SECTIONS[2]
 
 
@@ -248,6 +251,7 @@ def controls(fitted_setting: str | None) -> list[tuple[str, str, str, str]]:
     for kind in ("robust-l1", "robust-l2"):
         pairs.append(("finetune", kind, "finetune", "nominal"))
         pairs.append(("fitted", kind, fitted_control, "nominal"))
+        pairs.append((released.PAPER_LENGTH, kind, released.PAPER_LENGTH, "nominal"))
     return pairs
 
 
@@ -363,7 +367,8 @@ def arms_markdown(arms: pd.DataFrame, tests: pd.DataFrame, selection: pd.DataFra
              "`finetune`: the released agent trained on for as many updates again as it had, under MAS-l1 or MAS-l2, "
              "or without attack (the control for \"more training\"), from its weights, normaliser and Adam state. "
              "`fitted`: the fitted recipe from scratch for the released agent's length; its control is the "
-             "calibration's nominal agents of that setting. Means of seed means, 95% CI over seeds.", "",
+             "calibration's nominal agents of that setting. `fitted-paper-length`: the same for the paper's 15,000 "
+             "episodes, with its own nominal agents. Means of seed means, 95% CI over seeds.", "",
              "| arm | agent | snapshot | environment | seeds | mean [CI] | seed means |", "|---|---|---|---|---|---|---|"]
     for row in arms.itertuples():
         lines.append(f"| {row.arm} | {row.kind} | {row.snapshot} | {row.environment} | {row.seeds} | "

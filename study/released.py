@@ -59,6 +59,9 @@ SELECT_EVERY = 10
 FINETUNE_UPDATES = 294
 """fine-tuning from the released agent: as many updates again as it had"""
 FINETUNE_SEEDS = (0, 1, 2)
+PAPER_LENGTH = "fitted-paper-length"
+"""the arm trained for the paper's 15,000 episodes: hours per job (`make authors-paper-length`)"""
+PAPER_LENGTH_SELECT_EVERY = 50
 
 
 def combination_flags(name: str) -> tuple[str, ...]:
@@ -122,6 +125,9 @@ def arms(fitted_setting: str | None = FITTED) -> list[Arm]:
         Arm("fitted", "the fitted recipe from scratch for the released agent's length",
             (*fitted, "--max-updates", str(RELEASED_UPDATES), *selecting), ("robust-l1", "robust-l2"),
             FINETUNE_SEEDS, select=True),
+        Arm(PAPER_LENGTH, "the fitted recipe from scratch for the paper's 15,000 episodes (Algorithm 1 as written)",
+            (*fitted, "--episodes", "15000", "--select-every", str(PAPER_LENGTH_SELECT_EVERY)),
+            ("nominal", "robust-l1", "robust-l2"), FINETUNE_SEEDS, select=True),
     ]
     return out
 
@@ -166,7 +172,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
     specs = []
     smoke_setting = FITTED or combinations()[0]  # a smoke run has every kind of arm, chosen or not
     for a in (arms(smoke_setting) if smoke else arms()):
-        if smoke and a.name not in (f"cal-{smoke_setting}", "finetune", "fitted"):
+        if smoke and a.name not in (f"cal-{smoke_setting}", "finetune", "fitted", PAPER_LENGTH):
             continue
         for seed in a.seeds[:1] if smoke else a.seeds:
             for kind in a.kinds:
@@ -205,7 +211,8 @@ def make_rules(results: str = "results", size: str = "full") -> str:
                       f"\t$(call released_job,{spec.name}.{label},{shlex.join(argv)})"]
         lines.append("")
     calibration = [r for s in specs if s.name.startswith("cal-") for r in s.eval_receipts]
-    robust = [r for s in specs if not s.name.startswith("cal-") for r in s.eval_receipts]
+    paper_length = [r for s in specs if s.name.startswith(f"{PAPER_LENGTH}/") for r in s.eval_receipts]
+    robust = [r for s in specs if not s.name.startswith(("cal-", f"{PAPER_LENGTH}/")) for r in s.eval_receipts]
     released_eval = ("evaluate", "--profile", PROFILE, "--train-receipt", released_receipt(results), "--policy-seeds",
                      *map(str, RELEASED_POLICY_SEEDS), "--episodes", "4" if smoke else "100")
     lines += [f"{released_receipt(results)}: | $(RELEASED_STORE) $(NEED_PY)",
@@ -216,6 +223,7 @@ def make_rules(results: str = "results", size: str = "full") -> str:
               f"\t$(call released_job,{RELEASED}/nominal-seed0.evaluate,{shlex.join(released_eval)})", ""]
     lines += ["RELEASED_CALIBRATION_RECEIPTS := " + " ".join(calibration),
               "RELEASED_ARM_RECEIPTS := " + " ".join(robust),
+              "RELEASED_PAPER_LENGTH_RECEIPTS := " + " ".join(paper_length),
               f"RELEASED_POLICY_SEEDS := {' '.join(map(str, RELEASED_POLICY_SEEDS))}",
               f"RELEASED_EVAL_EPISODES := {4 if size == 'smoke' else 100}", ""]
     return "\n".join(lines)
