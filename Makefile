@@ -263,9 +263,9 @@ ifneq ($(findstring ablation,$(MAKECMDGOALS)),)
 include $(ABLATION_RULES)
 endif
 
-$(ABLATION_RULES): study/ablation.py
+$(ABLATION_RULES): study/ablation.py study/receipts.py
 	@mkdir -p $(AR)
-	@$(PYTHON) study/ablation.py $(RESULTS) $(ABLATION_SIZE) > $@.tmp && mv $@.tmp $@
+	@$(PYTHON) -m study.ablation $(RESULTS) $(ABLATION_SIZE) > $@.tmp && mv $@.tmp $@
 
 $(ABLATION_STORE): | $(NEED_PY)
 	@mkdir -p $(AR)/logs
@@ -363,9 +363,9 @@ ifneq ($(filter authors-%,$(MAKECMDGOALS)),)
 include $(RELEASED_RULES)
 endif
 
-$(RELEASED_RULES): study/released.py
+$(RELEASED_RULES): study/released.py study/receipts.py
 	@mkdir -p $(RR)
-	@$(PYTHON) study/released.py $(RESULTS) $(RELEASED_SIZE) > $@.tmp && mv $@.tmp $@
+	@$(PYTHON) -m study.released $(RESULTS) $(RELEASED_SIZE) > $@.tmp && mv $@.tmp $@
 
 $(RELEASED_STORE): | $(NEED_PY)
 	@mkdir -p $(RR)/logs

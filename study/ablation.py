@@ -6,12 +6,14 @@ The arms are listed in the order make runs them: what decides the study first (t
 beside the authors' bounded head, nominal and robust-l1, 3 seeds), the rest after.
 
 This module is the one list of arms. It uses only the standard library, so that make can turn it
-into rules before the virtual environment exists: `python3 study/ablation.py` prints them.
+into rules before the virtual environment exists: `python3 -m study.ablation` prints them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from study.receipts import receipt
 
 EPISODES = 10_000
 """Training episodes of the deciding arms (the paper's l1 agents converge by about 4,500)."""
@@ -130,22 +132,21 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
     """The ablation's jobs, in the order make runs them (make_rules, study.plan and the Ray executor use these)."""
     if size not in SIZES:
         raise SystemExit(f"unknown ablation size {size!r}; known: {', '.join(SIZES)}")
-    root = f"{results}/ablation"
     smoke = size == "smoke"
     specs = []
     for a, kind, seed in jobs(size):
         name = f"{a.name}/{kind}-seed{seed}"
-        train = f"{root}/receipts/train/{name}.json"
+        train = receipt(results, "ablation", "train", name)
         episodes = 40 if smoke else a.episodes
         train_argv = ["train", "--agent", kind, "--seed", str(seed), "--profile", "ablation", *a.flags,
                       "--episodes", str(episodes), "--variant", a.name]
         source = ""
         if a.init_from is not None and kind != "nominal":
-            source = f"{root}/receipts/train/{a.init_from}/nominal-seed{seed}.json"
+            source = receipt(results, "ablation", "train", f"{a.init_from}/nominal-seed{seed}")
             train_argv += ["--init-from-receipt", source]
         eval_argv = ("evaluate", "--profile", "ablation", "--train-receipt", train, "--environments", *ENVIRONMENTS,
                      "--episodes", str(4 if smoke else 100), *RAN_WITH)
-        specs.append(JobSpec(name, kind, episodes, train, f"{root}/receipts/evaluate/{name}.json", source,
+        specs.append(JobSpec(name, kind, episodes, train, receipt(results, "ablation", "evaluate", name), source,
                              tuple(train_argv), eval_argv))
     return specs
 
@@ -153,7 +154,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
 def make_rules(results: str = "results", size: str = "full") -> str:
     """The make rules of the ablation's jobs (receipts are the targets, as in the study)."""
     specs = job_specs(results, size)
-    lines = ["# Generated from study/ablation.py by `python3 study/ablation.py`; do not edit.", ""]
+    lines = ["# Generated from study/ablation.py by `python3 -m study.ablation`; do not edit.", ""]
     for spec in specs:
         flags = " ".join(spec.train_argv[7:])  # after: train --agent K --seed S --profile ablation
         lines += [

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from study import ablation
 from study.config import AGENT_KINDS, get_profile
+from study.receipts import receipt
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
 """the budget sweep's budgets, spelled as the Makefile's SWEEP_BUDGETS (analysis.sweep.BUDGETS as floats)"""
@@ -57,14 +58,14 @@ def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flag
         for kind in AGENT_KINDS:
             for seed in spec.seeds:
                 name = f"{kind}-seed{seed}"
-                train_receipt = root / "receipts" / "train" / f"{name}.json"
+                train_receipt = Path(receipt(str(results_dir), profile, "train", name))
                 if stage == "train":
                     argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", profile, *shlex.split(train_flags))
                     jobs.append(Job(name, kind, stage, profile, train_receipt, root / "logs" / f"train-{name}.log", argv,
                                     episodes=spec.train_episodes))
                 else:
                     argv = ("evaluate", "--profile", profile, "--train-receipt", str(train_receipt), *shlex.split(eval_flags))
-                    jobs.append(Job(name, kind, stage, profile, root / "receipts" / "evaluate" / f"{name}.json",
+                    jobs.append(Job(name, kind, stage, profile, Path(receipt(str(results_dir), profile, "evaluate", name)),
                                     root / "logs" / f"evaluate-{name}.log", argv, needs=train_receipt))
     return jobs
 
@@ -94,7 +95,7 @@ def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Jo
             argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--sweep",
                     *shlex.split(eval_flags), "--attack.budget", budget, "--environments", *SWEEP_ENVIRONMENTS)
             jobs.append(Job(f"{train.name}/b{budget}", train.kind, "sweep", profile,
-                            root / "receipts" / "sweep" / train.name / f"b{budget}.json",
+                            Path(receipt(str(results_dir), profile, "sweep", f"{train.name}/b{budget}")),
                             root / "logs" / "sweep" / f"{train.name}-b{budget}.log", argv, needs=train.receipt))
     return jobs
 

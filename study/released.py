@@ -4,13 +4,15 @@ MLflow experiment (docs/method.md, "The authors' released agent").
 
 This module is the one list of the experiment's jobs. Like study/ablation.py it uses only the
 standard library, so that make can turn it into rules before the virtual environment exists:
-`python3 study/released.py <results> <size>` prints them.
+`python3 -m study.released <results> <size>` prints them.
 """
 
 from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+
+from study.receipts import receipt
 
 PROFILE = "released"
 RELEASED = "released"
@@ -149,11 +151,11 @@ SIZES = ("full", "smoke")
 
 
 def released_receipt(results: str) -> str:
-    return f"{results}/{PROFILE}/receipts/train/{RELEASED}/nominal-seed0.json"
+    return receipt(results, PROFILE, "train", f"{RELEASED}/nominal-seed0")
 
 
 def released_eval_receipt(results: str) -> str:
-    return f"{results}/{PROFILE}/receipts/evaluate/{RELEASED}/nominal-seed0.json"
+    return receipt(results, PROFILE, "evaluate", f"{RELEASED}/nominal-seed0")
 
 
 def import_argv() -> tuple[str, ...]:
@@ -167,7 +169,6 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
     """The experiment's training jobs with their evaluations, calibration first."""
     if size not in SIZES:
         raise SystemExit(f"unknown size {size!r}; known: {', '.join(SIZES)}")
-    root = f"{results}/{PROFILE}"
     smoke = size == "smoke"
     specs = []
     smoke_setting = FITTED or combinations()[0]  # a smoke run has every kind of arm, chosen or not
@@ -177,7 +178,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
         for seed in a.seeds[:1] if smoke else a.seeds:
             for kind in a.kinds:
                 name = f"{a.name}/{kind}-seed{seed}"
-                train = f"{root}/receipts/train/{name}.json"
+                train = receipt(results, PROFILE, "train", name)
                 flags = list(a.flags)
                 if smoke:  # one short update of 2,048 samples, a selection score after it
                     flags += ["--max-updates", "1"] + (["--select-every", "1", "--select-episodes", "2"] if a.select else [])
@@ -185,10 +186,10 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
                         "--variant", a.name, *(("--init-from-receipt", released_receipt(results)) if a.from_released else ()))
                 evals = [("evaluate", "--profile", PROFILE, "--train-receipt", train, "--environments", *a.environments,
                           "--episodes", "4" if smoke else "100")]
-                receipts = [f"{root}/receipts/evaluate/{name}.json"]
+                receipts = [receipt(results, PROFILE, "evaluate", name)]
                 if a.select:
                     evals.append((*evals[0], "--snapshot", "best"))
-                    receipts.append(f"{root}/receipts/evaluate/{name}/best.json")
+                    receipts.append(receipt(results, PROFILE, "evaluate", f"{name}/best"))
                 specs.append(JobSpec(name, kind, train, tuple(receipts),
                                      released_receipt(results) if a.from_released else "", argv,
                                      tuple(evals)))
@@ -201,7 +202,7 @@ def make_rules(results: str = "results", size: str = "full") -> str:
 
     specs = job_specs(results, size)
     smoke = size == "smoke"
-    lines = ["# Generated from study/released.py by `python3 study/released.py`; do not edit.", ""]
+    lines = ["# Generated from study/released.py by `python3 -m study.released`; do not edit.", ""]
     for spec in specs:
         lines += [f"{spec.train_receipt}: {spec.source} | $(RELEASED_STORE) $(NEED_PY)",
                   f"\t$(call released_job,{spec.name}.train,{shlex.join(spec.train_argv)})"]

@@ -17,6 +17,7 @@ from pathlib import Path
 
 os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
+from study import receipts
 from study.config import RunConfig, config_hash, flat_params, from_dict, get_profile, to_dict
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -178,7 +179,7 @@ def write_json_atomic(path: Path, data: dict) -> None:
 
 
 def receipt_path(results_dir: Path, profile: str, stage: str, name: str) -> Path:
-    return Path(results_dir) / profile / "receipts" / stage / f"{name}.json"
+    return Path(receipts.receipt(str(results_dir), profile, stage, name))
 
 
 class TrackedRun:

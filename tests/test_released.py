@@ -144,7 +144,7 @@ def test_every_job_of_the_plan_parses_as_a_valid_config():
 
 
 def test_rules_are_generated_with_the_standard_library_alone():
-    out = subprocess.run([sys.executable, "-S", "-I", "study/released.py", "R", "smoke"], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, "-S", "-m", "study.released", "R", "smoke"], capture_output=True, text=True,
                          check=True, cwd=released.__file__.rsplit("/study/", 1)[0]).stdout
     assert "R/released/receipts/train/released/nominal-seed0.json:" in out
     assert "RELEASED_CALIBRATION_RECEIPTS := R/released/receipts/evaluate/cal-" in out

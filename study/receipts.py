@@ -1,0 +1,19 @@
+"""Where a job's receipt lives, spelled once: <results>/<profile>/receipts/<stage>/<name>.json.
+
+A receipt is the small JSON a finished job writes as its last act (make's target). Standard library
+only: the modules that list jobs for make (study/ablation.py, study/released.py) run before the
+virtual environment exists. Paths are joined as text, the way make spells its targets.
+"""
+
+from __future__ import annotations
+
+STAGES = ("train", "evaluate", "sweep")
+
+
+def receipts_root(results: str, profile: str) -> str:
+    return f"{results}/{profile}/receipts"
+
+
+def receipt(results: str, profile: str, stage: str, name: str) -> str:
+    """The receipt of job `name` (a run name: kind-seedN, arm/kind-seedN, ...) of a stage."""
+    return f"{receipts_root(results, profile)}/{stage}/{name}.json"
