@@ -256,8 +256,11 @@ def controls(fitted_setting: str | None) -> list[tuple[str, str, str, str]]:
 
 
 def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None) -> pd.DataFrame:
-    """Robust vs its control, final snapshots, in its own attack and unattacked: seed-level exact
-    permutation test of the seed means, Holm-adjusted over the rows."""
+    """Robust vs its control, final snapshots, in its own attack and unattacked.
+
+    Seed level: exact permutation test of the seed means (3 vs 3 seeds cannot go below p = 0.1: a
+    direction, not significance); episode level: Welch's t-test over the pooled episodes (these
+    trained agents). Each Holm-adjusted over the rows."""
     rows = []
     for arm, kind, control_arm, control_kind in controls(fitted_setting):
         norm = kind.removeprefix("robust-")
@@ -266,28 +269,58 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None) -> pd.Dat
             control = _seed_means(evaluation, control_arm, control_kind, environment).to_numpy()
             if len(robust) == 0 or len(control) == 0:
                 continue
+            r_episodes = _cell_episodes(evaluation, arm, kind, environment)
+            c_episodes = _cell_episodes(evaluation, control_arm, control_kind, environment)
             p = stats.permutation_test_means(robust, control) if min(len(robust), len(control)) > 1 else math.nan
             rows.append({"arm": arm, "kind": kind, "control": f"{control_arm}/{control_kind}", "environment": environment,
                          "robust_seeds": len(robust), "control_seeds": len(control), "robust_mean": robust.mean(),
                          "control_mean": control.mean(), "difference": robust.mean() - control.mean(), "p": p,
-                         "smallest_possible_p": 2 / math.comb(len(robust) + len(control), len(robust))})
+                         "smallest_possible_p": 2 / math.comb(len(robust) + len(control), len(robust)),
+                         "episode_p": stats.welch_t_test(r_episodes, c_episodes).p})
     table = pd.DataFrame(rows)
     if not table.empty:
         table["p_holm"] = stats.holm_bonferroni(table["p"].to_numpy())
+        table["episode_p_holm"] = stats.holm_bonferroni(table["episode_p"].to_numpy())
         table["verdict"] = [_verdict(row) for _, row in table.iterrows()]
     return table
 
 
+def _cell_episodes(evaluation: pd.DataFrame, arm: str, kind: str, environment: str) -> np.ndarray:
+    cell = evaluation[(evaluation["arm"] == arm) & (evaluation["kind"] == kind)
+                      & (evaluation["environment"] == environment) & (evaluation["snapshot"] == "final")]
+    return cell["return_scaled"].to_numpy()
+
+
 def _verdict(row) -> str:
-    if math.isnan(row["p_holm"]):
-        return "one seed: no test"
-    if row["p_holm"] >= 0.05:
-        return "no significant difference" + (" (the test cannot reach 0.05 at these seeds)"
-                                              if row["smallest_possible_p"] > 0.05 else "")
-    better = row["difference"] > 0
-    if row["environment"] == "nominal":
-        return "robust agent better unattacked" if better else "robust agent worse unattacked"
-    return "robust agent more robust (holds)" if better else "robust agent less robust (opposite direction)"
+    attacked = row["environment"] != "nominal"
+    seed_level = not math.isnan(row["p_holm"]) and row["p_holm"] < 0.05
+    if seed_level:
+        better = row["difference"] > 0
+        if attacked:
+            return "holds: robust agent more robust" if better else "does not hold: robust agent less robust"
+        return "robust agent better unattacked" if better else "does not hold: robust agent worse unattacked"
+    if row["episode_p_holm"] < 0.05:
+        direction = "better" if row["difference"] > 0 else "worse"
+        where = "under attack" if attacked else "unattacked"
+        reach = (f"; {row['robust_seeds']} vs {row['control_seeds']} seeds cannot reach p < 0.05"
+                 if row["smallest_possible_p"] > 0.05 else "; not significant over seeds")
+        return f"cannot tell over seeds: these robust agents {direction} {where} (episodes{reach})"
+    return "no difference detected"
+
+
+def attack_tests(evaluation: pd.DataFrame) -> pd.DataFrame:
+    """Does MAS hurt the released agent? Its 7 policy-seed means unattacked vs under mas-l1 / mas-l2
+    (exact permutation test; one agent: the policy seeds resample its action noise only)."""
+    agent = evaluation[(evaluation["arm"] == released.RELEASED) & (evaluation["snapshot"] == "final")]
+    means = agent.groupby(["environment", "policy_seed"])["return_scaled"].mean()
+    rows = []
+    for norm in ("l1", "l2"):
+        if f"mas-{norm}" not in means.index.get_level_values(0):
+            continue
+        attacked, nominal = means[f"mas-{norm}"].to_numpy(), means["nominal"].to_numpy()
+        rows.append({"projection": norm, "attacked": attacked.mean(), "nominal": nominal.mean(),
+                     "p": stats.permutation_test_means(attacked, nominal), "policy_seeds": len(attacked)})
+    return pd.DataFrame(rows)
 
 
 def selection_table(runs: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFrame:
@@ -319,6 +352,41 @@ def selection_table(runs: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFram
 
 def _ci(low: float, high: float) -> str:
     return "" if math.isnan(low) else f"[{low:.2f}, {high:.2f}]"
+
+
+def findings_markdown(attacks: pd.DataFrame, tests: pd.DataFrame | None) -> list[str]:
+    """The paper's claims on the authors' own agent: a line per claim, its test and verdict."""
+    lines = ["## Findings", "",
+             "The paper's claims with the authors' released agent in them. Rewards are return / 100; p: exact "
+             "permutation test (of policy-seed means for the released agent itself, of seed means for trained "
+             "agents, Holm-adjusted over the robust rows), and Welch's test over episodes where the seeds are too few.", "",
+             "| claim | projection | measured | paper | p | verdict |", "|---|---|---|---|---|---|"]
+    for row in attacks.itertuples():
+        paper = f"{PAPER_NOMINAL[f'mas-{row.projection}']:.2f} vs {PAPER_NOMINAL['nominal']:.2f}"
+        verdict = "holds" if row.p < 0.05 and row.attacked < row.nominal else "cannot tell"
+        lines.append(f"| the attack hurts the authors' released agent | {row.projection} | released agent in "
+                     f"mas-{row.projection}: {row.attacked:.2f} vs unattacked: {row.nominal:.2f} ({row.policy_seeds} "
+                     f"policy seeds) | {paper} | {row.p:.2g} | {verdict} |")
+    if tests is not None and not tests.empty:
+        claims = {"finetune": "adversarial fine-tuning of the released agent makes it robust",
+                  "fitted": "adversarial training with the fitted recipe (released agent's length) makes the agent robust",
+                  released.PAPER_LENGTH: "adversarial training with the fitted recipe (15,000 episodes) makes the agent robust"}
+        keeps = {"finetune": "the fine-tuned robust agent keeps the released agent's nominal performance",
+                 "fitted": "robust agents of the fitted recipe keep their nominal performance",
+                 released.PAPER_LENGTH: "robust agents of the fitted recipe (15,000 episodes) keep their nominal performance"}
+        for row in tests.itertuples():
+            norm = row.kind.removeprefix("robust-")
+            attacked = row.environment != "nominal"
+            claim = (claims if attacked else keeps)[row.arm]
+            key = ("l1" if norm == "l1" else "l2", row.kind, row.environment)
+            paper_robust = PAPER_TABLE.get(key, (math.nan,))[0]
+            paper_control = PAPER_NOMINAL.get(row.environment, math.nan)
+            paper = "" if math.isnan(paper_robust) else f"{paper_robust:.2f} vs {paper_control:.2f}"
+            p = f"{row.p_holm:.2g}" + ("" if row.p_holm < 0.05 else f" (episodes {row.episode_p_holm:.2g})")
+            lines.append(f"| {claim} | {norm} | {row.kind} ({row.arm}) in {row.environment}: {row.robust_mean:.2f} vs "
+                         f"{row.control}: {row.control_mean:.2f} ({row.robust_seeds} vs {row.control_seeds} seeds) | "
+                         f"{paper} | {p} | {row.verdict} |")
+    return lines
 
 
 def released_markdown(table: pd.DataFrame) -> list[str]:
@@ -375,11 +443,12 @@ def arms_markdown(arms: pd.DataFrame, tests: pd.DataFrame, selection: pd.DataFra
                      f"{row.mean:.2f} {_ci(row.ci_low, row.ci_high)} | {row.seed_means} |")
     if not tests.empty:
         lines += ["", "### Robust vs its control (final agents)", "",
-                  "| arm | robust | control | environment | robust | control | difference | p (Holm) | verdict |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| arm | robust | control | environment | robust | control | difference | seed p (Holm) "
+                  "| episode p (Holm) | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
         for row in tests.itertuples():
             lines.append(f"| {row.arm} | {row.kind} | {row.control} | {row.environment} | {row.robust_mean:.2f} | "
-                         f"{row.control_mean:.2f} | {row.difference:+.2f} | {row.p_holm:.2g} | {row.verdict} |")
+                         f"{row.control_mean:.2f} | {row.difference:+.2f} | {row.p_holm:.2g} | "
+                         f"{row.episode_p_holm:.2g} | {row.verdict} |")
     if not selection.empty:
         lines += ["", "### Snapshot selection: what picking the best does to a number", "",
                   f"Every {released.SELECT_EVERY} updates the agent played 10 fixed episodes (environment seeds "
@@ -408,7 +477,12 @@ def outputs(tables: dict[str, pd.DataFrame], study_eval: pd.DataFrame | None, pr
     lines += ["Generated by `python -m analysis released` from the runs of profile `released` (jobs in "
               "`study/released.py`, method in `docs/method.md`, \"The authors' released agent\"). "
               "Rewards are return / 100.", ""]
+    arms = arms_table(evaluation)
+    tests = robust_tests(evaluation, fitted_setting) if not arms.empty else None
     if (evaluation["arm"] == released.RELEASED).any():
+        attacks = attack_tests(evaluation)
+        products["attack_tests.csv"] = attacks
+        lines += findings_markdown(attacks, tests) + [""]
         table = released_agent_table(evaluation, study_eval)
         products["released_agent.csv"] = table
         products["histograms-released"] = plot_released_histograms(evaluation)
@@ -417,9 +491,8 @@ def outputs(tables: dict[str, pd.DataFrame], study_eval: pd.DataFrame | None, pr
         calibration = calibration_table(runs, evaluation)
         products["calibration.csv"] = calibration
         lines += calibration_markdown(calibration) + [""]
-    arms = arms_table(evaluation)
     if not arms.empty:
-        tests, selection = robust_tests(evaluation, fitted_setting), selection_table(runs, evaluation)
+        selection = selection_table(runs, evaluation)
         products.update({"arms.csv": arms, "arms_tests.csv": tests, "selection.csv": selection})
         lines += arms_markdown(arms, tests, selection) + [""]
     pending = [row for row in tables["sections"].itertuples() if row.evaluated < row.jobs or not row.jobs]

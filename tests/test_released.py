@@ -209,5 +209,9 @@ def test_robust_arms_are_tested_against_their_controls_seed_by_seed():
                                 ("robust-l1", "nominal", 2.0), ("nominal", "nominal", 2.0))])
     tests = page.robust_tests(evaluation, None).set_index(["kind", "environment"])
     attacked = tests.loc[("robust-l1", "mas-l1")]
-    assert attacked["p"] == pytest.approx(2 / 3432) and attacked["verdict"] == "robust agent more robust (holds)"
-    assert tests.loc[("robust-l1", "nominal"), "verdict"].startswith("no significant difference")
+    assert attacked["p"] == pytest.approx(2 / 3432) and attacked["verdict"] == "holds: robust agent more robust"
+    assert tests.loc[("robust-l1", "nominal"), "verdict"] == "no difference detected"
+    # three seeds a side cannot reach p < 0.05 (smallest p 0.1): the episodes speak for these agents only
+    few = evaluation[evaluation["seed"] < 3]
+    row = page.robust_tests(few, None).set_index(["kind", "environment"]).loc[("robust-l1", "mas-l1")]
+    assert row["p"] == pytest.approx(0.1) and row["verdict"].startswith("cannot tell over seeds: these robust agents better")
