@@ -127,18 +127,7 @@ def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
         preliminary = (f"{len(done)} of {len(study_ablation.jobs(size))} jobs of the ablation, those evaluated "
                        "so far (`python -m analysis ablation --available`); `make ablation` writes the full one "
                        "under results/ablation/.")
-    files: dict[Path, bytes] = {}
-    for name, product in ablation.outputs(tables, size, preliminary).items():
-        if isinstance(product, pd.DataFrame):
-            files[root / name] = csv_bytes(product)
-        elif isinstance(product, str):
-            files[root / name] = product.encode()
-        else:
-            for fmt in FIGURE_FORMATS:
-                files[figures_root / f"{name}.{fmt}"] = render_figure(product, fmt)
-    for path, data in files.items():
-        write_bytes_atomic(path, data)
-    return list(paths.values()) + list(files)
+    return list(paths.values()) + write_products(ablation.outputs(tables, size, preliminary), root, figures_root)
 
 
 def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
@@ -160,8 +149,18 @@ def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     study_snapshot = loader.snapshot_paths("paper", results_dir)["eval"]
     study_eval = pd.read_parquet(study_snapshot) if study_snapshot.exists() else None
     preliminary = "the jobs evaluated so far (`python -m analysis released --available`)" if available else ""
+    products = released.outputs(tables, study_eval, preliminary, size)
+    return list(paths.values()) + write_products(products, root, figures_root)
+
+
+# --------------------------------------------------------------------------- rendering and writing
+
+
+def write_products(products: dict[str, object], root: Path, figures_root: Path) -> list[Path]:
+    """Tables (csv), pages (text) and figures (png and pdf) of an experiment, each rendered in memory
+    first, then written atomically; returns the paths written."""
     files: dict[Path, bytes] = {}
-    for name, product in released.outputs(tables, study_eval, preliminary, size).items():
+    for name, product in products.items():
         if isinstance(product, pd.DataFrame):
             files[root / name] = csv_bytes(product)
         elif isinstance(product, str):
@@ -171,10 +170,7 @@ def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
                 files[figures_root / f"{name}.{fmt}"] = render_figure(product, fmt)
     for path, data in files.items():
         write_bytes_atomic(path, data)
-    return list(paths.values()) + list(files)
-
-
-# --------------------------------------------------------------------------- rendering and writing
+    return list(files)
 
 
 def render_figure(fig, fmt: str) -> bytes:
