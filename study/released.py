@@ -44,9 +44,10 @@ samples per update, 2.7 times faster to step here: 3,500 against 1,300 steps/s);
 then runs on FITTED_SEEDS, and on one environment x 2,048 steps (the authors' scripts) on
 ONE_ENV_SEEDS, to check that the layout does not change the fit"""
 ONE_ENV_SEEDS = (0, 1)
-FITTED: str | None = None
-"""the calibration's choice (results/released/calibration.md says why), the recipe of the arms
-below; None until the screen has run"""
+FITTED: str | None = "raw-ent0-lr3e-4-16x128"
+"""the calibration's choice, the recipe of the arms below: of the screen's eight settings it is
+nearest the released agent (gap 0.29; the next 0.47): advantages not standardised, no entropy
+bonus, lr 3e-4 (results/released/released.md, "Their recipe, calibrated")"""
 FITTED_SEEDS = tuple(range(7))
 
 ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
