@@ -34,7 +34,8 @@ import pandas as pd
 from analysis import loader
 from study.oneline import OneLineParser
 from study.config import ConfigError, Profile, get_profile, PROFILES
-from study.tracking import DEFAULT_RESULTS, StoreError, write_bytes_atomic
+from study.atomic import write_bytes_atomic
+from study.tracking import DEFAULT_RESULTS, StoreError
 
 DEFAULT_FIGURES = Path("paper_figures")
 COMMANDS = ("snapshot", "convergence", "histograms", "controls", "figures", "table", "all")

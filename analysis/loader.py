@@ -34,7 +34,8 @@ import pandas as pd
 
 from study import tracking
 from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile
-from study.tracking import StoreError, write_bytes_atomic
+from study.atomic import write_bytes_atomic
+from study.tracking import StoreError
 
 TRAIN_FILE = "train_episodes.parquet"
 EVAL_FILE = "eval_episodes.parquet"

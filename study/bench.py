@@ -26,7 +26,7 @@ import torch
 
 from study.config import ConfigError, RunConfig
 from study.envs import LanderVector, make_gymnasium_vector_env, make_vector_env
-from study.tracking import write_json_atomic
+from study.atomic import write_json_atomic
 
 
 class _Enough(Exception):

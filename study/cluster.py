@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from study import plan, tracking
+from study.atomic import write_bytes_atomic, write_json_atomic
 from study.plan import Job
 
 RETRIES = 3
@@ -137,13 +138,13 @@ def _schedule(ray, task, todo: list[Job], results_dir: Path, slots: int, out) ->
                 receipt, log = ray.get(ref)
             except Exception as error:  # the job's own failure (its output), or the last of the retries
                 failure = error.cause if isinstance(getattr(error, "cause", None), JobFailed) else error
-                tracking.write_bytes_atomic(job.log, str(failure).encode())
+                write_bytes_atomic(job.log, str(failure).encode())
                 tail = [line for line in str(failure).splitlines() if line.strip()][-5:]
                 print(f"FAILED {job.stage} {job.name}; last lines of {job.log}:", *tail, sep="\n", file=out, flush=True)
                 failed.append(job)
                 continue
-            tracking.write_bytes_atomic(job.log, log.encode())
-            tracking.write_json_atomic(job.receipt, receipt)  # the job's last act, as under make
+            write_bytes_atomic(job.log, log.encode())
+            write_json_atomic(job.receipt, receipt)  # the job's last act, as under make
             print(f"{job.stage} {job.name}: done in {receipt.get('seconds', 0):.0f} s "
                   f"({time.perf_counter() - start:.0f} s since the start)", file=out, flush=True)
     left = failed + todo

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from study import tracking
+from study.atomic import write_json_atomic
 from study.config import RunConfig, config_hash
 from study.diagnostics import OUTCOMES
 from study.fingerprint import fingerprint
@@ -144,7 +145,7 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
     if result.selection.scores:
         receipt["selection"] = {"best_update": result.selection.best_update,
                                 "best_return": round(result.selection.best_score, 3), "updates": len(result.updates)}
-    tracking.write_json_atomic(tracking.receipt_path(results_dir, config.profile, "train", config.run_name),
+    write_json_atomic(tracking.receipt_path(results_dir, config.profile, "train", config.run_name),
                                receipt)
     print(f"{config.run_name}: {len(result.episodes)} episodes, {result.env_steps:,} steps in "
           f"{result.seconds:.0f} s ({result.env_steps / result.seconds:,.0f} steps/s), "
@@ -293,7 +294,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
             receipt["snapshot"] = "best"
         if sweep:
             receipt["budget"] = configs[0].attack.budget
-        tracking.write_json_atomic(tracking.receipt_path(results_dir, profile, stage, receipt_name), receipt)
+        write_json_atomic(tracking.receipt_path(results_dir, profile, stage, receipt_name), receipt)
         print(f"eval {name}: " + ", ".join(f"{env} {cell['mean_return']:.1f}" for env, cell in summary.items()),
               flush=True)
         receipts.append(receipt)
@@ -335,7 +336,7 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
         "config_hash": config_hash(config), "source": "chainerrl", "sha256": checkpoint.sha256,
         "updates": checkpoint.updates, "seconds": 0.0,
     }
-    tracking.write_json_atomic(tracking.receipt_path(results_dir, config.profile, "train", config.run_name), receipt)
+    write_json_atomic(tracking.receipt_path(results_dir, config.profile, "train", config.run_name), receipt)
     print(f"{config.run_name}: imported {folder} ({checkpoint.updates} updates; "
           f"{'the authors released agent' if source['source.is_the_released_agent'] == 'True' else 'not the released files'}), "
           f"run {run.run_id}", flush=True)

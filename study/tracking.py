@@ -22,9 +22,6 @@ from study.config import RunConfig, config_hash, flat_params, from_dict, get_pro
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_RESULTS = Path(os.environ.get("STUDY_RESULTS_DIR", "results"))
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-_FILE_MODE = 0o666 & ~_UMASK
 METRIC_BATCH = 1000  # MLflow's log_batch accepts at most 1000 metrics a call
 
 TAG_STAGE = "study.stage"
@@ -155,27 +152,6 @@ def git_commit() -> str:
 def command_line(argv: list[str] | None = None) -> str:
     """The command that started this job, as a shell line (argv defaults to this process's)."""
     return shlex.join(["python", "-m", "study", *(sys.argv[1:] if argv is None else argv)])
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write to a temporary file beside `path`, then rename it over `path`: readers see all or nothing."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; give what open() would
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    write_bytes_atomic(path, (json.dumps(data, indent=2, sort_keys=True) + "\n").encode())
 
 
 def receipt_path(results_dir: Path, profile: str, stage: str, name: str) -> Path:

@@ -31,7 +31,8 @@ from pathlib import Path
 import pandas as pd
 
 from study import tracking
-from study.tracking import StoreError, write_bytes_atomic, write_json_atomic
+from study.atomic import write_json_atomic
+from study.tracking import StoreError
 
 TAG_ORIGINAL = "study.original_run_id"
 RUN_ID_TAGS = (tracking.TAG_TRAINING_RUN, tracking.TAG_PARENT)
