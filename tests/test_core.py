@@ -1,4 +1,5 @@
 """The numeric core of the agent: GAE, the Gaussian policy's log-probability and entropy."""
+import pytest
 
 import numpy as np
 import torch
@@ -70,3 +71,21 @@ def test_observation_normalizer_matches_numpy_moments():
     np.testing.assert_allclose(agent.normalizer.var.numpy(), everything.var(0), rtol=1e-6)
     out = agent.normalizer(torch.tensor(everything[:5], dtype=torch.float32)).numpy()
     np.testing.assert_allclose(out, (everything[:5] - everything.mean(0)) / everything.std(0), rtol=1e-4, atol=1e-4)
+
+
+def test_atomic_writes_replace_whole_files_with_opens_mode_and_leave_nothing_on_failure(tmp_path):
+    import os
+
+    from study.atomic import write_bytes_atomic, write_json_atomic
+
+    target = tmp_path / "deep" / "receipt.json"
+    write_json_atomic(target, {"b": 1, "a": [2]})
+    assert target.read_text() == '{\n  "a": [\n    2\n  ],\n  "b": 1\n}\n'
+    plain = tmp_path / "plain"
+    plain.write_bytes(b"")
+    assert (target.stat().st_mode & 0o777) == (plain.stat().st_mode & 0o777)  # what open() gives, not mkstemp's 0600
+
+    original = target.read_bytes()
+    with pytest.raises(TypeError):  # the write fails half way: the old file stays, no temporary is left
+        write_bytes_atomic(target, object())
+    assert target.read_bytes() == original and os.listdir(target.parent) == ["receipt.json"]
