@@ -1,7 +1,7 @@
-"""The numeric core of the agent: GAE, the Gaussian policy's log-probability and entropy."""
-import pytest
+"""The numeric core of the agent: GAE, the Gaussian policy's log-probability and entropy; atomic writes."""
 
 import numpy as np
+import pytest
 import torch
 
 from study.agent import ActorCritic, gaussian_entropy, gaussian_log_prob
