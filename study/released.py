@@ -48,7 +48,9 @@ FITTED: str | None = "raw-ent0-lr3e-4-16x128"
 """the calibration's choice, the recipe of the arms below: of the screen's eight settings it is
 nearest the released agent (gap 0.29; the next 0.47): advantages not standardised, no entropy
 bonus, lr 3e-4 (results/released/released.md, "Their recipe, calibrated")"""
-FITTED_SEEDS = tuple(range(7))
+FITTED_SEEDS = (0, 1, 2)
+"""seeds of the chosen setting's nominal agents: as many as each robust arm has (they are the `fitted`
+arm's controls); 7 where compute allows"""
 
 ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
 """where the arms' agents are evaluated (the ablation's set: unattacked, MAS, noise of the same size)"""
