@@ -32,9 +32,9 @@ from pathlib import Path
 import pandas as pd
 
 from analysis import loader
-from study.oneline import OneLineParser
-from study.config import ConfigError, Profile, get_profile, PROFILES
 from study.atomic import write_bytes_atomic
+from study.config import PROFILES, ConfigError, EvalConfig, Profile, get_profile
+from study.oneline import OneLineParser
 from study.tracking import DEFAULT_RESULTS, StoreError
 
 DEFAULT_FIGURES = Path("paper_figures")
@@ -96,7 +96,8 @@ def make_parser() -> argparse.ArgumentParser:
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
     _common(sub)
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
-    sub.add_argument("--env-seed", type=int, default=10_000, help="environment seed of every panel (default: 10000)")
+    sub.add_argument("--env-seed", type=int, default=EvalConfig.env_seed,
+                     help=f"environment seed of every panel (default: {EvalConfig.env_seed}, the evaluation's first)")
     sub.add_argument("--variant", default="", help="an ablation arm (with --profile ablation), e.g. authors-head")
     for name, helped in (("released", "the authors' released agent: its table, the calibration, the robust arms"),
                          ("ablation", "the ablation's tables, diagnostics and training curves")):

@@ -17,7 +17,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from study.adversarial import make_attack
-from study.config import AttackConfig
+from study.config import AttackConfig, EnvConfig, EvalConfig
 
 TILE = (240, 160)
 """width, height of one panel in pixels"""
@@ -28,7 +28,7 @@ MAX_STEPS = 600
 FRAME_MS = 80
 
 
-def rollout_frames(agent, environment: str, *, env_id: str = "LunarLanderContinuous-v3", env_seed: int = 10_000,
+def rollout_frames(agent, environment: str, *, env_id: str = EnvConfig.env_id, env_seed: int = EvalConfig.env_seed,
                    policy_seed: int = 0, max_steps: int = MAX_STEPS, every: int = EVERY,
                    attack: AttackConfig = AttackConfig()) -> tuple[list[np.ndarray], float]:
     """One episode of `agent` in `environment` ('nominal' or 'mas-l1', ...): (frames, return).
@@ -84,7 +84,7 @@ def gif_bytes(frames: list[Image.Image], frame_ms: int = FRAME_MS) -> bytes:
     return buffer.getvalue()
 
 
-def rollout_gif(nominal_agent, robust_agent, norm: str, *, env_seed: int = 10_000, env_id: str = "LunarLanderContinuous-v3",
+def rollout_gif(nominal_agent, robust_agent, norm: str, *, env_seed: int = EvalConfig.env_seed, env_id: str = EnvConfig.env_id,
                 max_steps: int = MAX_STEPS) -> bytes:
     """The 2 x 2 animation of one norm: rows nominal / robust agent, columns nominal / attacked env."""
     panels = []
