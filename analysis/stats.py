@@ -5,10 +5,10 @@ explicit ``seed`` (an int, a ``numpy.random.SeedSequence`` or a
 ``numpy.random.Generator``), nothing touches the global RNG, no IO, no plotting.
 
 With 7 seeds per agent kind, the seed is the unit of replication: seed-level
-comparisons use Welch's t-test, Mann-Whitney U and the exact permutation test
-(C(14, 7) = 3432 splits); the percentile bootstrap gives intervals, not tests
-(see docs/method.md, "Statistics"), and ``minimum_detectable_effect`` states what 7 vs 7
-can resolve at all.
+comparisons use the exact permutation test of seed means (C(14, 7) = 3432 splits); Welch's
+t-test and Mann-Whitney U compare pooled episodes (these trained agents, not the method);
+the percentile bootstrap gives intervals, not tests (see docs/method.md, "Statistics"), and
+``minimum_detectable_effect`` states what 7 vs 7 can resolve at all.
 """
 
 from __future__ import annotations

@@ -28,7 +28,8 @@ The random control (``random_attack``) spends the same budget in a random direct
 uniform on the unit sphere of the chosen norm, scaled to a uniformly random fraction of ``B``.
 
 Conventions: all functions take torch tensors batched over any leading dimensions; the last
-dimension is the action. They run under ``torch.no_grad`` and keep the input's dtype and device.
+dimension is the action. They run under ``torch.no_grad`` on the CPU and return the action's dtype
+(float32 or float64; the numpy arithmetic inside is the same bits as torch's).
 """
 
 from __future__ import annotations

@@ -180,7 +180,7 @@ class EvalConfig:
     """Evaluation of one trained agent in one environment."""
 
     environment: str = "nominal"
-    """nominal, mas-l1, mas-l2, random-l1 or random-l2"""
+    """one of EVAL_ENVIRONMENTS: nominal, mas-l1/l2 (the attack), random-l1/l2 (the authors' control: a random fraction of the budget), random-full-l1/l2 (the whole budget)"""
     episodes: int = 100
     """test episodes per (agent, seed, environment) (the profile sets it)"""
     env_seed: int = 10_000
