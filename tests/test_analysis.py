@@ -360,3 +360,26 @@ def test_the_committed_sweep_reruns_from_its_committed_snapshot_byte_for_byte(tm
     for name in ("sweep.md", "sweep.csv"):
         assert (results / "paper" / name).read_bytes() == (COMMITTED / name).read_bytes(), name
     assert (tmp_path / "figures" / "paper" / "robustness-curves.png").stat().st_size > 10_000
+
+
+def test_the_committed_released_page_reruns_from_its_committed_snapshot_byte_for_byte(tmp_path):
+    """results/released/ (the authors' released agent) as a fresh clone has it: its snapshot and the
+    paper study's; every committed table, page and figure comes back exactly, without a store."""
+    from analysis import released
+
+    committed = COMMITTED.parent / "released"
+    figures = COMMITTED.parents[1] / "paper_figures" / "released"
+    results = tmp_path / "results"
+    (results / "released").mkdir(parents=True)
+    (results / "paper").mkdir()
+    for name in (released.EVAL_FILE, released.RUNS_FILE, released.SECTIONS_FILE):
+        shutil.copy(committed / name, results / "released" / name)
+    shutil.copy(COMMITTED / loader.EVAL_FILE, results / "paper" / loader.EVAL_FILE)
+    assert cli.main(["released", "--results-dir", str(results), "--figures-dir", str(tmp_path / "figures")]) == 0
+    outputs = [p for p in committed.iterdir() if p.suffix in (".md", ".csv")]
+    assert {p.name for p in outputs} >= {"released.md", "released_agent.csv"}
+    for path in outputs:
+        assert (results / "released" / path.name).read_bytes() == path.read_bytes(), path.name
+    for path in figures.iterdir():
+        assert (tmp_path / "figures" / "released" / path.name).read_bytes() == path.read_bytes(), path.name
+    assert not (results / "mlflow.db").exists()
