@@ -39,7 +39,8 @@ EVAL_COLUMNS = ["arm", "kind", "seed", "snapshot", "environment", "policy_seed",
                 "return_scaled", "length", "attack_delta_norm", "outcome"]
 TARGETS = {"released agent": "agent", "calibration": "calibration", "robust arms": "robust",
            "paper length": "paper-length"}
-_CELL = re.compile(r"^(?P<environment>.+?)(?:-p(?P<policy_seed>\d+))?$")
+_CELL = re.compile(  # read back what study.jobs.evaluation_cell writes
+    r"^(?P<environment>.+?)(?:-p(?P<policy_seed>\d+))?$")
 
 
 # --------------------------------------------------------------------------- IO

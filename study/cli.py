@@ -172,8 +172,8 @@ def main(argv: list[str] | None = None) -> int:
             eval_values = {k: v for k, v in values.items()
                            if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id", "sweep",
                                         "policy_seeds")}
-            policy_seeds = args.policy_seeds or [eval_values.pop("policy_seed", None)]
-            eval_values.pop("policy_seed", None)
+            single_policy_seed = eval_values.pop("policy_seed")
+            policy_seeds = args.policy_seeds or [single_policy_seed]
             configs = [build_config(EvalConfig, {**eval_values, "policy_seed": policy_seed},
                                     {"environment": env, "episodes": profile.eval_episodes})
                        for env in args.environments for policy_seed in policy_seeds]

@@ -175,12 +175,11 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
     if source.info.status != "FINISHED":
         problems.append(f"it is {source.info.status}, not FINISHED")
     imported = tags.get(tracking.TAG_SOURCE, "") != ""
-    if not problems and imported:
-        source_config = tracking.load_training_config(config.init_from, results_dir)
+    source_config = None if problems else tracking.load_training_config(config.init_from, results_dir)
+    if source_config is not None and imported:
         if any(getattr(source_config.ppo, f) != getattr(config.ppo, f) for f in NETWORK_FIELDS):
             problems.append(f"its network ({', '.join(f'ppo.{f}' for f in NETWORK_FIELDS)}) differs from this run's")
-    elif not problems:
-        source_config = tracking.load_training_config(config.init_from, results_dir)
+    elif source_config is not None:
         if source_config.seed != config.seed:
             problems.append(f"its seed is {source_config.seed}, not {config.seed}")
         # how the gradient and the lander's step are computed are not agent settings: either way
@@ -212,6 +211,12 @@ def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None
         wanted = f"{agent or '*'}-seed{'*' if seed is None else seed}"
         raise tracking.StoreError(f"no FINISHED training run {wanted} in profile {profile!r}; train it first")
     return sorted(newest.values(), key=lambda run: run.info.run_name)
+
+
+def evaluation_cell(config) -> str:
+    """An evaluation config's key in its receipt and run name: the environment, and `-p<seed>` for
+    a policy seed other than 0 (analysis/released.py reads it back)."""
+    return config.environment + (f"-p{config.policy_seed}" if config.policy_seed else "")
 
 
 def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
@@ -252,7 +257,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
         train_config = tracking.load_training_config(training_run.info.run_id, results_dir)
         summary = {}
         for config in configs:
-            cell = config.environment + (f"-p{config.policy_seed}" if config.policy_seed else "")
+            cell = evaluation_cell(config)
             tags = tracking.run_tags(config, stage, command or tracking.command_line(), profile=profile, **{
                 tracking.TAG_AGENT: train_tags[tracking.TAG_AGENT], tracking.TAG_SEED: train_tags[tracking.TAG_SEED],
                 tracking.TAG_ENVIRONMENT: config.environment, tracking.TAG_TRAINING_RUN: training_run.info.run_id,
@@ -284,8 +289,7 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
             "stage": stage, "profile": profile, "training_run_id": training_run.info.run_id,
             "seconds": round(sum(cell.pop("seconds") for cell in summary.values()), 1),
             "run_name": name, "git_commit": tracking.git_commit(),
-            "config_hashes": {config.environment + (f"-p{config.policy_seed}" if config.policy_seed else ""):
-                              config_hash(config) for config in configs},
+            "config_hashes": {evaluation_cell(config): config_hash(config) for config in configs},
             "environments": summary,
         }
         receipt_name = f"{name}/b{configs[0].attack.budget:g}" if sweep else name
@@ -327,7 +331,7 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
         tracking.log_config(run, config)
         run.log_params(source)
         run.log_metrics([fingerprint(agent, optimizer, config)], [checkpoint.updates or 0])
-        tracking.save_weights(run, {key: value.detach().clone() for key, value in agent.state_dict().items()})
+        tracking.save_weights(run, detached_state(agent))
         if optimizer is not None:
             tracking.save_weights(run, optimizer, "optimizer.pt")
     receipt = {

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import torch
 
 from study.config import EvalConfig, RunConfig
+from study.optim import detached_state
 
 SELECT_ENV_SEED = 50_000
 """first environment seed of the selection episodes (the study's evaluation starts at 10,000)"""
@@ -21,9 +22,7 @@ SELECT_ENV_SEED = 50_000
 
 def selection_environment(config: RunConfig) -> str:
     """Where a run's snapshots are scored: under its own training attack, else unattacked."""
-    if config.attack_norm is None:
-        return "nominal"
-    return f"{'mas' if config.adversary == 'mas' else 'random-full'}-{config.attack_norm}"
+    return "nominal" if config.attack_norm is None else f"{config.adversary}-{config.attack_norm}"
 
 
 @dataclass
@@ -51,5 +50,5 @@ class SnapshotSelector:
         self.scores.append((update, score))
         if score > self.best_score:
             self.best_score, self.best_update = score, update
-            self.best_state = {key: value.detach().clone() for key, value in agent.state_dict().items()}
+            self.best_state = detached_state(agent)
         return score

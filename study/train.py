@@ -51,7 +51,7 @@ class TrainResult:
     updates: list[dict]
     """statistics of every PPO update (study.ppo.ppo_update), with its env_steps"""
     optimizer_state: dict[str, torch.Tensor]
-    """Adam's state at the end (study.optim.FlatAdam.state_dict), saved beside the weights"""
+    """Adam's state at the end (study.optim.FlatAdam.state_dict; its fingerprint is logged, study/fingerprint.py)"""
     selection: SnapshotSelector
     """the selection's scores and best snapshot (none kept unless config.select_every)"""
 
