@@ -333,9 +333,9 @@ export: | $(NEED_PY) ## copy PROFILE's finished runs into results/PROFILE/export
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
 	$(PY) -m study export --profile $(PROFILE) --results-dir $(RESULTS)
 
-import: | $(NEED_PY) ## load results/PROFILE/exported-runs/ into the store (a fresh clone's agents, no retraining)
+import: | $(NEED_PY) ## load results/PROFILE/exported-runs/ into the store (a fresh clone's agents, no retraining; FULL_HISTORY=1: every metric point)
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
-	$(PY) -m study import --profile $(PROFILE) --results-dir $(RESULTS)
+	$(PY) -m study import --profile $(PROFILE) --results-dir $(RESULTS)$(if $(FULL_HISTORY), --full-history)
 
 status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE, time spent and an estimate of the time left
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))

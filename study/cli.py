@@ -121,6 +121,8 @@ def make_parser() -> argparse.ArgumentParser:
     imports.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
     imports.add_argument("--from", dest="source", type=Path,
                          help="folder of exported runs (default: <results>/<profile>/exported-runs)")
+    imports.add_argument("--full-history", action="store_true",
+                         help="every exported metric point (default: the training curves sampled, evaluations' summaries)")
     common(imports)
 
     status = commands.add_parser("status", help="jobs done, running and missing, time spent and left")
@@ -205,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
             from study.transfer import export_dir, import_runs
 
             source = args.source or export_dir(args.results_dir, args.profile)
-            mapping = import_runs(get_profile(args.profile).name, source, args.results_dir)
+            mapping = import_runs(get_profile(args.profile).name, source, args.results_dir, args.full_history)
             print(f"{len(mapping)} runs of {source} are in the store (experiment of profile {args.profile})")
             return 0
         if args.command == "status":

@@ -11,7 +11,8 @@ exported without its `model/` folder: its episodes and metrics travel, its weigh
 
 Import (`python -m study import --profile P --from DIR`): each exported run becomes a run of the
 profile's experiment in the current store (local SQLite or a server), with its params, tags,
-metrics, artifacts and status; the tag `study.original_run_id` keeps the exported id, and tags
+artifacts, status and the metric history a person browses in the UI (`browsed_history`; every
+point with `--full-history`); the tag `study.original_run_id` keeps the exported id, and tags
 that name another exported run (`study.training_run_id`) are mapped to the imported ids. The
 receipts are written again with the new ids, so make sees the jobs as done and a study moves to
 a new machine mid-way. Importing twice imports nothing the second time.
@@ -28,6 +29,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from study import tracking
@@ -39,6 +41,10 @@ RUN_ID_TAGS = (tracking.TAG_TRAINING_RUN, tracking.TAG_PARENT)
 """tags whose value is the id of another run of the study"""
 RUN_ID_RECEIPT_KEYS = ("run_id", "training_run_id")
 KEPT_MLFLOW_TAGS = ("mlflow.runName", tracking.TAG_PARENT)
+TAG_HISTORY = "study.imported_history"
+"""how much of the exported metric history an imported run holds: `full`, or `browsed-<points>`"""
+BROWSED_POINTS = 500
+"""the most points of one training curve that a default import keeps"""
 
 
 def export_dir(results_dir: Path, profile: str) -> Path:
@@ -89,6 +95,10 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
     run = store.get_run(run_id)
     if run.info.status != "FINISHED":
         raise StoreError(f"run {run_id} is {run.info.status}; only FINISHED runs are exported")
+    if run.data.tags.get(TAG_HISTORY, "full") != "full":
+        raise StoreError(f"run {run_id} was imported with part of its metric history "
+                         f"({run.data.tags[TAG_HISTORY]}); export from the folder it came from, or import "
+                         "it again with --full-history")
     with tempfile.TemporaryDirectory(dir=folder.parent if folder.parent.exists() else None) as tmp:
         staging = Path(tmp) / run_id
         (staging / "artifacts").mkdir(parents=True)
@@ -104,7 +114,7 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
                 continue
             store.download_artifacts(run_id, item.path, str(staging / "artifacts"))
         tags = {k: exported_ids.get(v, v) if k in RUN_ID_TAGS else v for k, v in run.data.tags.items()
-                if k != TAG_ORIGINAL and (not k.startswith("mlflow.") or k in KEPT_MLFLOW_TAGS)}
+                if k not in (TAG_ORIGINAL, TAG_HISTORY) and (not k.startswith("mlflow.") or k in KEPT_MLFLOW_TAGS)}
         info = {"run_id": exported_ids.get(run_id, run_id), "run_name": run.info.run_name, "status": run.info.status,
                 "start_time": run.info.start_time, "end_time": run.info.end_time,
                 "experiment": store.get_experiment(run.info.experiment_id).name,
@@ -114,8 +124,31 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
         shutil.move(str(staging), str(folder))  # a whole folder or none
 
 
-def import_runs(profile: str, source: Path, results_dir: Path) -> dict[str, str]:
-    """Import every exported run under `source` into the profile's experiment; returns {old id: new id}."""
+def browsed_history(metrics: pd.DataFrame, stage: str, points: int = BROWSED_POINTS) -> pd.DataFrame:
+    """The part of an exported run's metric history that a default import stores.
+
+    `metrics` has columns key, step, value, timestamp, sorted by key, step, timestamp (as exported).
+    A training run keeps every curve, each sampled to at most `points` evenly spaced points, the
+    first and the last kept (the last is the value the runs table shows). An evaluation's
+    per-episode values are a sample, not a curve: its run keeps the keys logged once (its
+    summaries), and its episodes stay in its episodes.parquet, where the analysis reads them.
+    Every value kept is an exported one, unchanged.
+    """
+    kept = []
+    for _, group in metrics.groupby("key", sort=True):
+        if stage == "train":
+            kept.append(group.iloc[np.unique(np.linspace(0, len(group) - 1, min(len(group), points)).round()
+                                              .astype(int))])
+        elif len(group) == 1:
+            kept.append(group)
+    return pd.concat(kept, ignore_index=True) if kept else metrics.iloc[:0]
+
+
+def import_runs(profile: str, source: Path, results_dir: Path, full_history: bool = False) -> dict[str, str]:
+    """Import every exported run under `source` into the profile's experiment; returns {old id: new id}.
+
+    Each run's metric history is `browsed_history` of the exported one, or all of it with `full_history`.
+    """
     from mlflow.entities import Metric, Param, RunTag
 
     source = Path(source)
@@ -135,6 +168,7 @@ def import_runs(profile: str, source: Path, results_dir: Path) -> dict[str, str]
         tags = {k: v for k, v in info["tags"].items() if k != "mlflow.runName"}
         tags = {k: mapping.get(v, v) if k in RUN_ID_TAGS else v for k, v in tags.items()}
         tags[TAG_ORIGINAL] = info["run_id"]
+        tags[TAG_HISTORY] = "full" if full_history else f"browsed-{BROWSED_POINTS}"
         run = store.create_run(experiment_id, start_time=info["start_time"], run_name=info["run_name"],
                                tags=tags)
         new_id = run.info.run_id
@@ -142,6 +176,8 @@ def import_runs(profile: str, source: Path, results_dir: Path) -> dict[str, str]
         for start in range(0, len(params), 100):
             store.log_batch(new_id, params=params[start:start + 100])
         metrics = pd.read_parquet(folder / "metrics.parquet")
+        if not full_history:
+            metrics = browsed_history(metrics, info["tags"].get(tracking.TAG_STAGE, ""))
         points = [Metric(k, float(v), int(ts), int(s)) for k, s, v, ts in
                   metrics[["key", "step", "value", "timestamp"]].itertuples(index=False)]
         for start in range(0, len(points), tracking.METRIC_BATCH):

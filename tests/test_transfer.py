@@ -4,11 +4,14 @@ import json
 import shutil
 
 import numpy as np
+import pandas as pd
+import pytest
 import torch
 
 from study import tracking
 from study.cli import main
-from study.transfer import TAG_ORIGINAL, export_dir
+from study.tracking import StoreError
+from study.transfer import BROWSED_POINTS, TAG_HISTORY, TAG_ORIGINAL, browsed_history, export_dir, export_runs
 
 
 def test_export_import_round_trip_on_a_fresh_store(tmp_path):
@@ -33,6 +36,7 @@ def test_export_import_round_trip_on_a_fresh_store(tmp_path):
     assert run.data.params == tracking.client(source).get_run(original_id).data.params
     history = [m.value for m in store.get_metric_history(new_id, "episode_return")]
     assert history == [m.value for m in tracking.client(source).get_metric_history(original_id, "episode_return")]
+    assert run.data.tags[TAG_HISTORY] == f"browsed-{BROWSED_POINTS}"
     # the imported agent acts exactly like the original one
     original, copy = tracking.load_agent(original_id, source), tracking.load_agent(new_id, fresh)
     obs = np.random.default_rng(0).normal(size=(32, 8)).astype(np.float32)
@@ -42,6 +46,22 @@ def test_export_import_round_trip_on_a_fresh_store(tmp_path):
     # evaluations point at the imported training run, in their tags and their receipt
     evaluations = tracking.finished_runs("smoke", "evaluate", fresh)
     assert {r.data.tags[tracking.TAG_TRAINING_RUN] for r in evaluations} == {new_id}
+    for evaluation in evaluations:  # its summary; its episodes are in episodes.parquet
+        assert set(evaluation.data.metrics) == {"mean_return"}
+    # an import with a sampled history is not a record to export from
+    with pytest.raises(StoreError, match="--full-history"):
+        export_runs("smoke", fresh)
+    # --full-history: every exported point, each metric's history as the source has it
+    full = tmp_path / "full"
+    assert main(["import", "--profile", "smoke", "--from", str(exported), "--results-dir", str(full),
+                 "--full-history"]) == 0
+    for run in tracking.finished_runs("smoke", "evaluate", full):
+        original = tracking.client(source).get_run(run.data.tags[TAG_ORIGINAL])
+        assert run.data.metrics == original.data.metrics and run.data.tags[TAG_HISTORY] == "full"
+        for key in original.data.metrics:
+            assert ([(m.step, m.value) for m in tracking.client(full).get_metric_history(run.info.run_id, key)]
+                    == [(m.step, m.value) for m in tracking.client(source).get_metric_history(
+                        original.info.run_id, key)]), key
     eval_receipt = json.loads((fresh / "smoke/receipts/evaluate/nominal-seed0.json").read_text())
     assert eval_receipt["training_run_id"] == new_id
     # written after the training receipt it depends on, or make would evaluate again
@@ -76,3 +96,23 @@ def test_a_study_carried_on_elsewhere_exports_only_its_new_runs_under_the_first_
     sweep_receipt = json.loads((committed / "receipts/sweep/nominal-seed0/b0.5.json").read_text())
     assert sweep_receipt["training_run_id"] == original_id
     assert sweep_receipt["environments"]["mas-l1"]["run_id"] == new_runs[0]["run_id"]
+
+
+def test_a_browsed_history_keeps_exported_points_the_first_and_last_of_each_curve_and_evaluation_summaries():
+    rng = np.random.default_rng(3)
+    curve = pd.DataFrame({"key": "episode_return", "step": np.arange(1, 1201), "value": rng.normal(size=1200),
+                          "timestamp": np.arange(1200) + 10})
+    short = pd.DataFrame({"key": "update_approx_kl", "step": np.arange(1, 41), "value": rng.normal(size=40),
+                          "timestamp": np.arange(40)})
+    summary = pd.DataFrame({"key": "mean_return", "step": [1200], "value": [1.5], "timestamp": [99]})
+    metrics = pd.concat([curve, summary, short], ignore_index=True).sort_values(["key", "step", "timestamp"])
+    kept = browsed_history(metrics, "train", points=100)
+    sampled = kept[kept.key == "episode_return"]
+    assert len(sampled) == 100 and sampled.step.iloc[0] == 1 and sampled.step.iloc[-1] == 1200
+    assert np.all(np.diff(sampled.step) >= 12) and np.all(np.diff(sampled.step) <= 13)  # evenly spaced
+    merged = sampled.merge(curve, on=["key", "step"], suffixes=("", "_exported"))
+    assert len(merged) == 100 and (merged.value == merged.value_exported).all()  # exported values, unchanged
+    assert kept[kept.key == "update_approx_kl"].step.tolist() == list(range(1, 41))  # shorter: all of it
+    assert kept[kept.key == "mean_return"].value.tolist() == [1.5]
+    evaluation = browsed_history(metrics, "evaluate", points=100)
+    assert evaluation.key.tolist() == ["mean_return"]
