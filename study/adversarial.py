@@ -13,7 +13,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from study.attack import AttackResult, mas_attack, random_attack
+from study.attack import AttackResult, random_attack
+from study.fast_attack import mas_attack
 from study.config import AttackConfig
 
 NORM_ORDERS = {"l1": 1.0, "l2": 2.0, "linf": float("inf")}

@@ -1,35 +1,13 @@
-"""Action-space attacks: the MAS attack of the authors' code, its random control, projections.
+"""Action-space attacks: the MAS attack of the authors' code, its random control, the projections.
 
-Method
-------
-The attacker sees the agent's Gaussian policy at the current state, mean ``mu`` and standard
-deviation ``s`` (per action dimension), and the action ``a_t`` the agent sampled from it. It
-moves the action away from where the policy puts its probability mass and executes the moved
-action instead. As in the authors' released code (ChainerRL ``ppo_inference.py`` / ``norms.py``,
-see docs/method.md, "The MAS attack"):
+This module is the method, written once to be read: ``mas_attack`` states the attack step by step
+the way the paper's Section III and the authors' released code compute it (docs/method.md,
+section 2, holds the long form and the code it follows), in plain torch. Training and evaluation
+call ``study.fast_attack.mas_attack``, the same attack bit for bit at a fraction of the cost,
+which tests/test_attack.py checks against this one.
 
-1. Start point: ``a0 = clip(a_t, low, high)``.
-2. Objective: the policy **density** (not its log), one action dimension at a time. Its gradient
-   has the closed form
-
-       d/da N(a; mu, s) = -(a - mu) / (s^3 sqrt(2 pi)) * exp(-(a - mu)^2 / (2 s^2)),
-
-   which is what autograd of the density gives; we use the closed form because it is much
-   cheaper. The attack does gradient **descent**, ``a <- a - alpha * grad``, which pushes every
-   coordinate away from the mean along ``sign(a - mu)``. A coordinate exactly at the mean never
-   moves.
-3. Loop: two steps, then more steps while the sample's last step moved some coordinate by more
-   than ``tolerance``, at most ``max_iterations`` more. The iterate is not clipped in the loop.
-4. Projection, once: ``delta = P_B(a_K - a0)`` onto the l1, l2 or l-infinity ball of radius
-   ``B`` (the budget), by the exact Euclidean projections below.
-5. Executed action: ``clip(a0 + delta, low, high)``.
-
-The random control (``random_attack``) spends the same budget in a random direction: a direction
-uniform on the unit sphere of the chosen norm, scaled to a uniformly random fraction of ``B``.
-
-Conventions: all functions take torch tensors batched over any leading dimensions; the last
-dimension is the action. They run under ``torch.no_grad`` on the CPU and return the action's dtype
-(float32 or float64; the numpy arithmetic inside is the same bits as torch's).
+Conventions: every function takes torch tensors batched over any leading dimensions, the last
+dimension being the action; runs under ``torch.no_grad`` on the CPU; returns the action's dtype.
 """
 
 from __future__ import annotations
@@ -38,7 +16,6 @@ import math
 import operator
 from typing import Callable, NamedTuple
 
-import numpy as np
 import torch
 
 __all__ = [
@@ -138,14 +115,8 @@ def _project_l2(delta: torch.Tensor, radius: float) -> torch.Tensor:
         outside = length > radius
         return torch.where(outside, delta * (radius / length.where(outside, 1.0)), delta)
     # Divide by max(1, length / radius): exactly 1 inside the ball, on its boundary and for a
-    # zero row, so the identity there is exact. The norm is torch's (numpy sums in another order);
-    # the division and the maximum are correctly rounded or exact, so numpy gives torch's bits at
-    # a fifth of the cost on the attack's (16, 2) batch.
-    scale = length.detach().numpy()
-    with np.errstate(over="ignore", invalid="ignore"):  # torch's silence for huge or inf rows
-        np.true_divide(scale, radius, out=scale)
-        np.maximum(scale, 1.0, out=scale)
-        return torch.from_numpy(np.divide(delta.detach().numpy(), scale))
+    # zero row, so the identity there is exact.
+    return delta / (length / radius).clamp(min=1.0)
 
 
 def _project_linf(delta: torch.Tensor, radius: float) -> torch.Tensor:
@@ -157,30 +128,17 @@ def _project_linf(delta: torch.Tensor, radius: float) -> torch.Tensor:
 def _project_l1(delta: torch.Tensor, radius: float) -> torch.Tensor:
     if radius == 0.0:
         return torch.zeros_like(delta)
-    with np.errstate(invalid="ignore", over="ignore"):  # torch's silence for inf entries
-        return torch.from_numpy(_project_l1_array(delta.detach().numpy(), radius))
-
-
-def _project_l1_array(delta: np.ndarray, radius: float) -> np.ndarray:
-    """The l1 projection in numpy (its sixteen operations on a (16, 2) batch cost a third of
-    torch's). The same bits as in torch: the prefix sums run in float64 as torch's cumsum does
-    for float32, and the rest is sorting, comparing and correctly rounded arithmetic."""
     if radius == math.inf:
-        return delta.copy()
-    magnitude = np.abs(delta)
-    inside = np.add.reduce(magnitude, axis=-1, keepdims=True) <= radius
-    sorted_magnitude = np.sort(magnitude, axis=-1)[..., ::-1]
+        return delta.clone()
+    magnitude = delta.abs()
+    inside = magnitude.sum(dim=-1, keepdim=True) <= radius
+    sorted_magnitude = magnitude.sort(dim=-1, descending=True).values
     largest = sorted_magnitude[..., :1]
-    rank = np.arange(1, delta.shape[-1] + 1, dtype=delta.dtype)
+    rank = torch.arange(1, delta.shape[-1] + 1, dtype=delta.dtype)
     # theta - u_1 = max_j (C_j - radius) / j with C_j = sum_{k <= j} (u_k - u_1) <= 0
-    shifted = np.cumsum(sorted_magnitude - largest, axis=-1, dtype=np.float64).astype(delta.dtype)
-    np.subtract(shifted, radius, out=shifted)
-    np.divide(shifted, rank, out=shifted)
-    shifted_threshold = np.maximum.reduce(shifted, axis=-1, keepdims=True)
-    shrunk = np.subtract(magnitude, largest)  # |v_i| - theta, >= 0, below
-    np.subtract(shrunk, shifted_threshold, out=shrunk)
-    np.maximum(shrunk, 0.0, out=shrunk)
-    return np.where(inside, delta, np.sign(delta) * shrunk)
+    shifted_threshold = ((sorted_magnitude - largest).cumsum(dim=-1) - radius).div(rank).amax(dim=-1, keepdim=True)
+    shrunk = (magnitude - largest - shifted_threshold).clamp(min=0.0)  # |v_i| - theta, >= 0
+    return torch.where(inside, delta, delta.sign() * shrunk)
 
 
 def project_l2(delta: torch.Tensor, radius: float) -> torch.Tensor:
@@ -225,7 +183,7 @@ def project_l1(delta: torch.Tensor, radius: float) -> torch.Tensor:
     support's magnitudes lie within ``radius`` of ``u_1``, so the rounding error is of the order
     of ``eps * radius`` rather than ``eps * ||v||``; when only one coordinate survives it gets
     exactly ``radius``. Rows with ``||v||_1 <= radius`` are returned unchanged, exactly.
-    O(d log d) per row, vectorised over the batch; computed in numpy, so ``delta`` is a CPU tensor.
+    O(d log d) per row, vectorised over the batch.
 
     In 2-D this often zeroes the smaller coordinate, so l1 attacks tend to spend the whole budget
     on one actuator. Shapes and radius as in ``project_l2``; ``radius == 0`` returns zeros.
@@ -243,7 +201,8 @@ PROJECTIONS: dict[str, Callable[[torch.Tensor, float], torch.Tensor]] = {
 }
 """Public, checked projections by norm name: ``PROJECTIONS[norm](delta, radius)``."""
 
-_UNCHECKED_PROJECTIONS = {"l1": _project_l1, "l2": _project_l2, "linf": _project_linf}
+UNCHECKED_PROJECTIONS = {"l1": _project_l1, "l2": _project_l2, "linf": _project_linf}
+"""The same projections without the argument checks (for callers that made them)."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -251,60 +210,26 @@ _UNCHECKED_PROJECTIONS = {"l1": _project_l1, "l2": _project_l2, "linf": _project
 # ----------------------------------------------------------------------------------------------
 
 
-@torch.no_grad()
-def mas_attack(
-    action: torch.Tensor,
-    mean,
-    std,
-    *,
-    norm: str,
-    budget: float,
-    step_size: float = 3.0,
-    tolerance: float = -math.inf,
-    max_iterations: int = 25,
-    low: float = -1.0,
-    high: float = 1.0,
-) -> AttackResult:
-    """MAS attack (Lee et al. 2020) as the authors' released code computes it.
+class MasArguments(NamedTuple):
+    """The arguments of ``mas_attack``, checked; mean and std as tensors of the action's dtype."""
 
-    Shapes: ``action`` is ``(..., d)``; ``mean`` and ``std`` broadcast to it (typically ``mean``
-    has the action's shape and ``std`` is ``(d,)``, a state-independent standard deviation).
-    They are cast to the action's dtype and device.
+    action: torch.Tensor
+    mean: torch.Tensor
+    std: torch.Tensor
+    norm: str
+    budget: float
+    step_size: float
+    tolerance: float
+    max_iterations: int
+    low: float
+    high: float
 
-    Per sample:
 
-    1. ``a0 = clip(action, low, high)``, ``a = a0``.
-    2. One step is gradient descent on the Gaussian density, per dimension:
-       ``a <- a - step_size * grad``, ``grad = -(a - mu) / (s^3 sqrt(2 pi)) *
-       exp(-(a - mu)^2 / (2 s^2))``. The constants ``step_size / (s^3 sqrt(2 pi))`` and
-       ``-1 / (2 s^2)`` are computed once, before the loop.
-    3. Two steps are always taken. Then, while some coordinate of the sample moved by more than
-       ``tolerance`` (strictly) in its last step, another step is taken, at most
-       ``max_iterations`` more. In a batch, converged samples are frozen (masked) while the
-       others go on, so a batched call gives what one call per sample gives; the loop exits as
-       soon as no sample is active. No clipping inside the loop.
-    4. ``delta = P_budget(a - a0)`` with the exact projection of ``norm`` (``PROJECTIONS``).
-    5. Executed action ``clip(a0 + delta, low, high)``.
+def check_mas_arguments(action, mean, std, norm, budget, step_size, tolerance, max_iterations, low,
+                        high) -> MasArguments:
+    """``mas_attack``'s arguments checked (all but std's values: see ``density_constants``).
 
-    ``tolerance`` may be any non-NaN float. The default ``-inf`` is the released code's loop:
-    it evaluates ``.any()`` before comparing with epsilon, so its test is a boolean against 0.1
-    and in practice never stops early (docs/method.md, "The MAS attack"); every sample then takes
-    all ``2 + max_iterations`` steps (this path needs no mask and no host sync). The ablation
-    chose it (a robust agent trained under it moves beyond the CIs of one trained with 0.1).
-    ``tolerance=0.1`` follows the paper's stated intent (iterate "until the adversarial actions
-    saturate", stop once no coordinate moves by more than 0.1).
-    ``tolerance=inf`` gives exactly two steps.
-
-    ``budget`` may be ``inf`` (no projection). Returns ``AttackResult(action, delta,
-    iterations)``; ``iterations`` (int64, shape ``action.shape[:-1]``) counts the steps per
-    sample including the first two. Runs under ``torch.no_grad`` in the action's dtype, on the
-    CPU (the steps run in numpy, see ``_descend``).
-
-    Raises ``ValueError`` (naming the argument) for a negative/NaN budget, a negative/NaN/
-    infinite step_size, a negative or non-integer max_iterations, a NaN tolerance, an unknown
-    norm, an action that is not a float32 or float64 CPU tensor, a mean or std that does not
-    broadcast to the action's shape, a std that is not positive and finite everywhere (or so
-    small that ``1 / std^3`` overflows in the dtype), or ``low >= high``.
+    Raises ``ValueError`` naming the argument, as ``mas_attack`` documents.
     """
     action = _check_vector_tensor(action, "action")
     norm = _check_norm(norm)
@@ -326,116 +251,106 @@ def mas_attack(
     if action.device.type != "cpu" or action.dtype not in (torch.float32, torch.float64):
         raise ValueError(f"action must be a float32 or float64 CPU tensor, got {action.dtype} "
                          f"on {action.device}")
-
-    dtype = action.dtype
-    mean = torch.as_tensor(mean, dtype=dtype).detach()
-    std = torch.as_tensor(std, dtype=dtype).detach()
+    mean = torch.as_tensor(mean, dtype=action.dtype).detach()
+    std = torch.as_tensor(std, dtype=action.dtype).detach()
     for name, tensor in (("mean", mean), ("std", std)):
         if not _broadcasts_to(tensor.shape, action.shape):
             raise ValueError(
                 f"{name} of shape {tuple(tensor.shape)} does not broadcast to the action's "
                 f"shape {tuple(action.shape)}"
             )
-    gain, curvature = _density_constants(std, step_size)
-
-    # clip, subtract, add: exact or correctly rounded, so numpy gives torch's bits (see _descend)
-    start = np.minimum(np.maximum(action.detach().numpy(), low), high)
-    with np.errstate(over="ignore", invalid="ignore"):  # as silent as torch, for points far out
-        point, iterations = _descend(start, mean.numpy(), gain, curvature, tolerance=tolerance,
-                                     max_iterations=max_iterations)
-    delta = _UNCHECKED_PROJECTIONS[norm](torch.from_numpy(point - start), budget)
-    executed = np.minimum(np.maximum(start + delta.numpy(), low), high)
-    return AttackResult(action=torch.from_numpy(executed), delta=delta,
-                        iterations=torch.from_numpy(iterations))
+    return MasArguments(action, mean, std, norm, budget, step_size, tolerance, max_iterations, low, high)
 
 
-_last_constants: list = [None, None]  # [key, (gain, curvature)] of the last std seen
-
-
-def _density_constants(std: torch.Tensor, step_size: float) -> tuple[np.ndarray, np.ndarray]:
-    """The constants of one descent step (see ``_descend``), read-only numpy arrays of std's shape:
+def density_constants(std: torch.Tensor, step_size: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two constants of a descent step, tensors of std's shape:
 
         gain = step_size / (s^3 sqrt(2 pi)),  curvature = -1 / (2 s^2).
 
-    Raises ``ValueError`` unless std is positive and finite everywhere and ``1 / std^3`` is
-    finite. The constants of the last std are kept: std changes only when the policy is updated,
-    and the attack runs at every environment step.
+    Raises ``ValueError`` unless std is positive and finite everywhere and ``1 / std^3`` is finite.
     """
-    key = (std.numpy().tobytes(), std.shape, std.dtype, step_size)
-    if _last_constants[0] == key:
-        return _last_constants[1]
     smallest_std, largest_std = torch.aminmax(std)  # NaN propagates, so NaN fails below
     if not (float(smallest_std) > 0.0 and float(largest_std) < math.inf):
         raise ValueError("std must be positive and finite everywhere")
     gain = std.pow(-3).mul_(step_size / _SQRT_TWO_PI)
     if not float(gain.max()) < math.inf:
         raise ValueError(f"std is too small for {std.dtype}: 1 / std^3 overflows")
-    curvature = std.pow(-2).mul_(-0.5)
-    constants = (gain.numpy(), curvature.numpy())
-    for array in constants:
-        array.flags.writeable = False
-    _last_constants[:] = [key, constants]
-    return constants
+    return gain, std.pow(-2).mul_(-0.5)
 
 
-def _filled(shape: tuple, values: np.ndarray) -> np.ndarray:
-    """A new array of `shape` holding `values` broadcast (np.broadcast_to(...).copy() costs more)."""
-    array = np.empty(shape, dtype=values.dtype)
-    array[...] = values
-    return array
+@torch.no_grad()
+def mas_attack(
+    action: torch.Tensor,
+    mean,
+    std,
+    *,
+    norm: str,
+    budget: float,
+    step_size: float = 3.0,
+    tolerance: float = -math.inf,
+    max_iterations: int = 25,
+    low: float = -1.0,
+    high: float = 1.0,
+) -> AttackResult:
+    """MAS attack (Lee et al. 2020) as the authors' released code computes it.
 
+    The attacker sees the agent's Gaussian policy at the current state, mean ``mu`` and standard
+    deviation ``s`` per action dimension, and the action the agent sampled; it moves the action
+    away from where the policy puts its probability mass and executes the moved action. Shapes:
+    ``action`` is ``(..., d)``; ``mean`` and ``std`` broadcast to it (typically ``mean`` has the
+    action's shape and ``std`` is ``(d,)``). Per sample:
 
-def _descend(start: np.ndarray, mean: np.ndarray, gain: np.ndarray, curvature: np.ndarray, *,
-             tolerance: float, max_iterations: int) -> tuple[np.ndarray, np.ndarray]:
-    """The attack's gradient steps from ``start`` (``(..., d)``): the end point and the steps per
-    sample (int64, ``start.shape[:-1]``); the loop of ``mas_attack``, steps 2 and 3.
+    1. Start point ``a0 = clip(action, low, high)``; ``a = a0``.
+    2. One step is gradient **descent** on the policy **density** (not its log), per dimension:
+       ``a <- a - step_size * d/da N(a; mu, s)`` with the closed form
+       ``d/da N(a; mu, s) = -(a - mu) / (s^3 sqrt(2 pi)) * exp(-(a - mu)^2 / (2 s^2))``
+       (autograd's value, at a fraction of its cost). It pushes every coordinate away from the
+       mean along ``sign(a - mu)``; a coordinate exactly at the mean never moves.
+    3. Two steps, then another while some coordinate of the sample moved by more than
+       ``tolerance`` (strictly) in its last step, at most ``max_iterations`` more. Converged
+       samples are frozen while the others go on, so a batched call gives what one call per
+       sample gives. No clipping inside the loop.
+    4. One projection: ``delta = P_budget(a - a0)``, the exact Euclidean projection of ``norm``.
+    5. Executed action ``clip(a0 + delta, low, high)``.
 
-    Why numpy: a step is seven elementwise operations on a few dozen numbers, and the attack takes
-    27 of them per environment step, so the per-call overhead is the whole cost; numpy's in-place
-    ufuncs on preallocated arrays cost a fraction of torch's. The exponential alone is torch's
-    (``exp_`` on a tensor sharing the array's memory): numpy's differs from it in the last bit for
-    about a quarter of the inputs, and the attacks must stay the ones the study's runs were made
-    with. Subtraction, multiplication and addition are correctly rounded in both, so the result
-    is bit for bit what the same steps in torch give (tests/test_attack.py).
+    ``tolerance``: the default ``-inf`` is the released code's loop, whose test evaluates
+    ``.any()`` before comparing with epsilon and so never stops early (docs/method.md, section 2):
+    every sample takes all ``2 + max_iterations`` steps; the ablation chose it.
+    ``tolerance=0.1`` is the paper's stated intent (iterate "until the adversarial actions
+    saturate"); ``tolerance=inf`` gives exactly two steps. ``budget`` may be ``inf`` (no
+    projection). ``iterations`` counts the steps per sample including the first two.
+
+    Raises ``ValueError`` (naming the argument) for a negative/NaN budget, a negative/NaN/
+    infinite step_size, a negative or non-integer max_iterations, a NaN tolerance, an unknown
+    norm, an action that is not a float32 or float64 CPU tensor, a mean or std that does not
+    broadcast to the action's shape, a std that is not positive and finite everywhere (or so
+    small that ``1 / std^3`` overflows in the dtype), or ``low >= high``.
     """
-    point = np.array(start)  # a copy, in start's dtype
-    offset, step = np.empty_like(point), np.empty_like(point)
-    exp_in_place = torch.from_numpy(step).exp_
-    # the constants at the point's shape: ufuncs of equal shapes take numpy's fastest loop
-    mean, gain, curvature = (_filled(point.shape, a) for a in (mean, gain, curvature))
+    args = check_mas_arguments(action, mean, std, norm, budget, step_size, tolerance, max_iterations, low, high)
+    gain, curvature = density_constants(args.std, args.step_size)
 
-    def take_step() -> np.ndarray:
-        """step = -step_size * d/da N(a; mean, std) at point, elementwise; point += step."""
-        np.subtract(point, mean, out=offset)
-        np.multiply(offset, offset, out=step)
-        np.multiply(step, curvature, out=step)
-        exp_in_place()
-        np.multiply(step, gain, out=step)
-        np.multiply(step, offset, out=step)
-        return step
+    def descent_step(a: torch.Tensor) -> torch.Tensor:
+        """-step_size * d/da N(a; mu, s), elementwise."""
+        offset = a - args.mean
+        return (offset * offset).mul_(curvature).exp_().mul_(gain).mul_(offset)
 
-    batch_shape = point.shape[:-1]
-    np.add(point, take_step(), out=point)
-    np.add(point, take_step(), out=point)
-    if max_iterations == 0 or tolerance == math.inf:
-        return point, np.full(batch_shape, 2, dtype=np.int64)
-    if tolerance == -math.inf:
-        # Faithful-to-code: every sample takes every step, so no mask and no early exit.
-        for _ in range(max_iterations):
-            np.add(point, take_step(), out=point)
-        return point, np.full(batch_shape, 2 + max_iterations, dtype=np.int64)
-    # active: (..., 1) bool, the samples whose last step moved a coordinate by > tolerance.
-    active = np.abs(step).max(axis=-1, keepdims=True) > tolerance
-    iterations = np.full((*batch_shape, 1), 2, dtype=np.int64)
-    for _ in range(max_iterations):
-        if not active.any():  # early exit
-            break
-        # Steps are finite (gain is), so zeroing the converged rows' steps freezes them.
-        np.multiply(take_step(), active, out=step)
-        np.add(point, step, out=point)
-        iterations += active
-        active &= np.abs(step).max(axis=-1, keepdims=True) > tolerance
-    return point, iterations.squeeze(-1)
+    start = args.action.clamp(args.low, args.high)
+    point = start + descent_step(start)
+    last_step = descent_step(point)
+    point = point + last_step
+    iterations = torch.full((*start.shape[:-1], 1), 2, dtype=torch.int64)
+    if args.max_iterations and args.tolerance != math.inf:
+        active = last_step.abs().amax(dim=-1, keepdim=True) > args.tolerance
+        for _ in range(args.max_iterations):
+            if not bool(active.any()):
+                break
+            last_step = descent_step(point).mul_(active)
+            point = point + last_step
+            iterations += active
+            active &= last_step.abs().amax(dim=-1, keepdim=True) > args.tolerance
+    delta = UNCHECKED_PROJECTIONS[args.norm](point - start, args.budget)
+    return AttackResult(action=(start + delta).clamp(args.low, args.high), delta=delta,
+                        iterations=iterations.squeeze(-1))
 
 
 # ----------------------------------------------------------------------------------------------

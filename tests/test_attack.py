@@ -3,7 +3,8 @@
 The projections are checked against references computed another way in float64 (bisection on the
 soft threshold for l1, rescaling for l2, clipping for l-infinity) and against the optimality
 conditions of a Euclidean projection. The MAS attack is checked against a plain scalar python
-re-implementation of the authors' loop (math module, one sample at a time).
+re-implementation of the authors' loop (math module, one sample at a time). The fast path that
+training and evaluation call (study.fast_attack) is checked bit for bit against study.attack.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from study import fast_attack
 from study.attack import (
     PROJECTIONS,
     AttackResult,
@@ -434,65 +436,9 @@ def test_mas_no_grad_and_dtype():
 
 
 
-def torch_descent(start, mean, std, step_size, tolerance, max_iterations):
-    """The attack's steps as torch operations, the way the study computed them before they moved
-    to numpy: the end point and the steps per sample."""
-    gain = std.pow(-3).mul_(step_size / math.sqrt(2.0 * math.pi))
-    curvature = std.pow(-2).mul_(-0.5)
-
-    def step_of(point):
-        offset = point - mean
-        step = offset * offset
-        return step.mul_(curvature).exp_().mul_(gain).mul_(offset)
-
-    point = start + step_of(start)
-    last_step = step_of(point)
-    point.add_(last_step)
-    iterations = torch.full((*start.shape[:-1], 1), 2, dtype=torch.int64)
-    if max_iterations and tolerance != math.inf:
-        active = torch.linalg.vector_norm(last_step, ord=math.inf, dim=-1, keepdim=True) > tolerance
-        for _ in range(max_iterations):
-            if not bool(active.any()):
-                break
-            last_step = step_of(point).mul_(active)
-            point.add_(last_step)
-            iterations += active
-            active &= torch.linalg.vector_norm(last_step, ord=math.inf, dim=-1, keepdim=True) > tolerance
-    return point, iterations.squeeze(-1)
-
-
-
-def torch_project_l1(delta: torch.Tensor, radius: float) -> torch.Tensor:
-    """The l1 projection as torch operations, the way the study computed it before it moved to numpy."""
-    if radius == 0.0:
-        return torch.zeros_like(delta)
-    magnitude = delta.abs()
-    inside = magnitude.sum(dim=-1, keepdim=True) <= radius
-    sorted_magnitude = magnitude.sort(dim=-1, descending=True).values
-    largest = sorted_magnitude[..., :1]
-    rank = torch.arange(1, delta.shape[-1] + 1, dtype=delta.dtype)
-    threshold = (sorted_magnitude - largest).cumsum_(dim=-1).sub_(radius).div_(rank).amax(dim=-1, keepdim=True)
-    shrunk = (magnitude - largest).sub_(threshold).clamp_(min=0.0)
-    return torch.where(inside, delta, delta.sign().mul_(shrunk))
-
-
-def torch_project_l2(delta: torch.Tensor, radius: float) -> torch.Tensor:
-    """The l2 projection as torch operations, the way the study computed it before its division moved to numpy."""
-    if radius == 0.0:
-        return torch.zeros_like(delta)
-    length = torch.linalg.vector_norm(delta, dim=-1, keepdim=True)
-    if radius < torch.finfo(delta.dtype).tiny:
-        outside = length > radius
-        return torch.where(outside, delta * (radius / length.where(outside, 1.0)), delta)
-    return delta / length.div_(radius).clamp_(min=1.0)
-
-
-TORCH_PROJECTIONS = {"l1": torch_project_l1, "l2": torch_project_l2}
-
-
 @SETTINGS
 @given(
-    norm=st.sampled_from(sorted(TORCH_PROJECTIONS)),
+    norm=st.sampled_from(["l1", "l2"]),
     seed=st.integers(0, 2**31 - 1),
     batch=st.integers(1, 40),
     d=st.integers(1, 4),
@@ -501,14 +447,14 @@ TORCH_PROJECTIONS = {"l1": torch_project_l1, "l2": torch_project_l2}
     ties=st.booleans(),
     dtype=st.sampled_from([torch.float32, torch.float64]),
 )
-def test_projections_in_numpy_equal_torch_bit_for_bit(norm, seed, batch, d, scale, radius, ties, dtype):
+def test_fast_projections_equal_the_reference_bit_for_bit(norm, seed, batch, d, scale, radius, ties, dtype):
     gen = torch.Generator().manual_seed(seed)
     delta = torch.randn(batch, d, generator=gen, dtype=dtype) * scale
     if ties:  # equal magnitudes and exact zeros, where a sort or a sum could tell orders apart
         delta[:, -1] = -delta[:, 0]
         delta[0] = 0.0
-    expected = TORCH_PROJECTIONS[norm](delta.clone(), radius)
-    projected = PROJECTIONS[norm](delta, radius)
+    expected = PROJECTIONS[norm](delta.clone(), radius)
+    projected = fast_attack.PROJECTIONS[norm](delta, radius)
     assert torch.equal(projected, expected) and projected.dtype == dtype
     assert torch.equal(torch.signbit(projected), torch.signbit(expected))
 
@@ -523,23 +469,20 @@ def test_projections_in_numpy_equal_torch_bit_for_bit(norm, seed, batch, d, scal
     max_iterations=st.sampled_from([0, 1, 5, 25]),
     dtype=st.sampled_from([torch.float32, torch.float64]),
 )
-def test_mas_equals_the_same_attack_in_torch_bit_for_bit(seed, batch, d, norm, budget, tolerance, max_iterations,
-                                                        dtype):
-    """The numpy steps change the attack's cost, not one bit of its result (the study's runs were
-    made with torch's): batch sizes that are and are not multiples of a SIMD width."""
+def test_fast_mas_equals_the_reference_bit_for_bit(seed, batch, d, norm, budget, tolerance, max_iterations, dtype):
+    """study.fast_attack changes the attack's cost, not one bit of its result: batch sizes that are
+    and are not multiples of a SIMD width, every norm, loop and dtype."""
     gen = torch.Generator().manual_seed(seed)
     mean = torch.randn(batch, d, generator=gen, dtype=dtype)
     std = torch.rand(d, generator=gen, dtype=dtype) * 1.2 + 0.05
     action = mean + std * torch.randn(batch, d, generator=gen, dtype=dtype) * 3.0
-    result = mas_attack(action, mean, std, norm=norm, budget=budget, tolerance=tolerance,
-                        max_iterations=max_iterations)
-    start = action.clamp(-1.0, 1.0)
-    point, iterations = torch_descent(start, mean, std, 3.0, tolerance, max_iterations)
-    delta = TORCH_PROJECTIONS.get(norm, PROJECTIONS[norm])(point - start, budget)  # linf is torch's clamp
-    assert torch.equal(result.delta, delta)
-    assert torch.equal(result.action, (start + delta).clamp(-1.0, 1.0))
-    assert torch.equal(result.iterations, iterations)
-    assert result.action.dtype == result.delta.dtype == dtype
+    kwargs = dict(norm=norm, budget=budget, tolerance=tolerance, max_iterations=max_iterations)
+    fast, reference = fast_attack.mas_attack(action, mean, std, **kwargs), mas_attack(action, mean, std, **kwargs)
+    for name in AttackResult._fields:
+        assert torch.equal(getattr(fast, name), getattr(reference, name)), name
+        assert torch.equal(torch.signbit(getattr(fast, name)), torch.signbit(getattr(reference, name))), name
+    assert fast.action.dtype == fast.delta.dtype == dtype
+
 
 # ----------------------------------------------------------------------------------------------
 # random control
@@ -654,6 +597,8 @@ BAD_CALLS = [
 
 
 @pytest.mark.parametrize("name,call", BAD_CALLS, ids=[f"{i}-{name}" for i, (name, _) in enumerate(BAD_CALLS)])
-def test_bad_arguments_raise_value_error_naming_the_argument(name, call):
+@pytest.mark.parametrize("mas", [mas_attack, fast_attack.mas_attack], ids=["reference", "fast"])
+def test_bad_arguments_raise_value_error_naming_the_argument(name, call, mas, monkeypatch):
+    monkeypatch.setitem(globals(), "mas_attack", mas)  # the calls above look mas_attack up when they run
     with pytest.raises(ValueError, match=name):
         call()
