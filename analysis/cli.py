@@ -341,7 +341,7 @@ def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir:
     A norm whose robust agent was not trained (an ablation arm without robust-l2) is left out, with a note.
     """
     from analysis.rollouts import rollout_gif
-    from study import tracking
+    from study import trained_agent, tracking
 
     seed = profile.seeds[0] if seed is None else seed
     agents = {}
@@ -350,7 +350,7 @@ def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir:
         runs = [r for r in tracking.finished_runs(profile.name, "train", results_dir, agent_kind=kind, seed=str(seed))
                 if r.info.run_name == name]
         if runs:
-            agents[kind] = tracking.load_agent(runs[0].info.run_id, results_dir)
+            agents[kind] = trained_agent.load_agent(runs[0].info.run_id, results_dir)
     norms = [norm for norm in ("l1", "l2") if f"robust-{norm}" in agents]
     if "nominal" not in agents or not norms:
         raise StoreError(f"profile {profile.name!r} has no FINISHED nominal and robust training runs named "

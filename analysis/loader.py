@@ -32,7 +32,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from study import tracking
+from study import tracked_run, tracking
 from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile
 from study.atomic import write_bytes_atomic
 from study.tracking import StoreError
@@ -100,18 +100,18 @@ def _records(profile: str, stage: str, results_dir: Path) -> list[RunRecord]:
     for run in tracking.finished_runs(profile, stage, results_dir):
         tags = run.data.tags
         try:
-            seed = int(tags[tracking.TAG_SEED])
-            kind = tags[tracking.TAG_AGENT]
+            seed = int(tags[tracked_run.TAG_SEED])
+            kind = tags[tracked_run.TAG_AGENT]
         except (KeyError, ValueError):
             continue  # not a run of the study's shape
         out.append(RunRecord(
             run_id=run.info.run_id, stage=stage, kind=kind, seed=seed,
-            environment=tags.get(tracking.TAG_ENVIRONMENT) if stage == "evaluate" else None,
-            config_hash=tags.get(tracking.TAG_HASH, ""),
-            training_run_id=tags.get(tracking.TAG_TRAINING_RUN) if stage == "evaluate" else None,
+            environment=tags.get(tracked_run.TAG_ENVIRONMENT) if stage == "evaluate" else None,
+            config_hash=tags.get(tracked_run.TAG_HASH, ""),
+            training_run_id=tags.get(tracked_run.TAG_TRAINING_RUN) if stage == "evaluate" else None,
             start_time=int(run.info.start_time or 0),
-            training_budget=tags.get(tracking.TAG_TRAINING_BUDGET, ""),
-            eval_budget=tags.get(tracking.TAG_EVAL_BUDGET, ""),
+            training_budget=tags.get(tracked_run.TAG_TRAINING_BUDGET, ""),
+            eval_budget=tags.get(tracked_run.TAG_EVAL_BUDGET, ""),
         ))
     out.sort(key=lambda r: (-r.start_time, r.run_id))
     return out

@@ -22,7 +22,7 @@ from analysis import stats
 from analysis.figures import KIND_COLORS, style
 from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError
-from study import tracking
+from study import tracked_run, tracking
 from study.config import AGENT_KINDS, Profile
 from study.plan import SWEEP_ENVIRONMENTS
 
@@ -72,7 +72,7 @@ def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
                 run = store.get_run(run_id)
                 if run.info.status != "FINISHED":
                     raise LoaderError(f"sweep run {run_id} is {run.info.status}, not FINISHED")
-                tagged = run.data.tags.get(tracking.TAG_EVAL_BUDGET)
+                tagged = run.data.tags.get(tracked_run.TAG_EVAL_BUDGET)
                 if environment != "nominal" and tagged is not None and float(tagged) != budget:
                     raise LoaderError(f"{kind}-seed{seed} in {environment} ({path.name}) was evaluated at budget "
                                       f"{tagged}, not the sweep's {budget:g}")

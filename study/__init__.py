@@ -9,6 +9,7 @@ os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 
 def load_agent(run_id: str, results_dir=None):
     """Rebuild the trained policy of a training run from the tracking store."""
-    from study.tracking import DEFAULT_RESULTS, load_agent as _load
+    from study.trained_agent import load_agent as _load
+    from study.tracking import DEFAULT_RESULTS
 
     return _load(run_id, results_dir or DEFAULT_RESULTS)

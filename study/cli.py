@@ -15,7 +15,8 @@ from pathlib import Path
 from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, ConfigError, EvalConfig, RunConfig,
                           build_config, field_docs, get_profile, with_recipe)
 from study.oneline import OneLineParser
-from study.tracking import DEFAULT_RESULTS, StoreError, command_line
+from study.tracked_run import command_line
+from study.tracking import DEFAULT_RESULTS, StoreError
 
 SIZE_FIELDS = {"episodes"}  # set by the profile unless given
 
@@ -54,7 +55,7 @@ def add_config_flags(parser: argparse.ArgumentParser, cls, prefix: str = "", ski
 def require_clean_tree(profile, allow_dirty: bool) -> None:
     """A job of a committed profile starts only from a commit (its runs' code must be checkable out)."""
     if profile.committed and not allow_dirty:
-        from study.tracking import git_commit
+        from study.tracked_run import git_commit
 
         commit = git_commit()
         if commit.endswith("-dirty"):
@@ -180,10 +181,11 @@ def main(argv: list[str] | None = None) -> int:
                                     {"environment": env, "episodes": profile.eval_episodes})
                        for env in args.environments for policy_seed in policy_seeds]
             require_clean_tree(profile, args.allow_dirty)
-            from study.jobs import evaluate_job
+            from study.jobs import evaluate_job, sweep_job
 
-            evaluate_job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed,
-                         run_id=run_id, progress=not args.no_progress, command=command, sweep=args.sweep)
+            (sweep_job if args.sweep else evaluate_job)(
+                profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed, run_id=run_id,
+                progress=not args.no_progress, command=command)
             return 0
         if args.command == "import-chainerrl":
             profile = get_profile(values.get("profile") or "paper")

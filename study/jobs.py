@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from study import tracking
+from study import receipts, tracked_run, tracking, trained_agent
 from study.atomic import write_json_atomic
 from study.config import RunConfig, config_hash
 from study.diagnostics import OUTCOMES
@@ -80,7 +80,7 @@ def episodes_frame(episodes) -> pd.DataFrame:
     return frame.dropna(axis=1, how="all")
 
 
-def log_table(run: tracking.TrackedRun, frame: pd.DataFrame, name: str) -> None:
+def log_table(run: tracked_run.TrackedRun, frame: pd.DataFrame, name: str) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / name
         frame.to_parquet(path, index=False)
@@ -96,13 +96,13 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
     if config.init_from:
         initial_state, initial_optimizer = initial_agent_state(config, experiment_id, results_dir)
     store = tracking.client(results_dir)
-    tags = tracking.training_tags(config, command or tracking.command_line())
+    tags = tracked_run.training_tags(config, command or tracked_run.command_line())
     if config.init_from:  # weights that may not be redistributed stay so in what is trained from them
-        withheld = tracking.weights_withheld(tracking.get_run(config.init_from, results_dir).data.tags)
+        withheld = tracked_run.weights_withheld(tracking.get_run(config.init_from, results_dir).data.tags)
         if withheld:
-            tags[tracking.TAG_WEIGHTS_WITHHELD] = withheld
-    with tracking.TrackedRun(store, experiment_id, config.run_name, tags) as run:
-        tracking.log_config(run, config)
+            tags[tracked_run.TAG_WEIGHTS_WITHHELD] = withheld
+    with tracked_run.TrackedRun(store, experiment_id, config.run_name, tags) as run:
+        tracked_run.log_config(run, config)
         bar = Progress(config.episodes, config.run_name, progress)
         logged_updates = 0
 
@@ -126,7 +126,7 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
                           "steps_per_second": result.env_steps / result.seconds}], [len(result.episodes)])
         log_table(run, episodes_frame(result.episodes), "episodes.parquet")
         log_table(run, pd.DataFrame(result.updates), "updates.parquet")
-        tracking.save_weights(run, detached_state(result.agent))
+        tracked_run.save_weights(run, detached_state(result.agent))
         run.log_metrics([fingerprint(result.agent, result.optimizer_state, config)], [len(result.updates)])
         selection = result.selection
         if selection.scores:
@@ -134,18 +134,18 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
                             [update for update, _ in selection.scores])
             run.log_metrics([{"selection_best_return": selection.best_score,
                               "selection_best_update": selection.best_update}], [len(result.updates)])
-            tracking.save_weights(run, selection.best_state, "best.pt")
+            tracked_run.save_weights(run, selection.best_state, "best.pt")
 
     receipt = {
         "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
-        "agent": config.agent, "seed": config.seed, "git_commit": tracking.git_commit(),
+        "agent": config.agent, "seed": config.seed, "git_commit": tracked_run.git_commit(),
         "config_hash": config_hash(config), "episodes": len(result.episodes), "env_steps": result.env_steps,
         "seconds": round(result.seconds, 1), "final_mean_return": round(final_mean, 3) if recent else None,
     }
     if result.selection.scores:
         receipt["selection"] = {"best_update": result.selection.best_update,
                                 "best_return": round(result.selection.best_score, 3), "updates": len(result.updates)}
-    write_json_atomic(tracking.receipt_path(results_dir, config.profile, "train", config.run_name),
+    write_json_atomic(receipts.receipt_path(results_dir, config.profile, "train", config.run_name),
                                receipt)
     print(f"{config.run_name}: {len(result.episodes)} episodes, {result.env_steps:,} steps in "
           f"{result.seconds:.0f} s ({result.env_steps / result.seconds:,.0f} steps/s), "
@@ -170,12 +170,12 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
     problems = []
     if source.info.experiment_id != experiment_id:
         problems.append(f"it belongs to another experiment than profile {config.profile!r}")
-    if tags.get(tracking.TAG_STAGE) != "train" or tags.get(tracking.TAG_AGENT) != "nominal":
+    if tags.get(tracked_run.TAG_STAGE) != "train" or tags.get(tracked_run.TAG_AGENT) != "nominal":
         problems.append("it is not a nominal training run")
     if source.info.status != "FINISHED":
         problems.append(f"it is {source.info.status}, not FINISHED")
-    imported = tags.get(tracking.TAG_SOURCE, "") != ""
-    source_config = None if problems else tracking.load_training_config(config.init_from, results_dir)
+    imported = tags.get(tracked_run.TAG_SOURCE, "") != ""
+    source_config = None if problems else trained_agent.load_training_config(config.init_from, results_dir)
     if source_config is not None and imported:
         if any(getattr(source_config.ppo, f) != getattr(config.ppo, f) for f in NETWORK_FIELDS):
             problems.append(f"its network ({', '.join(f'ppo.{f}' for f in NETWORK_FIELDS)}) differs from this run's")
@@ -192,8 +192,8 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
         raise tracking.StoreError(f"init_from {config.init_from}: " + "; ".join(problems))
     # An imported agent goes on with the Adam state it was saved with (the authors' code would);
     # a run of the study's starts a fresh Adam, as fine-tuning always has here.
-    optimizer = tracking.load_optimizer_state(config.init_from, results_dir) if imported else None
-    return tracking.load_agent(config.init_from, results_dir).state_dict(), optimizer
+    optimizer = trained_agent.load_optimizer_state(config.init_from, results_dir) if imported else None
+    return trained_agent.load_agent(config.init_from, results_dir).state_dict(), optimizer
 
 
 def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None, seed: int | None) -> list:
@@ -221,27 +221,49 @@ def evaluation_cell(config) -> str:
 
 def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
                  seed: int | None = None, run_id: str | None = None, progress: bool = True,
-                 command: str | None = None, sweep: bool = False) -> list[dict]:
+                 command: str | None = None) -> list[dict]:
     """Evaluate training runs in every environment of `configs`; one MLflow run per environment.
 
-    sweep: a cell of the budget sweep: its runs have stage 'sweep' (the study's tables never
-    count them), their names and receipts carry the budget (receipts/sweep/<run>/b<budget>.json).
-    Configs of several policy seeds give one run per (environment, policy seed), named and keyed
-    `<environment>-p<seed>` for seeds other than 0. All configs evaluate one snapshot; the best one's
-    runs end in `-best` and its receipt is receipts/evaluate/<run>/best.json.
+    The training runs: `run_id`'s, or the newest FINISHED one of each (agent, seed) the filters
+    leave. Configs of several policy seeds give one run per (environment, policy seed), named and
+    keyed `<environment>-p<seed>` for seeds other than 0. All configs evaluate one snapshot; the
+    best one's runs end in `-best` and its receipt is receipts/evaluate/<run>/best.json.
     """
-    stage = "sweep" if sweep else "evaluate"
+    return _evaluate(profile, configs, results_dir, stage="evaluate", suffix="", receipt_name=lambda name: name,
+                     receipt_fields={}, agent=agent, seed=seed, run_id=run_id, progress=progress, command=command)
+
+
+def sweep_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
+              seed: int | None = None, run_id: str | None = None, progress: bool = True,
+              command: str | None = None) -> list[dict]:
+    """A cell of the budget sweep: `evaluate_job` at the one attack budget of `configs`, in stage
+    'sweep' (the study's tables never count it); its runs' names end in `-b<budget>` and its
+    receipt is receipts/sweep/<run>/b<budget>.json, holding the budget."""
+    budgets = {config.attack.budget for config in configs}
+    if len(budgets) != 1:
+        raise tracking.StoreError(f"one sweep cell evaluates one budget, got {sorted(budgets)}")
+    budget = budgets.pop()
+    return _evaluate(profile, configs, results_dir, stage="sweep", suffix=f"-b{budget:g}",
+                     receipt_name=lambda name: f"{name}/b{budget:g}", receipt_fields={"budget": budget},
+                     agent=agent, seed=seed, run_id=run_id, progress=progress, command=command)
+
+
+def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suffix: str, receipt_name,
+              receipt_fields: dict, agent: str | None, seed: int | None, run_id: str | None, progress: bool,
+              command: str | None) -> list[dict]:
+    """The evaluation both job kinds run: `stage` tags the runs, `suffix` ends their names,
+    `receipt_name(run name)` names the receipt, which also holds `receipt_fields`."""
     snapshot = configs[0].snapshot
     if any(config.snapshot != snapshot for config in configs):
         raise tracking.StoreError("one evaluation job evaluates one snapshot ('final' or 'best')")
-    suffix = (f"-b{configs[0].attack.budget:g}" if sweep else "") + ("-best" if snapshot == "best" else "")
+    suffix += "-best" if snapshot == "best" else ""
     from study.evaluate import evaluate
 
     if run_id is not None:
         training_runs = [tracking.get_run(run_id, results_dir)]
         if training_runs[0].info.experiment_id != tracking.require_experiment(profile, results_dir):  # noqa: E501
             raise tracking.StoreError(f"run {run_id} is not in the experiment of profile {profile!r}")
-        if training_runs[0].data.tags.get(tracking.TAG_STAGE) != "train":
+        if training_runs[0].data.tags.get(tracked_run.TAG_STAGE) != "train":
             raise tracking.StoreError(f"run {run_id} is not a training run")
         if training_runs[0].info.status != "FINISHED":
             raise tracking.StoreError(f"training run {run_id} is {training_runs[0].info.status}, not FINISHED")
@@ -249,32 +271,32 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
         training_runs = training_runs_to_evaluate(profile, results_dir, agent, seed)
     experiment_id = tracking.ensure_experiment(profile, results_dir)
     store = tracking.client(results_dir)
-    receipts = []
+    written = []
     for training_run in training_runs:
         train_tags = training_run.data.tags
         name = training_run.info.run_name
-        policy = tracking.load_agent(training_run.info.run_id, results_dir, snapshot)
-        train_config = tracking.load_training_config(training_run.info.run_id, results_dir)
+        policy = trained_agent.load_agent(training_run.info.run_id, results_dir, snapshot)
+        train_config = trained_agent.load_training_config(training_run.info.run_id, results_dir)
         summary = {}
         for config in configs:
             cell = evaluation_cell(config)
-            tags = tracking.run_tags(config, stage, command or tracking.command_line(), profile=profile, **{
-                tracking.TAG_AGENT: train_tags[tracking.TAG_AGENT], tracking.TAG_SEED: train_tags[tracking.TAG_SEED],
-                tracking.TAG_ENVIRONMENT: config.environment, tracking.TAG_TRAINING_RUN: training_run.info.run_id,
-                tracking.TAG_PARENT: training_run.info.run_id,
+            tags = tracked_run.run_tags(config, stage, command or tracked_run.command_line(), profile=profile, **{
+                tracked_run.TAG_AGENT: train_tags[tracked_run.TAG_AGENT], tracked_run.TAG_SEED: train_tags[tracked_run.TAG_SEED],
+                tracked_run.TAG_ENVIRONMENT: config.environment, tracked_run.TAG_TRAINING_RUN: training_run.info.run_id,
+                tracked_run.TAG_PARENT: training_run.info.run_id,
                 # what the agent was trained under, so that a table can say when it differs from the test
-                tracking.TAG_TRAINING_ATTACK: train_config.attack_norm and f"{train_config.adversary}-{train_config.attack_norm}" or "none",
-                tracking.TAG_TRAINING_BUDGET: str(train_config.attack.budget) if train_config.attack_norm else "",
-                tracking.TAG_EVAL_BUDGET: str(config.attack.budget),
-                "study.training_config_hash": train_tags.get(tracking.TAG_HASH, ""),
-                tracking.TAG_SNAPSHOT: snapshot,
+                tracked_run.TAG_TRAINING_ATTACK: train_config.attack_norm and f"{train_config.adversary}-{train_config.attack_norm}" or "none",
+                tracked_run.TAG_TRAINING_BUDGET: str(train_config.attack.budget) if train_config.attack_norm else "",
+                tracked_run.TAG_EVAL_BUDGET: str(config.attack.budget),
+                "study.training_config_hash": train_tags.get(tracked_run.TAG_HASH, ""),
+                tracked_run.TAG_SNAPSHOT: snapshot,
             })
             start = time.perf_counter()
             earlier = tracking.finished_runs(profile, stage, results_dir, training_run_id=training_run.info.run_id,
-                                             environment=config.environment, config_hash=tags[tracking.TAG_HASH])
-            with tracking.TrackedRun(store, experiment_id, f"eval-{name}-{cell}{suffix}", tags) as run:
-                tracking.supersede(store, earlier, run.run_id)  # left by an earlier attempt of this job
-                tracking.log_config(run, config)
+                                             environment=config.environment, config_hash=tags[tracked_run.TAG_HASH])
+            with tracked_run.TrackedRun(store, experiment_id, f"eval-{name}-{cell}{suffix}", tags) as run:
+                tracked_run.supersede(store, earlier, run.run_id)  # left by an earlier attempt of this job
+                tracked_run.log_config(run, config)
                 episodes = evaluate(policy, config, train_config.env)
                 run.log_metrics(*episode_metrics(episodes))
                 mean_return = float(np.mean([e.env_return for e in episodes]))
@@ -288,21 +310,20 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
         receipt = {
             "stage": stage, "profile": profile, "training_run_id": training_run.info.run_id,
             "seconds": round(sum(cell.pop("seconds") for cell in summary.values()), 1),
-            "run_name": name, "git_commit": tracking.git_commit(),
+            "run_name": name, "git_commit": tracked_run.git_commit(),
             "config_hashes": {evaluation_cell(config): config_hash(config) for config in configs},
             "environments": summary,
         }
-        receipt_name = f"{name}/b{configs[0].attack.budget:g}" if sweep else name
+        receipt.update(receipt_fields)
+        path = receipt_name(name)
         if snapshot == "best":
-            receipt_name += "/best"
+            path += "/best"
             receipt["snapshot"] = "best"
-        if sweep:
-            receipt["budget"] = configs[0].attack.budget
-        write_json_atomic(tracking.receipt_path(results_dir, profile, stage, receipt_name), receipt)
+        write_json_atomic(receipts.receipt_path(results_dir, profile, stage, path), receipt)
         print(f"eval {name}: " + ", ".join(f"{env} {cell['mean_return']:.1f}" for env, cell in summary.items()),
               flush=True)
-        receipts.append(receipt)
-    return receipts
+        written.append(receipt)
+    return written
 
 
 def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, command: str | None = None) -> dict:
@@ -318,29 +339,29 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
     optimizer = chainerrl.optimizer_state(checkpoint) if checkpoint.optimizer is not None else None
     experiment_id = tracking.ensure_experiment(config.profile, results_dir)
     store = tracking.client(results_dir)
-    tags = tracking.training_tags(config, command or tracking.command_line())
-    tags[tracking.TAG_SOURCE] = "chainerrl"
-    tags[tracking.TAG_WEIGHTS_WITHHELD] = WITHHELD_REASON
+    tags = tracked_run.training_tags(config, command or tracked_run.command_line())
+    tags[tracked_run.TAG_SOURCE] = "chainerrl"
+    tags[tracked_run.TAG_WEIGHTS_WITHHELD] = WITHHELD_REASON
     source = {"source.folder": str(Path(folder).resolve()), "source.format": "chainerrl-0.7-ppo",
               "source.updates": str(checkpoint.updates), "source.normalizer_count": str(int(checkpoint.normalizer["count"])),
               "source.adam_steps": str(int(checkpoint.optimizer["t"])) if optimizer is not None else "",
               "source.is_the_released_agent": str(checkpoint.sha256 == {k: chainerrl.RELEASED_SHA256[k]
                                                                         for k in checkpoint.sha256})}
     source.update({f"source.sha256.{name}": digest for name, digest in checkpoint.sha256.items()})
-    with tracking.TrackedRun(store, experiment_id, config.run_name, tags) as run:
-        tracking.log_config(run, config)
+    with tracked_run.TrackedRun(store, experiment_id, config.run_name, tags) as run:
+        tracked_run.log_config(run, config)
         run.log_params(source)
         run.log_metrics([fingerprint(agent, optimizer, config)], [checkpoint.updates or 0])
-        tracking.save_weights(run, detached_state(agent))
+        tracked_run.save_weights(run, detached_state(agent))
         if optimizer is not None:
-            tracking.save_weights(run, optimizer, "optimizer.pt")
+            tracked_run.save_weights(run, optimizer, "optimizer.pt")
     receipt = {
         "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
-        "agent": config.agent, "seed": config.seed, "git_commit": tracking.git_commit(),
+        "agent": config.agent, "seed": config.seed, "git_commit": tracked_run.git_commit(),
         "config_hash": config_hash(config), "source": "chainerrl", "sha256": checkpoint.sha256,
         "updates": checkpoint.updates, "seconds": 0.0,
     }
-    write_json_atomic(tracking.receipt_path(results_dir, config.profile, "train", config.run_name), receipt)
+    write_json_atomic(receipts.receipt_path(results_dir, config.profile, "train", config.run_name), receipt)
     print(f"{config.run_name}: imported {folder} ({checkpoint.updates} updates; "
           f"{'the authors released agent' if source['source.is_the_released_agent'] == 'True' else 'not the released files'}), "
           f"run {run.run_id}", flush=True)

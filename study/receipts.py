@@ -7,6 +7,8 @@ virtual environment exists. Paths are joined as text, the way make spells its ta
 
 from __future__ import annotations
 
+from pathlib import Path
+
 STAGES = ("train", "evaluate", "sweep")
 
 
@@ -17,3 +19,8 @@ def receipts_root(results: str, profile: str) -> str:
 def receipt(results: str, profile: str, stage: str, name: str) -> str:
     """The receipt of job `name` (a run name: kind-seedN, arm/kind-seedN, ...) of a stage."""
     return f"{receipts_root(results, profile)}/{stage}/{name}.json"
+
+
+def receipt_path(results_dir, profile: str, stage: str, name: str) -> Path:
+    """``receipt`` as a Path."""
+    return Path(receipt(str(results_dir), profile, stage, name))

@@ -32,15 +32,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from study import tracking
+from study import tracked_run, tracking
 from study.atomic import write_json_atomic
 from study.tracking import StoreError
 
 TAG_ORIGINAL = "study.original_run_id"
-RUN_ID_TAGS = (tracking.TAG_TRAINING_RUN, tracking.TAG_PARENT)
+RUN_ID_TAGS = (tracked_run.TAG_TRAINING_RUN, tracked_run.TAG_PARENT)
 """tags whose value is the id of another run of the study"""
 RUN_ID_RECEIPT_KEYS = ("run_id", "training_run_id")
-KEPT_MLFLOW_TAGS = ("mlflow.runName", tracking.TAG_PARENT)
+KEPT_MLFLOW_TAGS = ("mlflow.runName", tracked_run.TAG_PARENT)
 TAG_HISTORY = "study.imported_history"
 """how much of the exported metric history an imported run holds: `full`, or `browsed-<points>`"""
 BROWSED_POINTS = 500
@@ -108,7 +108,7 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
         metrics = pd.DataFrame(rows, columns=["key", "step", "value", "timestamp"])
         metrics.sort_values(["key", "step", "timestamp"], kind="stable").to_parquet(
             staging / "metrics.parquet", index=False)
-        withheld = tracking.weights_withheld(run.data.tags)
+        withheld = tracked_run.weights_withheld(run.data.tags)
         for item in store.list_artifacts(run_id):
             if withheld and item.path == "model":  # not ours to redistribute (the tag says why)
                 continue
@@ -160,7 +160,7 @@ def import_runs(profile: str, source: Path, results_dir: Path, full_history: boo
     mapping = {original: local for local, original in _original_ids(store, profile, results_dir).items()}
     infos = [json.loads((folder / "run.json").read_text()) for folder in folders]
     # training runs first, so that evaluations can name their imported training run
-    order = sorted(range(len(infos)), key=lambda i: infos[i]["tags"].get(tracking.TAG_STAGE) != "train")
+    order = sorted(range(len(infos)), key=lambda i: infos[i]["tags"].get(tracked_run.TAG_STAGE) != "train")
     for i in order:
         info, folder = infos[i], folders[i]
         if info["run_id"] in mapping:
@@ -177,11 +177,11 @@ def import_runs(profile: str, source: Path, results_dir: Path, full_history: boo
             store.log_batch(new_id, params=params[start:start + 100])
         metrics = pd.read_parquet(folder / "metrics.parquet")
         if not full_history:
-            metrics = browsed_history(metrics, info["tags"].get(tracking.TAG_STAGE, ""))
+            metrics = browsed_history(metrics, info["tags"].get(tracked_run.TAG_STAGE, ""))
         points = [Metric(k, float(v), int(ts), int(s)) for k, s, v, ts in
                   metrics[["key", "step", "value", "timestamp"]].itertuples(index=False)]
-        for start in range(0, len(points), tracking.METRIC_BATCH):
-            store.log_batch(new_id, metrics=points[start:start + tracking.METRIC_BATCH])
+        for start in range(0, len(points), tracked_run.METRIC_BATCH):
+            store.log_batch(new_id, metrics=points[start:start + tracked_run.METRIC_BATCH])
         store.log_artifacts(new_id, str(folder / "artifacts"))
         store.set_terminated(new_id, info["status"], end_time=info["end_time"])
         mapping[info["run_id"]] = new_id

@@ -18,7 +18,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from analysis import cli, loader, table  # noqa: E402
 from study import cli as study_cli  # noqa: E402
-from study import tracking  # noqa: E402
+from study import tracked_run, tracking  # noqa: E402
 from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, get_profile  # noqa: E402
 
 SMOKE = PROFILES["smoke"]
@@ -164,7 +164,7 @@ def test_a_rerun_evaluation_job_replaces_the_runs_of_its_killed_attempt(store_co
     after = _finished(store_copy, "evaluate", agent_kind="nominal")
     assert len(after) == len(before) and not before & {run.info.run_id for run in after}
     store = tracking.client(store_copy)
-    replaced = {store.get_run(run_id).data.tags[tracking.TAG_SUPERSEDED_BY] for run_id in before}
+    replaced = {store.get_run(run_id).data.tags[tracked_run.TAG_SUPERSEDED_BY] for run_id in before}
     assert replaced == {run.info.run_id for run in after}
     assert {store.get_run(run_id).info.status for run_id in before} == {"KILLED"}
     selection = loader.select_runs(PROFILES["smoke"], store_copy)  # no duplicate

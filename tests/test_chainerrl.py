@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from study import chainerrl, tracking
+from study import chainerrl, tracked_run, tracking, trained_agent
 from study.agent import ActorCritic
 from study.cli import main
 from study.optim import FlatAdam
@@ -152,13 +152,13 @@ def test_an_imported_agent_is_a_finished_nominal_run_that_says_where_it_came_fro
     folder, results, receipt = imported
     run = tracking.get_run(receipt["run_id"], results)
     assert run.info.status == "FINISHED"
-    assert run.data.tags[tracking.TAG_SOURCE] == "chainerrl" and run.data.tags[tracking.TAG_AGENT] == "nominal"
+    assert run.data.tags[tracked_run.TAG_SOURCE] == "chainerrl" and run.data.tags[tracked_run.TAG_AGENT] == "nominal"
     params = run.data.params
     assert params["source.updates"] == "294" and params["source.adam_steps"] == "94080"
     assert params["source.sha256.model.npz"] == chainerrl.sha256(folder / "model.npz")
     assert params["source.is_the_released_agent"] == "False"  # random weights, not the authors' files
     assert receipt["updates"] == 294 and set(receipt["sha256"]) == set(chainerrl.FILES)
-    agent = tracking.load_agent(receipt["run_id"], results)
+    agent = trained_agent.load_agent(receipt["run_id"], results)
     obs = np.random.default_rng(0).standard_normal((30, 8)).astype(np.float32)
     with torch.no_grad():
         mean = agent.policy_mean(agent.normalizer(torch.from_numpy(obs)))
@@ -173,12 +173,12 @@ def test_fine_tuning_an_imported_agent_goes_on_with_its_adam_state(imported):
     finetuned = [r for r in tracking.finished_runs("released", "train", results) if r.info.run_name == "ft/robust-l1-seed2"]
     assert len(finetuned) == 1
     run_id = finetuned[0].info.run_id
-    config = tracking.load_training_config(run_id, results)
+    config = trained_agent.load_training_config(run_id, results)
     checkpoint = chainerrl.read_checkpoint(folder)
     with_adam = train(config, initial_state=chainerrl.agent_state(checkpoint),
                       initial_optimizer=chainerrl.optimizer_state(checkpoint))
     fresh_adam = train(config, initial_state=chainerrl.agent_state(checkpoint))
-    stored = tracking.load_agent(run_id, results).state_dict()
+    stored = trained_agent.load_agent(run_id, results).state_dict()
     assert all(torch.equal(stored[k], v) for k, v in with_adam.agent.state_dict().items())
     assert not torch.equal(stored["var_param"], fresh_adam.agent.state_dict()["var_param"])
     assert int(with_adam.optimizer_state["steps"]) == 94_080 + 320
@@ -202,5 +202,5 @@ def test_export_leaves_out_the_weights_of_the_released_agent_and_of_what_is_trai
     for name in ("released/nominal-seed0", "ft/robust-l1-seed2"):
         assert (runs[name] / "artifacts/episodes.parquet").exists() or name == "released/nominal-seed0"
         assert not (runs[name] / "artifacts/model").exists()
-        assert json.loads((runs[name] / "run.json").read_text())["tags"][tracking.TAG_WEIGHTS_WITHHELD]
+        assert json.loads((runs[name] / "run.json").read_text())["tags"][tracked_run.TAG_WEIGHTS_WITHHELD]
     assert not list(exported.rglob("*.pt"))

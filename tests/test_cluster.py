@@ -28,7 +28,7 @@ from pathlib import Path
 import pytest
 
 from helpers import clean_env, free_port
-from study import plan, tracking
+from study import plan, tracked_run, tracking
 from study.server import Postgres, TrackingServer, write_auth_config
 
 pytest.importorskip("ray", reason="the cluster extra: pip install -e '.[cluster]' (make test installs it)")
@@ -292,7 +292,7 @@ def test_a_killed_worker_is_retried_and_a_killed_driver_reruns_only_missing_jobs
     assert f"ray: {len(all_jobs) - len(before)} jobs" in rerun.stdout
     assert finished_training_runs(results) == {f"{kind}-seed0": 1 for kind in ("nominal", "robust-l1", "robust-l2")}
     statuses = [r.info.status for r in tracking.client(results).search_runs(
-        [tracking.require_experiment("smoke", results)], f"tags.`{tracking.TAG_STAGE}` = 'train'")]
+        [tracking.require_experiment("smoke", results)], f"tags.`{tracked_run.TAG_STAGE}` = 'train'")]
     assert statuses.count("FINISHED") == 3 and len(statuses) > 3  # the killed attempts stay unfinished
 
 

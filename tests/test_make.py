@@ -21,7 +21,7 @@ import pandas as pd
 import pytest
 
 from helpers import clean_env
-from study import tracking
+from study import tracked_run, tracking
 from study.config import AGENT_KINDS, PROFILES
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -122,7 +122,7 @@ def training_runs(results: Path) -> dict[str, object]:
     experiment = store.get_experiment_by_name(tracking.experiment_name(PROFILE))
     if experiment is None:
         return {}
-    runs = store.search_runs([experiment.experiment_id], f"tags.`{tracking.TAG_STAGE}` = 'train'", max_results=1000)
+    runs = store.search_runs([experiment.experiment_id], f"tags.`{tracked_run.TAG_STAGE}` = 'train'", max_results=1000)
     return {run.info.run_id: run for run in runs}
 
 
@@ -374,4 +374,4 @@ def test_a_job_of_a_committed_profile_refuses_a_dirty_tree_unless_told(tmp_path)
     assert allowed.returncode == 0, allowed.stderr[-2000:]
     receipt = json.loads((results / "paper/receipts/train/nominal-seed0.json").read_text())
     run = tracking.get_run(receipt["run_id"], results)
-    assert run.data.tags[tracking.TAG_COMMIT].endswith("-dirty") and "--allow-dirty" in run.data.tags[tracking.TAG_COMMAND]
+    assert run.data.tags[tracked_run.TAG_COMMIT].endswith("-dirty") and "--allow-dirty" in run.data.tags[tracked_run.TAG_COMMAND]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from study import tracking
+from study import tracking, trained_agent
 from study.agent import ActorCritic, gaussian_log_prob
 from study.cli import build_config, main, with_recipe
 from study.config import RECIPES, ConfigError, RunConfig, flat_params
@@ -102,7 +102,7 @@ def test_robust_run_fine_tuned_from_nominal_starts_from_its_weights_and_normalis
     assert main(["train", "--agent", "nominal", "--seed", "0", "--ppo.gradients", "autograd",
                  "--env.lander-step", "gymnasium", *common]) == 0
     receipt = results / "smoke/receipts/train/nominal-seed0.json"
-    nominal = tracking.load_agent(json.loads(receipt.read_text())["run_id"], results).state_dict()
+    nominal = trained_agent.load_agent(json.loads(receipt.read_text())["run_id"], results).state_dict()
     started_from = {}
     real_train = study.train.train
 

@@ -22,7 +22,7 @@ import pytest
 
 import helpers
 from helpers import free_port
-from study import tracking
+from study import receipts, tracked_run, tracking
 from study.diagnostics import STEP_FEATURES
 from study.config import RunConfig, flat_params
 from study.server import wait_healthy
@@ -97,13 +97,13 @@ def test_every_run_param_and_metric_point_landed(concurrent_store):
     assert len({r.info.run_id for r in runs}) == len(JOBS)
     for kind, seed in JOBS:
         name = f"{kind}-seed{seed}"
-        receipt = json.loads(tracking.receipt_path(results, PROFILE, "train", name).read_text())
+        receipt = json.loads(receipts.receipt_path(results, PROFILE, "train", name).read_text())
         run = store.get_run(receipt["run_id"])
         assert run.info.status == "FINISHED" and run.info.run_name == name
         config = RunConfig(agent=kind, seed=seed, profile=PROFILE, episodes=EPISODES)
         assert run.data.params == flat_params(config)
-        assert run.data.tags[tracking.TAG_HASH] == receipt["config_hash"]
-        assert run.data.tags[tracking.TAG_AGENT] == kind and run.data.tags[tracking.TAG_SEED] == str(seed)
+        assert run.data.tags[tracked_run.TAG_HASH] == receipt["config_hash"]
+        assert run.data.tags[tracked_run.TAG_AGENT] == kind and run.data.tags[tracked_run.TAG_SEED] == str(seed)
         for key in PER_EPISODE[kind]:
             history = store.get_metric_history(run.info.run_id, key)
             assert sorted(m.step for m in history) == list(range(1, EPISODES + 1)), (name, key)
@@ -132,7 +132,7 @@ def http_json(url: str, body: dict | None = None, timeout: float = 5.0) -> dict:
 def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path, job_python):
     """`make ui` starts a real `mlflow server` (--workers 1) on 127.0.0.1:PORT for RESULTS/mlflow.db."""
     results, _ = concurrent_store
-    receipt_path = tracking.receipt_path(results, PROFILE, "train", "robust-l1-seed1")
+    receipt_path = receipts.receipt_path(results, PROFILE, "train", "robust-l1-seed1")
     evaluated = subprocess.run([job_python, "-m", "study", "evaluate", "--profile", PROFILE, "--train-receipt",
                                 str(receipt_path), "--environments", "nominal", "mas-l1", "--episodes", "2",
                                 "--no-progress", "--results-dir", str(results)], cwd=ROOT, env=clean_env(),
@@ -151,29 +151,29 @@ def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path, job_pyth
         experiment = http_json(f"{base}/api/2.0/mlflow/experiments/get-by-name?experiment_name={name}")["experiment"]
         found = http_json(f"{base}/api/2.0/mlflow/runs/search", {
             "experiment_ids": [experiment["experiment_id"]],
-            "filter": f"tags.`{tracking.TAG_STAGE}` = 'train' and tags.`{tracking.TAG_AGENT}` = 'robust-l1'",
+            "filter": f"tags.`{tracked_run.TAG_STAGE}` = 'train' and tags.`{tracked_run.TAG_AGENT}` = 'robust-l1'",
             "max_results": 10,
         })["runs"]
         assert len(found) == 1
         run = found[0]
-        receipt = json.loads(tracking.receipt_path(results, PROFILE, "train", "robust-l1-seed1").read_text())
+        receipt = json.loads(receipts.receipt_path(results, PROFILE, "train", "robust-l1-seed1").read_text())
         assert run["info"]["run_id"] == receipt["run_id"] and run["info"]["status"] == "FINISHED"
         tags = {tag["key"]: tag["value"] for tag in run["data"]["tags"]}
-        assert tags[tracking.TAG_SEED] == "1" and tags[tracking.TAG_PROFILE] == PROFILE
-        assert tags[tracking.TAG_HASH] == receipt["config_hash"]
+        assert tags[tracked_run.TAG_SEED] == "1" and tags[tracked_run.TAG_PROFILE] == PROFILE
+        assert tags[tracked_run.TAG_HASH] == receipt["config_hash"]
         everything = http_json(f"{base}/api/2.0/mlflow/runs/search", {
-            "experiment_ids": [experiment["experiment_id"]], "filter": f"tags.`{tracking.TAG_STAGE}` = 'train'",
+            "experiment_ids": [experiment["experiment_id"]], "filter": f"tags.`{tracked_run.TAG_STAGE}` = 'train'",
         })["runs"]
         assert len(everything) == len(JOBS)
         # the runs table reads as the study's tree: evaluations nest under the training run they used
         evaluations = http_json(f"{base}/api/2.0/mlflow/runs/search", {
-            "experiment_ids": [experiment["experiment_id"]], "filter": f"tags.`{tracking.TAG_STAGE}` = 'evaluate'",
+            "experiment_ids": [experiment["experiment_id"]], "filter": f"tags.`{tracked_run.TAG_STAGE}` = 'evaluate'",
         })["runs"]
         assert len(evaluations) == 2
         for evaluation in evaluations:
             eval_tags = {tag["key"]: tag["value"] for tag in evaluation["data"]["tags"]}
             assert eval_tags["mlflow.parentRunId"] == receipt["run_id"]
-            assert eval_tags[tracking.TAG_TRAINING_ATTACK] == "mas-l1" and eval_tags[tracking.TAG_TRAINING_BUDGET] == "1.0"
+            assert eval_tags[tracked_run.TAG_TRAINING_ATTACK] == "mas-l1" and eval_tags[tracked_run.TAG_TRAINING_BUDGET] == "1.0"
         experiment_tags = {tag["key"]: tag["value"] for tag in experiment.get("tags", [])}
         assert experiment_tags["mlflow.experimentKind"] == "custom_model_development"
         output = Path(log.name).read_text()

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 import torch
 
-from study import tracking
+from study import tracked_run, tracking, trained_agent
 from study.cli import main
 from study.tracking import StoreError
 from study.transfer import BROWSED_POINTS, TAG_HISTORY, TAG_ORIGINAL, browsed_history, export_dir, export_runs
@@ -38,14 +38,14 @@ def test_export_import_round_trip_on_a_fresh_store(tmp_path):
     assert history == [m.value for m in tracking.client(source).get_metric_history(original_id, "episode_return")]
     assert run.data.tags[TAG_HISTORY] == f"browsed-{BROWSED_POINTS}"
     # the imported agent acts exactly like the original one
-    original, copy = tracking.load_agent(original_id, source), tracking.load_agent(new_id, fresh)
+    original, copy = trained_agent.load_agent(original_id, source), trained_agent.load_agent(new_id, fresh)
     obs = np.random.default_rng(0).normal(size=(32, 8)).astype(np.float32)
     a = original.act(obs, generator=torch.Generator().manual_seed(5))
     b = copy.act(obs, generator=torch.Generator().manual_seed(5))
     np.testing.assert_array_equal(a, b)
     # evaluations point at the imported training run, in their tags and their receipt
     evaluations = tracking.finished_runs("smoke", "evaluate", fresh)
-    assert {r.data.tags[tracking.TAG_TRAINING_RUN] for r in evaluations} == {new_id}
+    assert {r.data.tags[tracked_run.TAG_TRAINING_RUN] for r in evaluations} == {new_id}
     for evaluation in evaluations:  # its summary; its episodes are in episodes.parquet
         assert set(evaluation.data.metrics) == {"mean_return"}
     # an import with a sampled history is not a record to export from
@@ -91,7 +91,7 @@ def test_a_study_carried_on_elsewhere_exports_only_its_new_runs_under_the_first_
     after = {p: p.read_bytes() for p in committed.rglob("*") if p.is_file()}
     assert {p: after[p] for p in before} == before  # the committed runs and receipts, byte for byte
     new_runs = [json.loads(p.read_text()) for p in committed.glob("*/run.json") if p.parent.name != original_id]
-    assert len(new_runs) == 1 and new_runs[0]["tags"][tracking.TAG_TRAINING_RUN] == original_id
+    assert len(new_runs) == 1 and new_runs[0]["tags"][tracked_run.TAG_TRAINING_RUN] == original_id
     assert TAG_ORIGINAL not in new_runs[0]["tags"]
     sweep_receipt = json.loads((committed / "receipts/sweep/nominal-seed0/b0.5.json").read_text())
     assert sweep_receipt["training_run_id"] == original_id
