@@ -15,7 +15,6 @@ import math
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 

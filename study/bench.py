@@ -15,7 +15,6 @@ round and reported as its median and range over the rounds. Results are written 
 from __future__ import annotations
 
 import dataclasses
-import json
 import platform
 import statistics
 import time

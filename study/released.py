@@ -209,9 +209,9 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     for spec in specs:
         lines += [f"{spec.train_receipt}: {spec.source} | $(RELEASED_STORE) $(NEED_PY)",
                   f"\t$(call released_job,{spec.name}.train,{shlex.join(spec.train_argv)})"]
-        for receipt, argv in zip(spec.eval_receipts, spec.eval_argvs):
-            label = "evaluate-best" if receipt.endswith("/best.json") else "evaluate"
-            lines += [f"{receipt}: {spec.train_receipt} | $(RELEASED_STORE) $(NEED_PY)",
+        for eval_receipt, argv in zip(spec.eval_receipts, spec.eval_argvs):
+            label = "evaluate-best" if eval_receipt.endswith("/best.json") else "evaluate"
+            lines += [f"{eval_receipt}: {spec.train_receipt} | $(RELEASED_STORE) $(NEED_PY)",
                       f"\t$(call released_job,{spec.name}.{label},{shlex.join(argv)})"]
         lines.append("")
     calibration = [r for s in specs if s.name.startswith("cal-") for r in s.eval_receipts]

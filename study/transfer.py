@@ -149,7 +149,7 @@ def import_runs(profile: str, source: Path, results_dir: Path, full_history: boo
 
     Each run's metric history is `browsed_history` of the exported one, or all of it with `full_history`.
     """
-    from mlflow.entities import Metric, Param, RunTag
+    from mlflow.entities import Metric, Param
 
     source = Path(source)
     folders = sorted(p.parent for p in source.glob("*/run.json"))

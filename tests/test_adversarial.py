@@ -100,7 +100,6 @@ def test_evaluation_runs_cover_every_environment_with_paired_seeds(smoke_store):
 
 def test_attacked_environments_really_differ(smoke_store):
     # Not a claim about trained agents: only that the attacked environments really differ.
-    store = tracking.client(smoke_store)
     means = {}
     for run in tracking.finished_runs("smoke", "evaluate", smoke_store, agent_kind="nominal"):
         means[run.data.tags["study.environment"]] = run.data.metrics["mean_return"]
