@@ -12,12 +12,6 @@ SHELL := /bin/bash
 .DELETE_ON_ERROR:
 
 PROFILE ?= paper
-PROFILES := paper quick smoke
-KINDS := nominal robust-l1 robust-l2
-# Seeds of each profile; tests/test_make.py checks they match study/config.py.
-SEEDS_paper := 0 1 2 3 4 5 6
-SEEDS_quick := 0 1
-SEEDS_smoke := 0
 PORT ?= 5000
 TRACKING_PORT ?= 5001
 # Where the jobs run: make (this machine's cores) or ray (study/cluster.py; RAY_ADDRESS names the cluster).
@@ -26,6 +20,8 @@ ifeq ($(filter $(EXECUTOR),make ray),)
 $(error unknown EXECUTOR '$(EXECUTOR)'; known: make ray)
 endif
 PYTHON ?= python3
+# The study's profiles, as study/config.py names them (read with the system python: standard library only).
+PROFILES := $(shell $(PYTHON) -m study.plan profiles)
 RESULTS ?= results
 FIGURES ?= paper_figures
 # Extra flags of every `python -m study train` / `evaluate` job, e.g. TRAIN_FLAGS="--ppo.learning-rate 3e-4".
@@ -48,7 +44,8 @@ STAMP := $(VENV)/.installed
 # With PY set to another interpreter (PY=python) no venv is made.
 NEED_PY := $(if $(filter $(VENV)/bin/python,$(PY)),$(PY))
 
-ifneq ($(filter reproduce train train-% evaluate analysis figures table snapshot clean-profile sweep sweep-jobs,$(MAKECMDGOALS)),)
+STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs
+ifneq ($(filter $(STUDY_GOALS) clean-profile,$(MAKECMDGOALS)),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
 $(error unknown PROFILE '$(PROFILE)'; known: $(PROFILES))
 endif
@@ -56,19 +53,18 @@ endif
 
 R := $(RESULTS)/$(PROFILE)
 F := $(FIGURES)/$(PROFILE)
-SEEDS := $(SEEDS_$(PROFILE))
 STORE := $(R)/store.json
-runs_of = $(foreach seed,$(SEEDS),$(1)-seed$(seed))
-RUNS := $(foreach kind,$(KINDS),$(call runs_of,$(kind)))
-TRAIN_RECEIPTS := $(RUNS:%=$(R)/receipts/train/%.json)
-EVAL_RECEIPTS := $(RUNS:%=$(R)/receipts/evaluate/%.json)
+# The study's and the sweep's jobs, generated from study/plan.py (the shape of the study is there):
+# a rule per job, and the lists TRAIN_RECEIPTS(_<kind>), EVAL_RECEIPTS and SWEEP_RECEIPTS.
+STUDY_RULES := .make/rules-study-$(PROFILE).mk
+ifneq ($(filter $(STUDY_GOALS),$(MAKECMDGOALS)),)
+include $(STUDY_RULES)
+endif
 SNAPSHOT := $(R)/train_episodes.parquet $(R)/eval_episodes.parquet
 # `analysis figures` rewrites convergence.csv too (same bytes); it is listed once, here.
 TABLES := $(R)/summary.csv $(R)/summary.md $(R)/summary.tex $(R)/tests.csv $(R)/convergence.csv $(R)/findings.md
 FIGURE_FILES := $(foreach name,convergence histograms-l1 histograms-l2 controls,$(F)/$(name).png $(F)/$(name).pdf)
 
-kind_of = $(word 1,$(subst -seed, ,$(1)))
-seed_of = $(word 2,$(subst -seed, ,$(1)))
 # On failure: the last lines of the job's log (progress bars split into lines), and a non-zero exit.
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
@@ -143,30 +139,28 @@ endif
 ifeq ($(EXECUTOR),make)
 train: $(TRAIN_RECEIPTS) ## train 3 kinds x the profile's seeds
 endif
-train-nominal: $(foreach run,$(call runs_of,nominal),$(R)/receipts/train/$(run).json) ## train the nominal agents
-train-robust-l1: $(foreach run,$(call runs_of,robust-l1),$(R)/receipts/train/$(run).json) ## train the l1-robust agents
-train-robust-l2: $(foreach run,$(call runs_of,robust-l2),$(R)/receipts/train/$(run).json) ## train the l2-robust agents
+train-nominal: $(TRAIN_RECEIPTS_nominal) ## train the nominal agents
+train-robust-l1: $(TRAIN_RECEIPTS_robust-l1) ## train the l1-robust agents
+train-robust-l2: $(TRAIN_RECEIPTS_robust-l2) ## train the l2-robust agents
 
-$(R)/receipts/train/%.json: | $(STORE) $(NEED_PY)
-	@mkdir -p $(R)/logs
-	@echo "train $* ($(PROFILE)): log in $(R)/logs/train-$*.log"
-	@$(PY) -m study train --agent $(call kind_of,$*) --seed $(call seed_of,$*) --profile $(PROFILE) \
-	  --results-dir $(RESULTS) $(TRAIN_FLAGS) > $(R)/logs/train-$*.log 2>&1 \
-	  || $(call show_failure,train $*,$(R)/logs/train-$*.log)
-	@tail -n 1 $(R)/logs/train-$*.log
-	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS) --line 2>/dev/null || true
+# Spelled with $(RESULTS) itself, so one file serves every results folder (and `make -n` writes none).
+$(STUDY_RULES): study/plan.py study/config.py study/receipts.py study/ablation.py
+	@mkdir -p $(dir $@)
+	@$(PYTHON) -m study.plan '$$(RESULTS)' $(PROFILE) > $@.tmp && mv $@.tmp $@
+
+# The recipe of every generated job rule: $(1) what the job is (train kind-seedN, ...), $(2) its log,
+# $(3) its `python -m study` arguments.
+define study_job
+@mkdir -p $(dir $(2))
+@echo "$(1) ($(PROFILE)): log in $(2)"
+@$(PY) -m study $(3) --results-dir $(RESULTS) > $(2) 2>&1 || $(call show_failure,$(1),$(2))
+@tail -n 1 $(2)
+@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS) --line 2>/dev/null || true
+endef
 
 ifeq ($(EXECUTOR),make)
 evaluate: $(EVAL_RECEIPTS) ## evaluate every trained agent in every environment
 endif
-
-$(R)/receipts/evaluate/%.json: $(R)/receipts/train/%.json | $(STORE) $(NEED_PY)
-	@mkdir -p $(R)/logs
-	@echo "evaluate $* ($(PROFILE)): log in $(R)/logs/evaluate-$*.log"
-	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $< --results-dir $(RESULTS) $(EVAL_FLAGS) \
-	  > $(R)/logs/evaluate-$*.log 2>&1 || $(call show_failure,evaluate $*,$(R)/logs/evaluate-$*.log)
-	@tail -n 1 $(R)/logs/evaluate-$*.log
-	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS) --line 2>/dev/null || true
 
 snapshot: $(SNAPSHOT) ## pull every finished run of the profile from the store into parquet tables
 
@@ -219,22 +213,9 @@ ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (POR
 # l1 and l2, at each budget; 100 (the profile's) episodes per cell on the paired environment seeds.
 # Budget 0 (the nominal environment) and budget 1 (the study's own) are the study's evaluation
 # cells, of the same configs: the sweep reads those points from the evaluation and runs the rest.
-SWEEP_BUDGETS := 0 0.1 0.25 0.5 0.75 1 1.5 2
-SWEEP_JOB_BUDGETS := $(filter-out 0 1,$(SWEEP_BUDGETS))
-SWEEP_ENVIRONMENTS := mas-l1 mas-l2 random-full-l1 random-full-l2
-SWEEP_RECEIPTS := $(foreach run,$(RUNS),$(foreach b,$(SWEEP_JOB_BUDGETS),$(R)/receipts/sweep/$(run)/b$(b).json))
+# Its budgets and environments are study/plan.py's; its jobs' rules are in $(STUDY_RULES).
 SWEEP_OUTPUTS := $(R)/sweep.csv $(R)/sweep.md $(R)/sweep_episodes.parquet $(F)/robustness-curves.png $(F)/robustness-curves.pdf
 
-# $(1) run name, $(2) budget
-define sweep_rule
-$(R)/receipts/sweep/$(1)/b$(2).json: $(R)/receipts/train/$(1).json | $(STORE) $(NEED_PY)
-	@mkdir -p $(R)/logs/sweep
-	@$(PY) -m study evaluate --profile $(PROFILE) --train-receipt $$< --sweep $(EVAL_FLAGS) --attack.budget $(2) \
-	  --environments $(SWEEP_ENVIRONMENTS) --results-dir $(RESULTS) \
-	  > $(R)/logs/sweep/$(1)-b$(2).log 2>&1 || $$(call show_failure,sweep $(1) b$(2),$(R)/logs/sweep/$(1)-b$(2).log)
-	@tail -n 1 $(R)/logs/sweep/$(1)-b$(2).log
-endef
-$(foreach run,$(RUNS),$(foreach b,$(SWEEP_JOB_BUDGETS),$(eval $(call sweep_rule,$(run),$(b)))))
 
 ifeq ($(EXECUTOR),make)
 sweep-jobs: $(SWEEP_RECEIPTS) $(EVAL_RECEIPTS) ## evaluate every trained agent of PROFILE at every budget of the sweep (resumable)

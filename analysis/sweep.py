@@ -24,10 +24,10 @@ from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError
 from study import tracked_run, tracking
 from study.config import AGENT_KINDS, Profile
-from study.plan import SWEEP_ENVIRONMENTS
+from study.plan import SWEEP_BUDGETS, SWEEP_ENVIRONMENTS
 
-BUDGETS = (0.0, 0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
-"""the sweep's budgets (the Makefile's SWEEP_BUDGETS; tests check they agree)"""
+BUDGETS = tuple(float(budget) for budget in SWEEP_BUDGETS)
+"""the sweep's budgets (study/plan.py's) as numbers"""
 STUDY_BUDGET = 1.0
 """the evaluation's budget: its cells are the sweep's points there"""
 ATTACKS = ("mas", "random-full")

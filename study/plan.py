@@ -1,10 +1,11 @@
 """The study's jobs as data: the command each runs, the receipt it writes, the job it waits for.
 
-make holds the same jobs as rules (the Makefile's pattern rules, the ablation's rules generated from
-study/ablation.py); this list is what `make status` counts and what the Ray executor
-(study/cluster.py) runs. tests/test_cluster.py checks that both give the same commands.
-A job's command is `python -m study <argv> --results-dir R`; `needs` names the training receipt
-whose run the job reads, by `--train-receipt` or `--init-from-receipt` in its argv.
+This list is the study's shape in one place: make's rules for the study and the sweep are
+generated from it (`python3 -m study.plan RESULTS PROFILE`, standard library only, as the
+ablation's are from study/ablation.py), `make status` counts it and the Ray executor
+(study/cluster.py) runs it. A job's command is `python -m study <argv> --results-dir R`; `needs`
+names the training receipt whose run the job reads, by `--train-receipt` or
+`--init-from-receipt` in its argv.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from study.config import AGENT_KINDS, get_profile
 from study.receipts import receipt
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
-"""the budget sweep's budgets, spelled as the Makefile's SWEEP_BUDGETS (analysis.sweep.BUDGETS as floats)"""
+"""the budget sweep's budgets, as its receipts and run names spell them (analysis.sweep.BUDGETS: as floats)"""
 SWEEP_JOB_BUDGETS = tuple(b for b in SWEEP_BUDGETS if b not in ("0", "1"))
 """the budgets the sweep runs: at 0 (the nominal environment) and 1 (the study's budget) its points are
 the study's evaluation cells, of the same configs"""
@@ -113,3 +114,42 @@ def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", tr
         return study_jobs(profile, results_dir, eval_flags=eval_flags, stages=("evaluate",)) + sweep_jobs(
             profile, results_dir, eval_flags)
     raise ValueError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
+
+
+TRAIN_FLAGS, EVAL_FLAGS = "@TRAIN_FLAGS@", "@EVAL_FLAGS@"
+"""placeholders in the generated rules for make's variables of the same names (shlex leaves them unquoted)"""
+
+
+def make_rules(results: str, profile: str) -> str:
+    """The make rules of the study's and the sweep's jobs of `profile`, and the lists of their receipts.
+
+    `results` is the results folder as the rules spell it: the Makefile passes `$(RESULTS)`, which
+    make expands where it reads them. Each rule's recipe is `$(call study_job,<what>,<log>,<argv>)` (the Makefile defines it); the
+    user's TRAIN_FLAGS / EVAL_FLAGS go where the plan puts them.
+    """
+    jobs = plan("evaluate", profile, Path(results), train_flags=TRAIN_FLAGS, eval_flags=EVAL_FLAGS)
+    sweep = sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS)
+    receipts_of = lambda stage, kind=None: " ".join(  # noqa: E731
+        str(job.receipt) for job in jobs + sweep if job.stage == stage and kind in (None, job.kind))
+    lines = [f"# Generated from study/plan.py by `python3 -m study.plan {results} {profile}`; do not edit.", "",
+             f"TRAIN_RECEIPTS := {receipts_of('train')}",
+             f"EVAL_RECEIPTS := {receipts_of('evaluate')}",
+             f"SWEEP_RECEIPTS := {receipts_of('sweep')}"]
+    lines += [f"TRAIN_RECEIPTS_{kind} := {receipts_of('train', kind)}" for kind in AGENT_KINDS]
+    lines.append("")
+    for job in jobs + sweep:
+        argv = shlex.join(job.argv).replace(TRAIN_FLAGS, "$(TRAIN_FLAGS)").replace(EVAL_FLAGS, "$(EVAL_FLAGS)")
+        lines += [f"{job.receipt}: {job.needs or ''} | $(STORE) $(NEED_PY)",
+                  f"\t$(call study_job,{job.stage} {job.name},{job.log},{argv})"]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] == ["profiles"]:  # the study's own profiles (the ablation and the released agent have theirs)
+        from study.config import PROFILES
+
+        print(" ".join(name for name, profile in PROFILES.items() if name not in ("ablation", "released")))
+    else:
+        sys.stdout.write(make_rules(*sys.argv[1:3]))

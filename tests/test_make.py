@@ -62,16 +62,6 @@ def test_help_lists_every_target_on_one_line():
     assert make().stdout == done.stdout  # `make` alone is help
 
 
-def test_seeds_and_profiles_agree_with_the_config():
-    # the ablation and the released agent are profiles of their own experiments with their own targets
-    own = ("ablation", "released")
-    assert make_var("$(PROFILES)").split() == [p for p in PROFILES if p not in own]
-    for name, profile in PROFILES.items():
-        if name not in own:
-            assert [int(s) for s in make_var(f"$(SEEDS_{name})").split()] == list(profile.seeds), name
-    assert make_var("$(KINDS)").split() == list(AGENT_KINDS)
-
-
 @pytest.mark.parametrize("goal", ["reproduce", "train", "train-nominal", "evaluate", "table"])
 def test_unknown_profile_stops_before_any_job(tmp_path, goal):
     done = make(goal, "PROFILE=papr", f"RESULTS={tmp_path / 'r'}", f"FIGURES={tmp_path / 'f'}")
@@ -92,17 +82,18 @@ def test_jobs_default_to_every_core_and_a_users_j_wins():
     assert jobs(env={**clean_env(), "MAKEFLAGS": "-j1"}) == ["-j1"]
 
 
-def test_every_job_waits_for_the_store_order_only():
+def test_every_job_waits_for_the_store_order_only(tmp_path):
     """`make -p` database: each receipt rule has $(STORE) after the '|' (order-only), none before it."""
-    done = make("-p", "-n", "PROFILE=paper", "RESULTS=/nonexistent/r", "evaluate")  # -n: print, run nothing
+    results = tmp_path / "r"
+    done = make("-p", "-n", "PROFILE=paper", f"RESULTS={results}", "evaluate")  # -n: print, run no job
     assert done.returncode == 0, done.stderr
-    rules = re.findall(r"^(/nonexistent/r/paper/receipts/(?:train|evaluate)/[^:%\n]+\.json): ?([^\n]*)$",
+    rules = re.findall(rf"^({results}/paper/receipts/(?:train|evaluate)/[^:%\n]+\.json): ?([^\n]*)$",
                        done.stdout, flags=re.M)
     targets = {target for target, _ in rules}
     assert len(targets) == 2 * 3 * 7, targets
     for target, prerequisites in rules:
         normal, _, order_only = prerequisites.partition("|")
-        assert "/nonexistent/r/paper/store.json" in order_only.split(), (target, prerequisites)
+        assert f"{results}/paper/store.json" in order_only.split(), (target, prerequisites)
         assert "store.json" not in normal, (target, prerequisites)
 
 

@@ -1,10 +1,9 @@
-"""The budget sweep on a smoke store: every (agent, budget) cell, the thresholds, the figure; the Makefile's budgets."""
+"""The budget sweep on a smoke store: every (agent, budget) cell, the thresholds, the figure."""
 
 import json
 
 import pandas as pd
 import pytest
-from test_make import make_var  # the Makefile as it defines the variable, without the user's make state
 
 from analysis import sweep
 from analysis.cli import main as analysis_main
@@ -12,10 +11,6 @@ from study import tracking
 from study.cli import main
 from study.config import AGENT_KINDS
 from study.plan import SWEEP_ENVIRONMENTS
-
-
-def test_makefile_budgets_are_the_analysis_budgets():
-    assert [float(b) for b in make_var("$(SWEEP_BUDGETS)").split()] == list(sweep.BUDGETS)
 
 
 def test_sweep_on_a_smoke_store(tmp_path):
