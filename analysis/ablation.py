@@ -22,7 +22,7 @@ from analysis import stats
 from analysis.figures import KIND_COLORS, convergence_curves, style
 from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
-from study import ablation, tracking
+from study import ablation, receipts, tracking
 from study.diagnostics import OUTCOMES, STEP_FEATURES
 
 TRAIN_FILE, EVAL_FILE = "train_episodes.parquet", "eval_episodes.parquet"
@@ -38,9 +38,8 @@ def _receipt(path: Path) -> dict:
 
 def evaluated_jobs(results_dir: Path, size: str = "full") -> list[tuple[ablation.Arm, str, int]]:
     """The jobs of the ablation whose evaluation receipt exists (for a preliminary look)."""
-    root = Path(results_dir) / "ablation" / "receipts" / "evaluate"
     return [(a, kind, seed) for a, kind, seed in ablation.jobs(size)
-            if (root / a.name / f"{kind}-seed{seed}.json").exists()]
+            if receipts.receipt_path(results_dir, "ablation", "evaluate", f"{a.name}/{kind}-seed{seed}").exists()]
 
 
 def load(results_dir: Path, size: str = "full", available_only: bool = False) -> dict[str, pd.DataFrame]:
@@ -48,12 +47,11 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
 
     available_only: only the jobs evaluated so far (a preliminary look while the rest trains).
     """
-    root = Path(results_dir) / "ablation" / "receipts"
     wanted = evaluated_jobs(results_dir, size) if available_only else ablation.jobs(size)
     if not wanted:
         raise MissingRunsError("no ablation job is evaluated yet; run `make ablation-jobs`")
     missing = [f"{a.name}/{kind}-seed{seed}" for a, kind, seed in wanted
-               if not (root / "evaluate" / a.name / f"{kind}-seed{seed}.json").exists()]
+               if not receipts.receipt_path(results_dir, "ablation", "evaluate", f"{a.name}/{kind}-seed{seed}").exists()]
     if missing:
         raise MissingRunsError(f"{len(missing)} of {len(wanted)} ablation jobs are not evaluated yet: "
                                + ", ".join(missing) + "; run `make ablation-jobs`")
@@ -62,8 +60,8 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     with tempfile.TemporaryDirectory() as tmp:
         for a, kind, seed in wanted:
             name = f"{kind}-seed{seed}"
-            trained = _receipt(root / "train" / a.name / f"{name}.json")
-            evaluated = _receipt(root / "evaluate" / a.name / f"{name}.json")
+            trained = _receipt(receipts.receipt_path(results_dir, "ablation", "train", f"{a.name}/{name}"))
+            evaluated = _receipt(receipts.receipt_path(results_dir, "ablation", "evaluate", f"{a.name}/{name}"))
             if evaluated["training_run_id"] != trained["run_id"]:
                 raise LoaderError(f"{a.name}/{name}: the evaluation receipt is of another training run "
                                   f"({evaluated['training_run_id']}, trained {trained['run_id']}); rerun make")

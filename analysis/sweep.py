@@ -22,7 +22,7 @@ from analysis import stats
 from analysis.figures import KIND_COLORS, style
 from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError
-from study import tracked_run, tracking
+from study import receipts, tracked_run, tracking
 from study.config import AGENT_KINDS, Profile
 from study.plan import SWEEP_BUDGETS, SWEEP_ENVIRONMENTS
 
@@ -38,18 +38,20 @@ SNAPSHOT = "sweep_episodes.parquet"
 
 def _cells(profile: Profile, results_dir: Path) -> dict[tuple, tuple[Path, tuple[str, ...]]]:
     """{(kind, seed, budget): (receipt, its environments that are the point)} of every sweep point."""
-    root = Path(results_dir) / profile.name / "receipts"
+    def receipt(stage: str, name: str) -> Path:
+        return receipts.receipt_path(results_dir, profile.name, stage, name)
+
     cells = {}
     for kind in AGENT_KINDS:
         for seed in profile.seeds:
             run = f"{kind}-seed{seed}"
             for budget in BUDGETS:
                 if budget == 0:
-                    cells[(kind, seed, budget)] = (root / "evaluate" / f"{run}.json", ("nominal",))
+                    cells[(kind, seed, budget)] = (receipt("evaluate", run), ("nominal",))
                 elif budget == STUDY_BUDGET:
-                    cells[(kind, seed, budget)] = (root / "evaluate" / f"{run}.json", SWEEP_ENVIRONMENTS)
+                    cells[(kind, seed, budget)] = (receipt("evaluate", run), SWEEP_ENVIRONMENTS)
                 else:
-                    cells[(kind, seed, budget)] = (root / "sweep" / run / f"b{budget:g}.json", SWEEP_ENVIRONMENTS)
+                    cells[(kind, seed, budget)] = (receipt("sweep", receipts.sweep_cell(run, budget)), SWEEP_ENVIRONMENTS)
     return cells
 
 

@@ -244,7 +244,7 @@ def sweep_job(profile: str, configs: list, results_dir: Path, *, agent: str | No
         raise tracking.StoreError(f"one sweep cell evaluates one budget, got {sorted(budgets)}")
     budget = budgets.pop()
     return _evaluate(profile, configs, results_dir, stage="sweep", suffix=f"-b{budget:g}",
-                     receipt_name=lambda name: f"{name}/b{budget:g}", receipt_fields={"budget": budget},
+                     receipt_name=lambda name: receipts.sweep_cell(name, budget), receipt_fields={"budget": budget},
                      agent=agent, seed=seed, run_id=run_id, progress=progress, command=command)
 
 
@@ -317,7 +317,7 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
         receipt.update(receipt_fields)
         path = receipt_name(name)
         if snapshot == "best":
-            path += "/best"
+            path = receipts.best_snapshot(path)
             receipt["snapshot"] = "best"
         write_json_atomic(receipts.receipt_path(results_dir, profile, stage, path), receipt)
         print(f"eval {name}: " + ", ".join(f"{env} {cell['mean_return']:.1f}" for env, cell in summary.items()),

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from study import ablation
 from study.config import AGENT_KINDS, get_profile
-from study.receipts import receipt
+from study.receipts import receipt, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
 """the budget sweep's budgets, as its receipts and run names spell them (analysis.sweep.BUDGETS: as floats)"""
@@ -95,8 +95,8 @@ def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Jo
             # EVAL_FLAGS first: the sweep's own budget and environments win over theirs
             argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--sweep",
                     *shlex.split(eval_flags), "--attack.budget", budget, "--environments", *SWEEP_ENVIRONMENTS)
-            jobs.append(Job(f"{train.name}/b{budget}", train.kind, "sweep", profile,
-                            Path(receipt(str(results_dir), profile, "sweep", f"{train.name}/b{budget}")),
+            name = sweep_cell(train.name, budget)
+            jobs.append(Job(name, train.kind, "sweep", profile, Path(receipt(str(results_dir), profile, "sweep", name)),
                             root / "logs" / "sweep" / f"{train.name}-b{budget}.log", argv, needs=train.receipt))
     return jobs
 

@@ -16,6 +16,16 @@ def receipts_root(results: str, profile: str) -> str:
     return f"{results}/{profile}/receipts"
 
 
+def sweep_cell(run: str, budget) -> str:
+    """The job name of a cell of the budget sweep: the training run's name and the budget (`nominal-seed0/b0.5`)."""
+    return f"{run}/b{float(budget):g}"
+
+
+def best_snapshot(name: str) -> str:
+    """The job name of the evaluation of a training run's best snapshot (`arm/nominal-seed0/best`)."""
+    return f"{name}/best"
+
+
 def receipt(results: str, profile: str, stage: str, name: str) -> str:
     """The receipt of job `name` (a run name: kind-seedN, arm/kind-seedN, ...) of a stage."""
     return f"{receipts_root(results, profile)}/{stage}/{name}.json"

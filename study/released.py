@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-from study.receipts import receipt
+from study.receipts import best_snapshot, receipt
 
 PROFILE = "released"
 RELEASED = "released"
@@ -192,7 +192,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
                 receipts = [receipt(results, PROFILE, "evaluate", name)]
                 if a.select:
                     evals.append((*evals[0], "--snapshot", "best"))
-                    receipts.append(receipt(results, PROFILE, "evaluate", f"{name}/best"))
+                    receipts.append(receipt(results, PROFILE, "evaluate", best_snapshot(name)))
                 specs.append(JobSpec(name, kind, train, tuple(receipts),
                                      released_receipt(results) if a.from_released else "", argv,
                                      tuple(evals)))

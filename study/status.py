@@ -17,6 +17,7 @@ from pathlib import Path
 
 from study import plan
 from study.plan import Job
+from study.receipts import receipts_root
 
 RUNNING_WINDOW = 120.0  # seconds since a log last changed for its job to count as running
 STAGES = ("train", "evaluate")
@@ -52,7 +53,7 @@ def _committed_duration(job: Job, results_dir: Path) -> float | None:
     """How long the job took when the committed runs were made: its receipt under exported-runs/."""
     root = Path(results_dir) / job.profile
     try:
-        relative = job.receipt.relative_to(root / "receipts")
+        relative = job.receipt.relative_to(receipts_root(str(results_dir), job.profile))
     except ValueError:
         return None
     return _duration(job, root / "exported-runs" / "receipts" / relative)

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from study import tracked_run, tracking
+from study import receipts, tracked_run, tracking
 from study.atomic import write_json_atomic
 from study.tracking import StoreError
 
@@ -52,7 +52,7 @@ def export_dir(results_dir: Path, profile: str) -> Path:
 
 
 def _receipts(results_dir: Path, profile: str) -> list[Path]:
-    return sorted((Path(results_dir) / profile / "receipts").rglob("*.json"))
+    return sorted(Path(receipts.receipts_root(str(results_dir), profile)).rglob("*.json"))
 
 
 def _receipt_run_ids(receipt: dict) -> list[str]:
@@ -65,14 +65,15 @@ def export_runs(profile: str, results_dir: Path) -> list[str]:
     """Export every run the profile's receipts name; returns the exported ids written (new ones only)."""
     store = tracking.client(results_dir)
     target = export_dir(results_dir, profile)
-    receipts = _receipts(results_dir, profile)
-    if not receipts:
-        raise StoreError(f"no receipts under {Path(results_dir) / profile / 'receipts'}: nothing to export")
+    root = receipts.receipts_root(str(results_dir), profile)
+    paths = _receipts(results_dir, profile)
+    if not paths:
+        raise StoreError(f"no receipts under {root}: nothing to export")
     exported_ids = _original_ids(store, profile, results_dir)
     written = []
-    for receipt_path in receipts:
+    for receipt_path in paths:
         receipt = json.loads(receipt_path.read_text())
-        relative = receipt_path.relative_to(Path(results_dir) / profile / "receipts")
+        relative = receipt_path.relative_to(root)
         write_json_atomic(target / "receipts" / relative, _map_receipt(receipt, exported_ids))
         for run_id in _receipt_run_ids(receipt):
             exported_id = exported_ids.get(run_id, run_id)
@@ -185,7 +186,7 @@ def import_runs(profile: str, source: Path, results_dir: Path, full_history: boo
         store.log_artifacts(new_id, str(folder / "artifacts"))
         store.set_terminated(new_id, info["status"], end_time=info["end_time"])
         mapping[info["run_id"]] = new_id
-    _write_receipts(source / "receipts", Path(results_dir) / profile / "receipts", mapping)
+    _write_receipts(source / "receipts", Path(receipts.receipts_root(str(results_dir), profile)), mapping)
     return mapping
 
 
