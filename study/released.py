@@ -210,7 +210,7 @@ def make_rules(results: str = "results", size: str = "full") -> str:
         lines += [f"{spec.train_receipt}: {spec.source} | $(RELEASED_STORE) $(NEED_PY)",
                   f"\t$(call released_job,{spec.name}.train,{shlex.join(spec.train_argv)})"]
         for eval_receipt, argv in zip(spec.eval_receipts, spec.eval_argvs):
-            label = "evaluate-best" if eval_receipt.endswith("/best.json") else "evaluate"
+            label = "evaluate-best" if eval_receipt.endswith(best_snapshot("") + ".json") else "evaluate"
             lines += [f"{eval_receipt}: {spec.train_receipt} | $(RELEASED_STORE) $(NEED_PY)",
                       f"\t$(call released_job,{spec.name}.{label},{shlex.join(argv)})"]
         lines.append("")
