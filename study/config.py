@@ -162,7 +162,7 @@ class RunConfig:
     attack: AttackConfig = field(default_factory=AttackConfig)
 
     def __post_init__(self) -> None:
-        validate(self)
+        _validate_run_config(self)
 
     @property
     def attack_norm(self) -> str | None:
@@ -196,16 +196,7 @@ class EvalConfig:
     attack: AttackConfig = field(default_factory=AttackConfig)
 
     def __post_init__(self) -> None:
-        if self.environment not in EVAL_ENVIRONMENTS:
-            raise ConfigError(
-                f"unknown environment {self.environment!r}; known: {', '.join(EVAL_ENVIRONMENTS)}"
-            )
-        _require_positive("episodes", self.episodes)
-        _require_positive("num_envs", self.num_envs)
-        _require_non_negative("env_seed", self.env_seed)
-        _require_non_negative("policy_seed", self.policy_seed)
-        _require_choice("snapshot", self.snapshot, SNAPSHOTS)
-        _validate_attack(self.attack)
+        _validate_eval_config(self)
 
 
 @dataclass(frozen=True)
@@ -330,7 +321,19 @@ def _require_choice(name: str, value: str, choices) -> None:
         raise ConfigError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
 
 
-def validate(config: RunConfig) -> None:
+def _validate_eval_config(config: EvalConfig) -> None:
+    """Raise ConfigError naming the first value out of range."""
+    if config.environment not in EVAL_ENVIRONMENTS:
+        raise ConfigError(f"unknown environment {config.environment!r}; known: {', '.join(EVAL_ENVIRONMENTS)}")
+    _require_positive("episodes", config.episodes)
+    _require_positive("num_envs", config.num_envs)
+    _require_non_negative("env_seed", config.env_seed)
+    _require_non_negative("policy_seed", config.policy_seed)
+    _require_choice("snapshot", config.snapshot, SNAPSHOTS)
+    _validate_attack(config.attack)
+
+
+def _validate_run_config(config: RunConfig) -> None:
     """Raise ConfigError naming the first value out of range."""
     if config.agent not in AGENT_KINDS:
         raise ConfigError(f"unknown agent kind {config.agent!r}; known: {', '.join(AGENT_KINDS)}")
