@@ -10,7 +10,6 @@ are the ones their receipts name, read from the tracking store.
 
 from __future__ import annotations
 
-import json
 import math
 import tempfile
 from pathlib import Path
@@ -27,13 +26,6 @@ from study.diagnostics import OUTCOMES, STEP_FEATURES
 
 TRAIN_FILE, EVAL_FILE = "train_episodes.parquet", "eval_episodes.parquet"
 N_RESAMPLES = 10_000
-
-
-def _receipt(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as error:
-        raise LoaderError(f"cannot read receipt {path}: {error}") from error
 
 
 def evaluated_jobs(results_dir: Path, size: str = "full") -> list[tuple[ablation.Arm, str, int]]:
@@ -60,8 +52,8 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     with tempfile.TemporaryDirectory() as tmp:
         for a, kind, seed in wanted:
             name = f"{kind}-seed{seed}"
-            trained = _receipt(receipts.receipt_path(results_dir, "ablation", "train", f"{a.name}/{name}"))
-            evaluated = _receipt(receipts.receipt_path(results_dir, "ablation", "evaluate", f"{a.name}/{name}"))
+            trained = receipts.read_receipt(receipts.receipt_path(results_dir, "ablation", "train", f"{a.name}/{name}"))
+            evaluated = receipts.read_receipt(receipts.receipt_path(results_dir, "ablation", "evaluate", f"{a.name}/{name}"))
             if evaluated["training_run_id"] != trained["run_id"]:
                 raise LoaderError(f"{a.name}/{name}: the evaluation receipt is of another training run "
                                   f"({evaluated['training_run_id']}, trained {trained['run_id']}); rerun make")

@@ -35,6 +35,7 @@ from analysis import loader
 from study.atomic import write_bytes_atomic
 from study.config import PROFILES, ConfigError, EvalConfig, Profile, get_profile
 from study.oneline import OneLineParser
+from study.receipts import ReceiptError
 from study.tracking import DEFAULT_RESULTS, StoreError
 
 DEFAULT_FIGURES = Path("paper_figures")
@@ -401,7 +402,7 @@ def main(argv: list[str] | None = None) -> int:
             profile, results_dir, figures_dir = partial_view(profile, args.seeds, results_dir, figures_dir)
         written = run(args.command, profile, results_dir, figures_dir,
                       rebuild=getattr(args, "rebuild_snapshot", False), store_dir=args.results_dir)
-    except (ConfigError, StoreError, FileNotFoundError) as error:
+    except (ConfigError, StoreError, ReceiptError, FileNotFoundError) as error:
         message = " ".join(str(error).split())  # one line, whatever the exception carried
         print(f"{parser.prog}: error: {message}", file=sys.stderr)
         return 2

@@ -257,25 +257,30 @@ def select_runs(profile: Profile, store_dir: Path, *, evaluations: bool = True) 
 # --------------------------------------------------------------------------- tables
 
 
-def _download_episodes(store, record: RunRecord, tmp: str) -> pd.DataFrame:
-    target = Path(tmp) / record.run_id
-    target.mkdir()
+def run_episodes(store, run_id: str, tmp: str, what: str = "") -> pd.DataFrame:
+    """A run's episodes.parquet, downloaded under `tmp`: the one way the analysis reads episodes
+    from the store (the study's tables, the sweep, the ablation, the released agent's page).
+    `what` says in an error which run it is."""
+    target = Path(tmp) / run_id
+    target.mkdir(exist_ok=True)
     try:
-        path = store.download_artifacts(record.run_id, EPISODES_ARTIFACT, str(target))
+        path = store.download_artifacts(run_id, EPISODES_ARTIFACT, str(target))
     except Exception as error:
-        raise StoreError(f"run {record.run_id} ({record.stage} {'/'.join(map(str, record.cell))}) has no "
-                         f"readable {EPISODES_ARTIFACT} artifact: {error}") from error
+        raise StoreError(f"run {run_id}{f' ({what})' if what else ''} has no readable {EPISODES_ARTIFACT} "
+                         f"artifact: {error}") from error
     return pd.read_parquet(path)
 
 
+def _download_episodes(store, record: RunRecord, tmp: str) -> pd.DataFrame:
+    return run_episodes(store, record.run_id, tmp, f"{record.stage} {'/'.join(map(str, record.cell))}")
+
+
 def finished_run_episodes(store, run_id: str, tmp: str) -> pd.DataFrame:
-    """The episodes.parquet of a run a receipt names, refusing a run that is not FINISHED."""
+    """`run_episodes` of a run a receipt names, refusing a run that is not FINISHED."""
     run = store.get_run(run_id)
     if run.info.status != "FINISHED":
         raise LoaderError(f"run {run_id} named by a receipt is {run.info.status}, not FINISHED")
-    target = Path(tmp) / run_id
-    target.mkdir()
-    return pd.read_parquet(store.download_artifacts(run_id, EPISODES_ARTIFACT, str(target)))
+    return run_episodes(store, run_id, tmp)
 
 
 def _train_frame(store, selection: Selection, tmp: str) -> pd.DataFrame:

@@ -8,7 +8,6 @@ table over its frames. Rewards are return / 100.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 import tempfile
@@ -24,6 +23,7 @@ from analysis.paper import PAPER_TABLE, ZONES
 from analysis.table import cell_stats
 from study import released, tracking
 from study.config import EVAL_ENVIRONMENTS
+from study.receipts import read_receipt
 
 N_RESAMPLES = 10_000
 EVAL_FILE = "eval_episodes.parquet"
@@ -44,13 +44,6 @@ _CELL = re.compile(  # read back what study.jobs.evaluation_cell writes
 
 
 # --------------------------------------------------------------------------- IO
-
-
-def _receipt(path: Path) -> dict:
-    try:
-        return json.loads(Path(path).read_text())
-    except (OSError, ValueError) as error:
-        raise LoaderError(f"cannot read receipt {path}: {error}") from error
 
 
 def _jobs(results_dir: Path, size: str) -> list[tuple[str, str, int, str, tuple[str, ...]]]:
@@ -101,7 +94,7 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     runs, episodes = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for arm, kind, seed, train_receipt, eval_receipts in wanted:
-            trained = _receipt(Path(train_receipt))
+            trained = read_receipt(train_receipt)
             run = store.get_run(trained["run_id"])
             if run.info.status != "FINISHED":
                 raise LoaderError(f"{arm}/{kind}-seed{seed}: training run {trained['run_id']} is {run.info.status}")
@@ -110,7 +103,7 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
                          **{key: metrics.get(key, math.nan) for key in
                             (*FINGERPRINTS, "selection_best_return", "selection_best_update", "env_steps")}})
             for path in eval_receipts:
-                receipt = _receipt(Path(path))
+                receipt = read_receipt(path)
                 if receipt["training_run_id"] != trained["run_id"]:
                     raise LoaderError(f"{path} evaluates run {receipt['training_run_id']}, not the training run "
                                       f"{trained['run_id']} of its job; rerun make")

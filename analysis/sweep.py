@@ -10,7 +10,6 @@ norm, episode, return_scaled).
 
 from __future__ import annotations
 
-import json
 import math
 import tempfile
 from pathlib import Path
@@ -21,7 +20,7 @@ from matplotlib.figure import Figure
 from analysis import stats
 from analysis.figures import KIND_COLORS, style
 from analysis.stats import stable_seed
-from analysis.loader import LoaderError, MissingRunsError
+from analysis.loader import LoaderError, MissingRunsError, run_episodes
 from study import receipts, tracked_run, tracking
 from study.config import AGENT_KINDS, Profile
 from study.plan import SWEEP_BUDGETS, SWEEP_ENVIRONMENTS
@@ -68,7 +67,7 @@ def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
         for (kind, seed, budget), (path, environments) in cells.items():
-            receipt = json.loads(path.read_text())
+            receipt = receipts.read_receipt(path)
             for environment in environments:
                 run_id = receipt["environments"][environment]["run_id"]
                 run = store.get_run(run_id)
@@ -78,9 +77,7 @@ def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
                 if environment != "nominal" and tagged is not None and float(tagged) != budget:
                     raise LoaderError(f"{kind}-seed{seed} in {environment} ({path.name}) was evaluated at budget "
                                       f"{tagged}, not the sweep's {budget:g}")
-                target = Path(tmp) / run_id
-                target.mkdir()
-                frame = pd.read_parquet(store.download_artifacts(run_id, "episodes.parquet", str(target)))
+                frame = run_episodes(store, run_id, tmp, f"{kind}-seed{seed} in {environment}")
                 attack, norm = ("none", "") if environment == "nominal" else tuple(environment.rsplit("-", 1))
                 parts.append(frame[["episode", "env_seed", "return_scaled"]].assign(
                     kind=kind, seed=seed, budget=budget, attack=attack, norm=norm))

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
 from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, ConfigError, EvalConfig, RunConfig,
                           build_config, field_docs, get_profile, with_recipe)
 from study.oneline import OneLineParser
+from study.receipts import ReceiptError, read_receipt
 from study.tracked_run import command_line
 from study.tracking import DEFAULT_RESULTS, StoreError
 
@@ -62,12 +62,6 @@ def require_clean_tree(profile, allow_dirty: bool) -> None:
             raise ConfigError(f"the tree has uncommitted changes ({commit}): a run of profile {profile.name!r} is "
                               "committed and must come from a commit; commit them, or pass --allow-dirty")
 
-
-def read_receipt(path: Path) -> dict:
-    try:
-        return json.loads(Path(path).read_text())
-    except (OSError, ValueError) as error:
-        raise ConfigError(f"cannot read receipt {path}: {error}") from error
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -224,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
 
             run_bench(args.steps, args.results_dir, args.rounds)
             return 0
-    except (ConfigError, StoreError) as error:
+    except (ConfigError, StoreError, ReceiptError) as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
         return 2
     return 2

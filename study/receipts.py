@@ -7,6 +7,7 @@ virtual environment exists. Paths are joined as text, the way make spells its ta
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 STAGES = ("train", "evaluate", "sweep")
@@ -29,6 +30,18 @@ def best_snapshot(name: str) -> str:
 def receipt(results: str, profile: str, stage: str, name: str) -> str:
     """The receipt of job `name` (a run name: kind-seedN, arm/kind-seedN, ...) of a stage."""
     return f"{receipts_root(results, profile)}/{stage}/{name}.json"
+
+
+class ReceiptError(ValueError):
+    """A receipt that is missing or not JSON (the message names its path)."""
+
+
+def read_receipt(path) -> dict:
+    """The receipt at `path`, or ReceiptError naming it."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        raise ReceiptError(f"cannot read receipt {path}: {error}") from error
 
 
 def receipt_path(results_dir, profile: str, stage: str, name: str) -> Path:
