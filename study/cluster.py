@@ -28,6 +28,7 @@ from pathlib import Path
 from study import plan, tracking
 from study.atomic import write_bytes_atomic, write_json_atomic
 from study.plan import Job
+from study.receipts import read_receipt
 
 RETRIES = 3
 """attempts after the first when a job's worker dies (a job's own error is never retried)"""
@@ -41,8 +42,7 @@ def worker_argv(job: Job, results_dir: Path) -> list[str]:
     for flag, replacement in (("--train-receipt", "--run-id"), ("--init-from-receipt", "--init-from")):
         if flag in argv:
             index = argv.index(flag)
-            receipt = json.loads(Path(argv[index + 1]).read_text())
-            argv[index:index + 2] = [replacement, receipt["run_id"]]
+            argv[index:index + 2] = [replacement, read_receipt(argv[index + 1])["run_id"]]
     return argv
 
 

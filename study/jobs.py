@@ -136,7 +136,7 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
                               "selection_best_update": selection.best_update}], [len(result.updates)])
             tracked_run.save_weights(run, selection.best_state, "best.pt")
 
-    receipt = {
+    receipt: receipts.TrainReceipt = {
         "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
         "agent": config.agent, "seed": config.seed, "git_commit": tracked_run.git_commit(),
         "config_hash": config_hash(config), "episodes": len(result.episodes), "env_steps": result.env_steps,
@@ -307,7 +307,7 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
             if progress:
                 print(f"  {name} in {cell}: mean return {mean_return:.1f} over {len(episodes)} "
                       f"episodes ({summary[cell]['seconds']:.1f} s)", file=sys.stderr, flush=True)
-        receipt = {
+        receipt: receipts.EvaluationReceipt = {
             "stage": stage, "profile": profile, "training_run_id": training_run.info.run_id,
             "seconds": round(sum(cell.pop("seconds") for cell in summary.values()), 1),
             "run_name": name, "git_commit": tracked_run.git_commit(),
@@ -355,7 +355,7 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
         tracked_run.save_weights(run, detached_state(agent))
         if optimizer is not None:
             tracked_run.save_weights(run, optimizer, "optimizer.pt")
-    receipt = {
+    receipt: receipts.TrainReceipt = {
         "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
         "agent": config.agent, "seed": config.seed, "git_commit": tracked_run.git_commit(),
         "config_hash": config_hash(config), "source": "chainerrl", "sha256": checkpoint.sha256,

@@ -1,16 +1,69 @@
-"""Where a job's receipt lives, spelled once: <results>/<profile>/receipts/<stage>/<name>.json.
+"""A job's receipt: where it lives, spelled once (<results>/<profile>/receipts/<stage>/<name>.json),
+and what it holds.
 
-A receipt is the small JSON a finished job writes as its last act (make's target). Standard library
-only: the modules that list jobs for make (study/ablation.py, study/released.py) run before the
-virtual environment exists. Paths are joined as text, the way make spells its targets.
+A receipt is the small JSON a finished job writes as its last act (make's target): the run it
+made and what make, `make status`, export/import and the analysis need to know of it. Standard
+library only: the modules that list jobs for make (study/plan.py, study/ablation.py,
+study/released.py) run before the virtual environment exists. Paths are joined as text, the way
+make spells its targets.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TypedDict
 
 STAGES = ("train", "evaluate", "sweep")
+
+
+class TrainReceipt(TypedDict, total=False):
+    """receipts/train/<run name>.json: one training run (or an imported agent)."""
+
+    run_id: str  # the MLflow run
+    run_name: str
+    stage: str  # "train"
+    profile: str
+    agent: str
+    seed: int
+    git_commit: str  # the code that made it; "-dirty" if the tree had uncommitted changes
+    config_hash: str
+    seconds: float  # how long the job took (make status estimates from it)
+    episodes: int
+    env_steps: int
+    final_mean_return: float | None
+    selection: dict  # best_update, best_return, updates: the snapshot selection, if it ran
+    source: str  # an imported agent: "chainerrl", with sha256 (of its files) and updates
+    sha256: dict
+    updates: int
+
+
+class CellReceipt(TypedDict):
+    """One environment of an evaluation: its run and mean return."""
+
+    run_id: str
+    mean_return: float
+    episodes: int
+
+
+class EvaluationReceipt(TypedDict, total=False):
+    """receipts/evaluate/<run name>.json (and .../best.json), receipts/sweep/<run name>/b<budget>.json:
+    one trained agent evaluated in several environments (one run each)."""
+
+    stage: str  # "evaluate" or "sweep"
+    profile: str
+    training_run_id: str
+    run_name: str
+    git_commit: str
+    seconds: float
+    config_hashes: dict  # {cell: config hash}
+    environments: dict  # {cell: CellReceipt}; a cell is the environment, `-p<seed>` for another policy seed
+    snapshot: str  # "best" for the selection's snapshot (absent: the final agent)
+    budget: float  # a sweep cell's attack budget
+
+REQUIRED = {"train": ("run_id", "run_name", "stage", "profile"),
+            "evaluate": ("training_run_id", "run_name", "stage", "profile", "environments")}
+"""the keys every receipt of a kind has (read_receipt checks them)"""
 
 
 def receipts_root(results: str, profile: str) -> str:
@@ -33,15 +86,22 @@ def receipt(results: str, profile: str, stage: str, name: str) -> str:
 
 
 class ReceiptError(ValueError):
-    """A receipt that is missing or not JSON (the message names its path)."""
+    """A receipt that is missing, not JSON or lacks a key (the message names its path)."""
 
 
-def read_receipt(path) -> dict:
-    """The receipt at `path`, or ReceiptError naming it."""
+def read_receipt(path) -> TrainReceipt | EvaluationReceipt:
+    """The receipt at `path` (a training receipt if it names a `run_id`, else an evaluation's),
+    or ReceiptError naming it and what is wrong."""
     try:
-        return json.loads(Path(path).read_text())
+        data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as error:
         raise ReceiptError(f"cannot read receipt {path}: {error}") from error
+    if not isinstance(data, dict):
+        raise ReceiptError(f"receipt {path} is not a JSON object")
+    missing = [key for key in REQUIRED["train" if "run_id" in data else "evaluate"] if key not in data]
+    if missing:
+        raise ReceiptError(f"receipt {path} lacks {', '.join(missing)}")
+    return data
 
 
 def receipt_path(results_dir, profile: str, stage: str, name: str) -> Path:
