@@ -189,7 +189,8 @@ def test_the_driver_hands_workers_run_ids_not_receipt_paths(tmp_path):
     for job in jobs:
         if job.needs is not None:
             job.needs.parent.mkdir(parents=True, exist_ok=True)
-            job.needs.write_text(json.dumps({"run_id": f"run-of-{job.needs.stem}"}))
+            job.needs.write_text(json.dumps({"run_id": f"run-of-{job.needs.stem}", "run_name": job.needs.stem,
+                                             "stage": "train", "profile": "ablation"}))
     finetune = next(j for j in jobs if j.name == "authors-head-finetune/robust-l1-seed0" and j.stage == "train")
     argv = worker_argv(finetune, tmp_path)
     assert "--init-from-receipt" not in argv and argv[argv.index("--init-from") + 1] == "run-of-nominal-seed0"
