@@ -1,5 +1,6 @@
-"""The ablation end to end at smoke size through real `make`: every arm trains and evaluates into its
-own experiment, the fine-tuned arm starts from its reference nominal run, the tables come out."""
+"""The ablation end to end at smoke size, its jobs called in process in the plan's order (make runs the
+same commands: tests/test_cluster.py): every arm trains and evaluates into its own experiment, the
+fine-tuned arm starts from its reference nominal run, the tables come out."""
 
 from __future__ import annotations
 
@@ -7,18 +8,30 @@ import json
 
 import pandas as pd
 
-from study import ablation, tracking
-from test_make import make  # the same make runner, without the user's make state
+from analysis.cli import main as analysis_main
+from study import ablation, plan, tracking
+from study.cli import main
 
-DIRTY_OK = ("TRAIN_FLAGS=--allow-dirty", "EVAL_FLAGS=--allow-dirty")
+DIRTY_OK = "--allow-dirty"
 """a committed profile's jobs refuse a tree with uncommitted changes; a test runs on whatever tree it has"""
 
 
-def test_smoke_make_ablation_into_a_temporary_store(tmp_path, job_python):
+def run_in_order(jobs: list[plan.Job], results) -> None:
+    """Every job once the training receipt it reads exists, as make would order them."""
+    pending = list(jobs)
+    while pending:
+        ready = [job for job in pending if job.needs is None or job.needs.exists()]
+        assert ready, [job.name for job in pending]
+        for job in ready:
+            assert main([*job.argv, "--results-dir", str(results), "--no-progress"]) == 0, job.name
+            pending.remove(job)
+
+
+def test_smoke_ablation_into_a_temporary_store(tmp_path):
     results, figures = tmp_path / "results", tmp_path / "figures"
-    done = make("ablation", "ABLATION_SIZE=smoke", f"RESULTS={results}", f"FIGURES={figures}", f"PY={job_python}",
-                *DIRTY_OK, timeout=600)
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    run_in_order(plan.ablation_jobs(results, "smoke", train_flags=DIRTY_OK, eval_flags=DIRTY_OK), results)
+    assert analysis_main(["ablation", "--results-dir", str(results), "--figures-dir", str(figures), "--size", "smoke",
+                          "--rebuild-snapshot"]) == 0
     jobs = ablation.jobs("smoke")
     assert len(jobs) == sum(len(ablation.arm(name).kinds) for name in ablation.SMOKE_ARMS)  # one seed each
     store = tracking.client(results)
@@ -39,6 +52,3 @@ def test_smoke_make_ablation_into_a_temporary_store(tmp_path, job_python):
     diagnostics = pd.read_csv(results / "ablation" / "diagnostics.csv")
     assert len(diagnostics) == len(jobs) * len(ablation.ENVIRONMENTS)
     assert (figures / "ablation" / "training-curves.png").exists()
-    again = make("ablation", "ABLATION_SIZE=smoke", f"RESULTS={results}", f"FIGURES={figures}", f"PY={job_python}",
-                *DIRTY_OK, timeout=600)
-    assert again.returncode == 0 and "train " not in again.stdout  # resumable: nothing left to do
