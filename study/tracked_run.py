@@ -36,6 +36,8 @@ TAG_SOURCE = "study.source"  # on an imported agent: where its weights came from
 TAG_WEIGHTS_WITHHELD = "study.weights_withheld"  # why `make export` leaves this run's model/ out ('' or absent: it exports them)
 TAG_SNAPSHOT = "study.snapshot"  # on evaluation runs: which weights of the training run ('final' or 'best')
 TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run they evaluated
+TAG_ORIGINAL = "study.original_run_id"  # on an imported run: its id in the store it was exported from
+TAG_HISTORY = "study.imported_history"  # on an imported run: 'full', or 'browsed-<points>' (study/transfer.py)
 
 
 def weights_withheld(tags: dict[str, str]) -> str:

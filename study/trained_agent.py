@@ -12,7 +12,9 @@ from pathlib import Path
 from study.config import RunConfig, from_dict
 from study.tracking import DEFAULT_RESULTS, StoreError, client, get_run
 
+
 def load_training_config(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> RunConfig:
+    """The config a training run recorded (its config.json)."""
     with tempfile.TemporaryDirectory() as tmp:
         path = client(results_dir).download_artifacts(run_id, "config.json", tmp)
         return from_dict(RunConfig, json.loads(Path(path).read_text()))

@@ -34,15 +34,13 @@ import pandas as pd
 
 from study import receipts, tracked_run, tracking
 from study.atomic import write_json_atomic
+from study.tracked_run import TAG_HISTORY, TAG_ORIGINAL
 from study.tracking import StoreError
 
-TAG_ORIGINAL = "study.original_run_id"
 RUN_ID_TAGS = (tracked_run.TAG_TRAINING_RUN, tracked_run.TAG_PARENT)
 """tags whose value is the id of another run of the study"""
 RUN_ID_RECEIPT_KEYS = ("run_id", "training_run_id")
 KEPT_MLFLOW_TAGS = ("mlflow.runName", tracked_run.TAG_PARENT)
-TAG_HISTORY = "study.imported_history"
-"""how much of the exported metric history an imported run holds: `full`, or `browsed-<points>`"""
 BROWSED_POINTS = 500
 """the most points of one training curve that a default import keeps"""
 

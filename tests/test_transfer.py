@@ -11,7 +11,8 @@ import torch
 from study import tracked_run, tracking, trained_agent
 from study.cli import main
 from study.tracking import StoreError
-from study.transfer import BROWSED_POINTS, TAG_HISTORY, TAG_ORIGINAL, browsed_history, export_dir, export_runs
+from study.tracked_run import TAG_HISTORY, TAG_ORIGINAL
+from study.transfer import BROWSED_POINTS, browsed_history, export_dir, export_runs
 
 
 def test_export_import_round_trip_on_a_fresh_store(tmp_path):
