@@ -16,31 +16,28 @@ updated, and the attack runs at every environment step.
 
 from __future__ import annotations
 
+import inspect
 import math
 
 import numpy as np
 import torch
 
+from study import attack
 from study.attack import AttackResult, UNCHECKED_PROJECTIONS, check_mas_arguments, density_constants
 
 __all__ = ["mas_attack"]
 
+_DEFAULT = {name: parameter.default for name, parameter in inspect.signature(attack.mas_attack).parameters.items()
+            if parameter.default is not parameter.empty}
+"""the reference's defaults (the authors' step size, loop and action bounds), written there once"""
+
 
 @torch.no_grad()
-def mas_attack(
-    action: torch.Tensor,
-    mean,
-    std,
-    *,
-    norm: str,
-    budget: float,
-    step_size: float = 3.0,
-    tolerance: float = -math.inf,
-    max_iterations: int = 25,
-    low: float = -1.0,
-    high: float = 1.0,
-) -> AttackResult:
-    """``study.attack.mas_attack``: the same arguments, errors and result, bit for bit, faster."""
+def mas_attack(action: torch.Tensor, mean, std, *, norm: str, budget: float,
+               step_size: float = _DEFAULT["step_size"], tolerance: float = _DEFAULT["tolerance"],
+               max_iterations: int = _DEFAULT["max_iterations"], low: float = _DEFAULT["low"],
+               high: float = _DEFAULT["high"]) -> AttackResult:
+    """``study.attack.mas_attack``: the same arguments, defaults, errors and result, bit for bit, faster."""
     args = check_mas_arguments(action, mean, std, norm, budget, step_size, tolerance, max_iterations, low, high)
     gain, curvature = _density_constants(args.std, args.step_size)
     start = np.minimum(np.maximum(args.action.detach().numpy(), args.low), args.high)
