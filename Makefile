@@ -338,7 +338,6 @@ RELEASED_SIZE ?= full
 RR := $(RESULTS)/released
 RELEASED_STORE := $(RR)/store.json
 RELEASED_RULES := $(RR)/rules-$(RELEASED_SIZE).mk
-RELEASED_AGENT_EVAL := $(RR)/receipts/evaluate/released/nominal-seed0.json
 
 ifneq ($(filter authors-%,$(MAKECMDGOALS)),)
 include $(RELEASED_RULES)
