@@ -21,6 +21,7 @@ from study.agent import ActorCritic, gaussian_log_prob
 from study.config import RunConfig
 from study.diagnostics import EpisodeDiagnostics
 from study.envs import make_vector_env
+from study.memory import release_freed_memory
 from study.optim import FlatAdam
 from study.ppo import Batch, compute_gae, ppo_update
 from study.selection import SnapshotSelector
@@ -224,6 +225,7 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
             agent.normalizer.update(raw_obs)
             batch = batch._replace(obs=agent.normalizer(torch.from_numpy(raw_obs.astype(np.float32))))
         stats = ppo_update(agent, optimizer, batch, ppo, generator, clip_range)
+        release_freed_memory()  # else glibc keeps what each update freed, and a long run grows to GBs
         if ppo.normalizer_update == "rollout":  # the normaliser learns from the rollout after the epochs
             agent.normalizer.update(raw_obs_buf.reshape(horizon * n_envs, -1))
         updates.append({"update": len(updates) + 1, "env_steps": env_steps, "learning_rate": optimizer.lr,
