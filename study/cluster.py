@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 import os
 import sys
 import tempfile
@@ -55,7 +54,7 @@ def run_job(argv: list[str], receipt_relpath: str) -> tuple[dict, str]:
     with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(output), contextlib.redirect_stderr(output):
         code = cli.main([*argv, "--results-dir", tmp, "--no-progress"])
         receipt_file = Path(tmp) / receipt_relpath
-        receipt = json.loads(receipt_file.read_text()) if code == 0 and receipt_file.exists() else None
+        receipt = read_receipt(receipt_file) if code == 0 and receipt_file.exists() else None
     if receipt is None:
         raise JobFailed(output.getvalue())
     return receipt, output.getvalue()

@@ -124,8 +124,8 @@ def make_rules(results: str, profile: str) -> str:
     """The make rules of the study's and the sweep's jobs of `profile`, and the lists of their receipts.
 
     `results` is the results folder as the rules spell it: the Makefile passes `$(RESULTS)`, which
-    make expands where it reads them. Each rule's recipe is `$(call study_job,<what>,<log>,<argv>)` (the Makefile defines it); the
-    user's TRAIN_FLAGS / EVAL_FLAGS go where the plan puts them.
+    make expands where it reads them. Each rule's recipe is `$(call study_job,<what>,<log>,<argv>)`
+    (the Makefile defines it); the user's TRAIN_FLAGS / EVAL_FLAGS go where the plan puts them.
     """
     jobs = plan("evaluate", profile, Path(results), train_flags=TRAIN_FLAGS, eval_flags=EVAL_FLAGS)
     sweep = sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS)

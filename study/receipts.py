@@ -61,6 +61,7 @@ class EvaluationReceipt(TypedDict, total=False):
     snapshot: str  # "best" for the selection's snapshot (absent: the final agent)
     budget: float  # a sweep cell's attack budget
 
+
 REQUIRED = {"train": ("run_id", "run_name", "stage", "profile"),
             "evaluate": ("training_run_id", "run_name", "stage", "profile", "environments")}
 """the keys every receipt of a kind has (read_receipt checks them)"""

@@ -70,7 +70,7 @@ def export_runs(profile: str, results_dir: Path) -> list[str]:
     exported_ids = _original_ids(store, profile, results_dir)
     written = []
     for receipt_path in paths:
-        receipt = json.loads(receipt_path.read_text())
+        receipt = receipts.read_receipt(receipt_path)
         relative = receipt_path.relative_to(root)
         write_json_atomic(target / "receipts" / relative, _map_receipt(receipt, exported_ids))
         for run_id in _receipt_run_ids(receipt):
@@ -204,4 +204,4 @@ def _write_receipts(source: Path, target: Path, mapping: dict[str, str]) -> None
     for path in sorted(source.rglob("*.json"), key=lambda p: (p.relative_to(source).parts[0] != "train", p)):
         destination = target / path.relative_to(source)
         if not destination.exists():
-            write_json_atomic(destination, _map_receipt(json.loads(path.read_text()), mapping))
+            write_json_atomic(destination, _map_receipt(receipts.read_receipt(path), mapping))
