@@ -249,16 +249,16 @@ class Outputs:
         self.figure("controls", figures.plot_controls(summary[summary["section"] == "controls"], self.tables["eval"]))
 
     def table(self) -> None:
-        from analysis import table
+        from analysis import report, table
 
         eval_df = self.tables["eval"]
         summary = self.summary()
         tests = table.tests_table(eval_df)
         per_cell = eval_df.groupby(["kind", "seed", "environment"])["episode"].nunique()
         episodes = int(per_cell.iloc[0]) if per_cell.nunique() == 1 else None
-        markdown = table.summary_markdown(summary, tests, self.profile.name, episodes_per_cell=episodes,
-                                          mde=table.minimum_detectable_effects(eval_df),
-                                          notes=table.budget_mismatches(eval_df))
+        markdown = report.summary_markdown(summary, tests, self.profile.name, episodes_per_cell=episodes,
+                                           mde=table.minimum_detectable_effects(eval_df),
+                                           notes=table.budget_mismatches(eval_df))
         self.files[self.results / "summary.csv"] = csv_bytes(summary)
         self.files[self.results / "tests.csv"] = csv_bytes(tests)
         full_seeds = get_profile(self.profile.name).seeds
@@ -267,7 +267,7 @@ class Outputs:
                         f"(`--seeds`); the full study's outputs are in `results/{self.profile.name}/`.\n\n"
                         + markdown)
         self.files[self.results / "summary.md"] = markdown.encode()
-        self.files[self.results / "summary.tex"] = table.summary_latex(summary).encode()
+        self.files[self.results / "summary.tex"] = report.summary_latex(summary).encode()
         from analysis import figures, findings
 
         convergence = figures.convergence_table(self.curves())

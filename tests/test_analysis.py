@@ -16,7 +16,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from analysis import cli, loader, table  # noqa: E402
+from analysis import cli, loader, report, table  # noqa: E402
 from study import cli as study_cli  # noqa: E402
 from study import tracked_run, tracking  # noqa: E402
 from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, get_profile  # noqa: E402
@@ -253,9 +253,9 @@ def test_table_with_seven_seeds():
     strong = tests[(tests["question"] == "robust-l1 vs nominal agent in mas-l1 env")]
     assert strong["significant_holm"].all() and (strong["difference"] > 1).all()
     assert (tests["p_holm"] >= tests["p"] - 1e-12).all()
-    markdown = table.summary_markdown(summary, tests, "paper", mde=table.minimum_detectable_effects(eval_df))
+    markdown = report.summary_markdown(summary, tests, "paper", mde=table.minimum_detectable_effects(eval_df))
     assert "1.63 pooled standard deviations" in markdown and "weak evidence" in markdown
-    latex = table.summary_latex(summary)
+    latex = report.summary_latex(summary)
     assert latex.count("\\begin{tabular}") == 2 and "$0.74\\pm1.33$" in latex
     assert get_profile("paper").seeds == tuple(range(7))
 
