@@ -29,7 +29,7 @@ import pytest
 
 from helpers import clean_env, free_port
 from study import plan, tracked_run, tracking
-from study.server import Postgres, TrackingServer, write_auth_config
+from study.server import TrackingServer, write_auth_config
 
 pytest.importorskip("ray", reason="the cluster extra: pip install -e '.[cluster]' (make test installs it)")
 
@@ -44,28 +44,49 @@ def shared_tmp() -> Path:
     return path
 
 
-@pytest.fixture(scope="module")
-def database():
-    folder = shared_tmp()
-    db = Postgres(folder / "postgres", free_port())
-    try:
-        db.start()
-        yield db
-    finally:
-        db.stop()
-        subprocess.run(["rm", "-rf", str(folder)], check=False)
+class ServerProgram:
+    """`python -m study.server` (what `make tracking-server` runs) as a process of the tests."""
+
+    def __init__(self, folder: Path, log: Path):
+        self.folder, self.log = folder, log
+        self.port, db_port = free_port(), free_port()
+        self.uri = f"http://127.0.0.1:{self.port}"
+        command = [sys.executable, "-m", "study.server", "--data-dir", str(folder / "ts"), "--port", str(self.port),
+                   "--db-port", str(db_port)]
+        self.process = subprocess.Popen(command, cwd=ROOT, env=clean_env(), stdout=open(log, "w"),
+                                        stderr=subprocess.STDOUT, start_new_session=True)
+        self.database_pid: int | None = None
+
+    def wait_until_serving(self, timeout: float = 120) -> None:
+        deadline = time.monotonic() + timeout
+        while "export MLFLOW_TRACKING_URI=" not in self.log.read_text():
+            assert self.process.poll() is None and time.monotonic() < deadline, self.log.read_text()
+            time.sleep(0.5)
+        self.database_pid = int((self.folder / "ts" / "postgres" / "postmaster.pid").read_text().split()[0])
+
+    def kill(self) -> None:
+        """Whatever is still running, by process id: the program's group and the database."""
+        if self.process.poll() is None:
+            os.killpg(self.process.pid, signal.SIGKILL)
+            self.process.wait()
+        if self.database_pid is not None:
+            try:
+                os.kill(self.database_pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
 
 @pytest.fixture(scope="module")
-def server(database):
+def server():
+    """PostgreSQL and an MLflow server on it, started the way a user starts them; the module's last
+    test stops them with SIGINT and checks that nothing is left."""
     folder = shared_tmp()
-    srv = TrackingServer(database.uri, folder / "artifacts", free_port(), env={"PGPASSWORD": database.password},
-                         log=folder / "server.log")
+    program = ServerProgram(folder, folder / "server-program.log")
     try:
-        srv.start()
-        yield srv
+        program.wait_until_serving()
+        yield program
     finally:
-        srv.stop()
+        program.kill()
         subprocess.run(["rm", "-rf", str(folder)], check=False)
 
 
@@ -352,50 +373,26 @@ def test_a_server_with_basic_auth_refuses_an_unauthenticated_write(tmp_path):
         srv.stop()
 
 
-def test_make_tracking_servers_program_serves_runs_and_stops_everything_it_started(tmp_path):
-    """`python -m study.server` (what `make tracking-server` runs): PostgreSQL and the server up, a
-    run written over HTTP, then SIGINT stops both (the database's process too)."""
-    folder = shared_tmp()
-    port, db_port = free_port(), free_port()
-    command = [sys.executable, "-m", "study.server", "--data-dir", str(folder / "ts"), "--port", str(port),
-               "--db-port", str(db_port)]
-    log = open(tmp_path / "server.log", "w+")
-    process = subprocess.Popen(command, cwd=ROOT, env=clean_env(), stdout=log, stderr=subprocess.STDOUT,
-                               start_new_session=True)
-    postmaster = folder / "ts" / "postgres" / "postmaster.pid"
-    database_pid = None
-    try:
-        deadline = time.monotonic() + 120
-        while "export MLFLOW_TRACKING_URI=" not in Path(log.name).read_text():
-            assert process.poll() is None and time.monotonic() < deadline, Path(log.name).read_text()
-            time.sleep(0.5)
-        assert f"export MLFLOW_TRACKING_URI=http://127.0.0.1:{port}" in Path(log.name).read_text()
-        database_pid = int(postmaster.read_text().split()[0])
-        from mlflow.tracking import MlflowClient
-
-        store = MlflowClient(f"http://127.0.0.1:{port}")
-        run = store.create_run(store.create_experiment("through-make-tracking-server"))
-        store.log_metric(run.info.run_id, "m", 1.0)
-        assert store.get_run(run.info.run_id).data.metrics == {"m": 1.0}
-        process.send_signal(signal.SIGINT)
-        assert process.wait(60) == 0
-        with pytest.raises(ProcessLookupError):
-            os.kill(database_pid, 0)
-        with pytest.raises(OSError):  # nothing serves the port any more
-            socket.create_connection(("127.0.0.1", port), timeout=2).close()
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
-        if database_pid is not None:
-            try:
-                os.kill(database_pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-        subprocess.run(["rm", "-rf", str(folder)], check=False)
-
-
 def test_the_server_refuses_another_host_without_auth():
     done = subprocess.run([sys.executable, "-m", "study.server", "--host", "0.0.0.0"], capture_output=True, text=True,
                           cwd=ROOT, env=clean_env(), timeout=60)
     assert done.returncode == 2 and "add --auth" in done.stderr
+
+
+def test_make_tracking_servers_program_serves_runs_and_stops_everything_it_started(server):
+    """The module's server (`python -m study.server`, what `make tracking-server` runs): a run written
+    over HTTP, then SIGINT stops the server and the database's process. Last in the module: the
+    tests above share this server."""
+    from mlflow.tracking import MlflowClient
+
+    assert f"export MLFLOW_TRACKING_URI={server.uri}" in server.log.read_text()
+    store = MlflowClient(server.uri)
+    run = store.create_run(store.create_experiment("through-make-tracking-server"))
+    store.log_metric(run.info.run_id, "m", 1.0)
+    assert store.get_run(run.info.run_id).data.metrics == {"m": 1.0}
+    server.process.send_signal(signal.SIGINT)
+    assert server.process.wait(60) == 0
+    with pytest.raises(ProcessLookupError):
+        os.kill(server.database_pid, 0)
+    with pytest.raises(OSError):  # nothing serves the port any more
+        socket.create_connection(("127.0.0.1", server.port), timeout=2).close()

@@ -153,14 +153,15 @@ def test_diagnostics_of_a_hand_made_episode():
 
 def test_learning_rate_and_clip_range_decay_together_and_linearly_over_the_episodes():
     """ChainerRL's PPO example decays both to 0; the update rows record what each update used."""
-    annealed = study.train.train(recipe_config("authors", episodes=60, **{
+    cheap = {"ppo.update_epochs": 1}  # the schedules follow the episodes, not the epochs
+    annealed = study.train.train(recipe_config("authors", episodes=60, **cheap, **{
         "ppo.anneal_learning_rate": True, "ppo.anneal_clip_range": True})).updates
     assert len(annealed) >= 2
     lrs = np.array([row["learning_rate"] for row in annealed])
     clips = np.array([row["clip_range"] for row in annealed])
     assert np.all(np.diff(clips) < 0) and 0 < clips[-1] < clips[0] <= 0.2
     np.testing.assert_allclose(lrs / 3e-4, clips / 0.2, rtol=1e-12)  # one schedule for both
-    constant = study.train.train(recipe_config("authors", episodes=60)).updates  # the authors' code
+    constant = study.train.train(recipe_config("authors", episodes=60, **cheap)).updates  # the authors' code
     assert {row["clip_range"] for row in constant} == {0.2} and {row["learning_rate"] for row in constant} == {3e-4}
 
 
