@@ -44,20 +44,24 @@ STAMP := $(VENV)/.installed
 # With PY set to another interpreter (PY=python) no venv is made.
 NEED_PY := $(if $(filter $(VENV)/bin/python,$(PY)),$(PY))
 
+R := $(RESULTS)/$(PROFILE)
+F := $(FIGURES)/$(PROFILE)
+STORE := $(R)/store.json
+
+# Goals that need the study's job rules: its targets, or any file of the profile's results
+# folder (one job redone by naming its receipt).
 STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs
-ifneq ($(filter $(STUDY_GOALS) clean-profile,$(MAKECMDGOALS)),)
+STUDY_FILE_GOALS := $(filter $(R)/%,$(MAKECMDGOALS))
+ifneq ($(filter $(STUDY_GOALS) clean-profile,$(MAKECMDGOALS))$(STUDY_FILE_GOALS),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
 $(error unknown PROFILE '$(PROFILE)'; known: $(PROFILES))
 endif
 endif
 
-R := $(RESULTS)/$(PROFILE)
-F := $(FIGURES)/$(PROFILE)
-STORE := $(R)/store.json
 # The study's and the sweep's jobs, generated from study/plan.py (the shape of the study is there):
 # a rule per job, and the lists TRAIN_RECEIPTS(_<kind>), EVAL_RECEIPTS and SWEEP_RECEIPTS.
 STUDY_RULES := .make/rules-study-$(PROFILE).mk
-ifneq ($(filter $(STUDY_GOALS),$(MAKECMDGOALS)),)
+ifneq ($(filter $(STUDY_GOALS),$(MAKECMDGOALS))$(STUDY_FILE_GOALS),)
 include $(STUDY_RULES)
 endif
 SNAPSHOT := $(R)/train_episodes.parquet $(R)/eval_episodes.parquet
@@ -339,7 +343,7 @@ RR := $(RESULTS)/released
 RELEASED_STORE := $(RR)/store.json
 RELEASED_RULES := $(RR)/rules-$(RELEASED_SIZE).mk
 
-ifneq ($(filter authors-%,$(MAKECMDGOALS)),)
+ifneq ($(filter authors-% $(RR)/%,$(MAKECMDGOALS)),)
 include $(RELEASED_RULES)
 endif
 

@@ -97,6 +97,20 @@ def test_every_job_waits_for_the_store_order_only(tmp_path):
         assert "store.json" not in normal, (target, prerequisites)
 
 
+
+@pytest.mark.parametrize("receipt, job", [
+    ("paper/receipts/evaluate/robust-l1-seed3.json", "evaluate --profile paper --train-receipt"),
+    ("paper/receipts/sweep/nominal-seed5/b1.5.json", "--attack.budget 1.5 --environments mas-l1"),
+    ("released/receipts/evaluate/fitted-paper-length/nominal-seed1.json", "--variant fitted-paper-length"),
+])
+def test_one_job_is_redone_by_naming_its_receipt(tmp_path, receipt, job):
+    """A receipt is a goal of its own: make knows its rule without a phony target beside it."""
+    results = tmp_path / "r"
+    done = make("-n", f"RESULTS={results}", f"{results}/{receipt}")
+    assert done.returncode == 0, done.stderr
+    assert job in done.stdout
+    assert not results.exists() or not list(results.rglob("*.json"))  # -n: nothing ran
+
 def test_rebuilding_everything_never_reinstalls_the_venv(tmp_path):
     """`make -B` remakes every target; the venv is made on first use only (and by `make install`)."""
     done = make("-n", "-B", "reproduce", "PROFILE=smoke", f"RESULTS={tmp_path / 'r'}", f"FIGURES={tmp_path / 'f'}")
