@@ -38,6 +38,7 @@ TAG_SNAPSHOT = "study.snapshot"  # on evaluation runs: which weights of the trai
 TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run they evaluated
 TAG_ORIGINAL = "study.original_run_id"  # on an imported run: its id in the store it was exported from
 TAG_HISTORY = "study.imported_history"  # on an imported run: 'full', or 'browsed-<points>' (study/transfer.py)
+TAG_PLATFORM = "study.platform"  # what decides a run's last bits besides its code (`platform()`)
 
 
 def weights_withheld(tags: dict[str, str]) -> str:
@@ -57,6 +58,35 @@ def git_commit() -> str:
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return commit + ("-dirty" if dirty else "")
+
+
+def platform() -> str:
+    """The libraries and CPU vector instructions a run's numbers depend on, e.g. 'torch 2.13.0+cpu AVX2;
+    numpy 2.4.6 X86_V3; gymnasium 1.4.0; Box2D 2.3.10; python 3.11.7'.
+
+    torch and numpy pick their kernels by the CPU's vector instructions (AVX2, AVX-512), and the
+    kernels round differently in the last bit, so the same code and seed give the same episodes
+    only on the same kind of CPU (docs/method.md, section 8).
+    """
+    from importlib import metadata
+
+    import numpy
+    import torch
+
+    try:  # numpy >= 2; numpy 1.26 keeps it in numpy.core
+        from numpy._core._multiarray_umath import __cpu_features__ as found
+    except ImportError:
+        from numpy.core._multiarray_umath import __cpu_features__ as found
+    simd = max((level for level in ("X86_V2", "X86_V3", "X86_V4") if found.get(level)), default="")
+    versions = []
+    for package in ("gymnasium", "Box2D"):
+        try:
+            versions.append(f"{package} {metadata.version(package)}")
+        except metadata.PackageNotFoundError:
+            versions.append(f"{package} absent")
+    return "; ".join([f"torch {torch.__version__} {torch.backends.cpu.get_cpu_capability()}",
+                      f"numpy {numpy.__version__} {simd}".rstrip(), *versions,
+                      f"python {sys.version.split()[0]}"])
 
 
 def command_line(argv: list[str] | None = None) -> str:
@@ -125,6 +155,7 @@ def run_tags(config, stage: str, command: str, **extra: str) -> dict[str, str]:
         TAG_HASH: config_hash(config),
         TAG_COMMIT: git_commit(),
         TAG_COMMAND: command,
+        TAG_PLATFORM: platform(),
     }
     tags.update(extra)
     return tags

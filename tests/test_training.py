@@ -67,6 +67,10 @@ def test_smoke_run_is_fully_tracked(smoke_run):
     assert tags["study.profile"] == "smoke" and tags["study.config_hash"] == receipt["config_hash"]
     assert tags["study.command"].startswith("python -m study train --agent nominal --seed 3 --profile smoke")
     assert tags["study.git_commit"]
+    # what decides the run's last bits besides its code: the libraries and the CPU's vector kernels
+    import torch
+    assert tags["study.platform"].startswith(f"torch {torch.__version__} {torch.backends.cpu.get_cpu_capability()};")
+    assert f"numpy {np.__version__}" in tags["study.platform"] and "gymnasium " in tags["study.platform"]
     assert run.data.params["ppo.gamma"] == str(RunConfig().ppo.gamma)
     assert run.data.params["episodes"] == str(get_profile("smoke").train_episodes)
 
