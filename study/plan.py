@@ -14,7 +14,7 @@ import shlex
 from dataclasses import dataclass
 from pathlib import Path
 
-from study import ablation
+from study import ablation, released
 from study.config import AGENT_KINDS, get_profile
 from study.receipts import receipt, sweep_cell
 
@@ -82,6 +82,27 @@ def ablation_jobs(results_dir: Path, size: str = "full", train_flags: str = "", 
                         (*spec.train_argv, *shlex.split(train_flags)), needs=source, episodes=spec.episodes))
         jobs.append(Job(spec.name, spec.kind, "evaluate", "ablation", Path(spec.eval_receipt), log("evaluate"),
                         (*spec.eval_argv, *shlex.split(eval_flags)), needs=Path(spec.train_receipt)))
+    return jobs
+
+
+def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
+    """The released agent's import and evaluation, then every arm's training and evaluations
+    (study.released), as `make authors-...` runs them; a log is named as the Makefile's `released_job`."""
+    root = Path(results_dir) / released.PROFILE
+    log = lambda name, label: root / "logs" / f"{name}.{label}.log"  # noqa: E731
+    agent = f"{released.RELEASED}/nominal-seed0"
+    agent_receipt = Path(released.released_receipt(str(results_dir)))
+    jobs = [Job(agent, "nominal", "train", released.PROFILE, agent_receipt, log(agent, "import"),
+                released.import_argv()),
+            Job(agent, "nominal", "evaluate", released.PROFILE, Path(released.released_eval_receipt(str(results_dir))),
+                log(agent, "evaluate"), needs=agent_receipt)]
+    for spec in released.job_specs(str(results_dir), size):
+        jobs.append(Job(spec.name, spec.kind, "train", released.PROFILE, Path(spec.train_receipt), log(spec.name, "train"),
+                        spec.train_argv, needs=Path(spec.source) if spec.source else None))
+        for eval_receipt, argv in zip(spec.eval_receipts, spec.eval_argvs):
+            label = "evaluate-best" if "--snapshot" in argv else "evaluate"
+            jobs.append(Job(spec.name, spec.kind, "evaluate", released.PROFILE, Path(eval_receipt),
+                            log(spec.name, label), argv, needs=Path(spec.train_receipt)))
     return jobs
 
 

@@ -3,8 +3,9 @@
 A job is done when its receipt exists, running when its log changed in the last two minutes
 (a killed job's log goes quiet), missing otherwise. The estimate of the time left sums the
 expected duration of every job not done (the median of the finished jobs of the same stage, arm
-and kind, else of the same stage and kind, else of the stage, which the text then says), minus
-what the running ones already spent, over the cores make uses.
+and kind, else of the arm's jobs as alike (robust ones, or nominal), else of the same stage and
+kind, else of the stage, which the text then says), minus what the running ones already spent,
+over the cores make uses.
 """
 
 from __future__ import annotations
@@ -26,12 +27,18 @@ STAGES = ("train", "evaluate")
 def jobs(profile: str, results_dir: Path) -> list[Job]:
     if profile == "ablation":
         return plan.ablation_jobs(results_dir)
+    if profile == "released":
+        return plan.released_jobs(results_dir)
     return plan.study_jobs(profile, results_dir)
 
 
 def _arm(job: Job) -> str:
-    """the ablation arm of a job ('' in the study)"""
-    return job.name.split("/")[0] if job.profile == "ablation" else ""
+    """the arm of an ablation or released-agent job ('' in the study)"""
+    return job.name.split("/")[0] if job.profile in ("ablation", "released") else ""
+
+
+def _attacked(job: Job) -> bool:
+    return job.kind.startswith("robust")
 
 
 def _state(job: Job, now: float) -> str:
@@ -88,9 +95,12 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             if states[job] == "done":
                 continue
             alike = [d for j, d in durations.items() if j.stage == stage and _arm(j) == _arm(job) and j.kind == job.kind]
+            # an arm's robust-l1 and robust-l2 jobs both run the attack at every step: alike in cost
+            arm_attacked = [d for j, d in durations.items() if j.stage == stage and _arm(j) == _arm(job)
+                            and _attacked(j) == _attacked(job)] if _arm(job) else []
             same_kind = [d for j, d in durations.items() if j.stage == stage and j.kind == job.kind]
-            known = [d for d in (alike or same_kind or finished) if d is not None]
-            if known and not same_kind and job.kind not in proxied:
+            known = [d for d in (alike or arm_attacked or same_kind or finished) if d is not None]
+            if known and not (alike or same_kind) and job.kind not in proxied:
                 proxied.append(job.kind)
             expected = statistics.median(known) if known else None
             if expected is None and committed.get(job) is not None:

@@ -86,3 +86,25 @@ def test_a_fresh_clone_is_timed_by_the_committed_runs_receipts(tmp_path):
     text = report("paper", tmp_path, cores=2)
     assert "unknown" not in text and "timed by the committed runs' receipts" in text
     assert f"time left: about {sum(seconds) / 2 / 60:.0f} min on 2 cores" in text
+
+
+def test_the_released_agents_jobs_and_an_arms_robust_job_timed_by_its_other_robust_jobs(tmp_path):
+    from study import plan, released
+
+    jobs = plan.released_jobs(tmp_path)
+    specs = released.job_specs(str(tmp_path))
+    assert len(jobs) == 2 + sum(1 + len(spec.eval_receipts) for spec in specs)  # the import and its evaluation first
+    assert [job.log.name for job in jobs[:2]] == ["nominal-seed0.import.log", "nominal-seed0.evaluate.log"]
+    left_out = [job for job in jobs if job.name.startswith(f"{released.PAPER_LENGTH}/robust-l2")]
+    for job in jobs:
+        if job in left_out:
+            continue
+        long_robust = job.name.startswith(f"{released.PAPER_LENGTH}/robust-l1") and job.stage == "train"
+        seconds = 7000.0 if long_robust else 60.0
+        job.receipt.parent.mkdir(parents=True, exist_ok=True)
+        job.receipt.write_text(json.dumps({"run_id": job.name, "seconds": seconds}))
+    text = report("released", tmp_path, cores=2)
+    assert text.splitlines()[0] == f"released: {len(jobs) - len(left_out)} of {len(jobs)} jobs done"
+    # no robust-l2 job of the paper-length arm finished: its robust-l1 jobs (7,000 s) time its 3
+    # trainings, not the robust-l2 jobs of the short arms (60 s); 6 evaluations of 60 s
+    assert len(left_out) == 9 and "time left: about 178 min on 2 cores" in text
