@@ -99,8 +99,7 @@ def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     for spec in released.job_specs(str(results_dir), size):
         jobs.append(Job(spec.name, spec.kind, "train", released.PROFILE, Path(spec.train_receipt), log(spec.name, "train"),
                         spec.train_argv, needs=Path(spec.source) if spec.source else None))
-        for eval_receipt, argv in zip(spec.eval_receipts, spec.eval_argvs):
-            label = "evaluate-best" if "--snapshot" in argv else "evaluate"
+        for eval_receipt, argv, label in zip(spec.eval_receipts, spec.eval_argvs, spec.eval_labels):
             jobs.append(Job(spec.name, spec.kind, "evaluate", released.PROFILE, Path(eval_receipt),
                             log(spec.name, label), argv, needs=Path(spec.train_receipt)))
     return jobs

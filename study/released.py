@@ -148,6 +148,8 @@ class JobSpec:
     source: str
     train_argv: tuple[str, ...]
     eval_argvs: tuple[tuple[str, ...], ...]
+    eval_labels: tuple[str, ...]
+    """how each evaluation's log is named (`logs/<name>.<label>.log`): 'evaluate', 'evaluate-best'"""
 
 
 SIZES = ("full", "smoke")
@@ -190,12 +192,14 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
                 evals = [("evaluate", "--profile", PROFILE, "--train-receipt", train, "--environments", *a.environments,
                           "--episodes", "4" if smoke else "100")]
                 receipts = [receipt(results, PROFILE, "evaluate", name)]
+                labels = ["evaluate"]
                 if a.select:
                     evals.append((*evals[0], "--snapshot", "best"))
                     receipts.append(receipt(results, PROFILE, "evaluate", best_snapshot(name)))
+                    labels.append("evaluate-best")
                 specs.append(JobSpec(name, kind, train, tuple(receipts),
                                      released_receipt(results) if a.from_released else "", argv,
-                                     tuple(evals)))
+                                     tuple(evals), tuple(labels)))
     return specs
 
 
@@ -209,8 +213,7 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     for spec in specs:
         lines += [f"{spec.train_receipt}: {spec.source} | $(RELEASED_STORE) $(NEED_PY)",
                   f"\t$(call released_job,{spec.name}.train,{shlex.join(spec.train_argv)})"]
-        for eval_receipt, argv in zip(spec.eval_receipts, spec.eval_argvs):
-            label = "evaluate-best" if eval_receipt.endswith(best_snapshot("") + ".json") else "evaluate"
+        for eval_receipt, argv, label in zip(spec.eval_receipts, spec.eval_argvs, spec.eval_labels):
             lines += [f"{eval_receipt}: {spec.train_receipt} | $(RELEASED_STORE) $(NEED_PY)",
                       f"\t$(call released_job,{spec.name}.{label},{shlex.join(argv)})"]
         lines.append("")
