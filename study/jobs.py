@@ -319,7 +319,13 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
         if snapshot == "best":
             path = receipts.best_snapshot(path)
             receipt["snapshot"] = "best"
-        write_json_atomic(receipts.receipt_path(results_dir, profile, stage, path), receipt)
+        target = receipts.receipt_path(results_dir, profile, stage, path)
+        try:
+            earlier = receipts.read_receipt(target) if target.exists() else None
+        except receipts.ReceiptError:  # a broken receipt is replaced
+            earlier = None
+        receipt = receipts.merge_evaluation(earlier, receipt)
+        write_json_atomic(target, receipt)
         print(f"eval {name}: " + ", ".join(f"{env} {cell['mean_return']:.1f}" for env, cell in summary.items()),
               flush=True)
         written.append(receipt)

@@ -108,3 +108,21 @@ def read_receipt(path) -> TrainReceipt | EvaluationReceipt:
 def receipt_path(results_dir, profile: str, stage: str, name: str) -> Path:
     """``receipt`` as a Path."""
     return Path(receipt(str(results_dir), profile, stage, name))
+
+
+def merge_evaluation(earlier: EvaluationReceipt | None, new: EvaluationReceipt) -> EvaluationReceipt:
+    """The receipt an evaluation job writes where `earlier` already is: `new`, keeping the cells of
+    `earlier` that `new` did not evaluate again, if both evaluated the same training run.
+
+    A job of make evaluates every cell, so this changes nothing there; an evaluation by hand of some
+    environments (`--environments nominal`) would otherwise drop the other cells from the receipt,
+    and with them the runs that make, `make status` and `make export` know of.
+    """
+    if not earlier or earlier.get("training_run_id") != new["training_run_id"] \
+            or earlier.get("snapshot") != new.get("snapshot"):
+        return new
+    merged = dict(new)
+    merged["environments"] = {**earlier.get("environments", {}), **new["environments"]}
+    merged["config_hashes"] = {**earlier.get("config_hashes", {}), **new.get("config_hashes", {})}
+    merged["seconds"] = round(earlier.get("seconds", 0.0) + new.get("seconds", 0.0), 1)
+    return merged

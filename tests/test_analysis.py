@@ -5,6 +5,7 @@ every environment. Tests that change a store (a failed run, a duplicate, a snaps
 copy, so the shared one stays complete and snapshot-free.
 """
 
+import json
 import os
 import shutil
 import sys
@@ -143,6 +144,11 @@ def test_superseded_config_is_noted_and_duplicate_is_refused(store_copy, capsys)
     newest = _finished(store_copy, "evaluate", agent_kind="robust-l1", environment="nominal")[0].info.run_id
     cell = tables["eval"][(tables["eval"]["kind"] == "robust-l1") & (tables["eval"]["environment"] == "nominal")]
     assert set(cell["run_id"]) == {newest}
+    # the job's receipt names the new run and still every other environment's (make and export go by it)
+    receipt = json.loads((store_copy / "smoke/receipts/evaluate/robust-l1-seed0.json").read_text())
+    assert set(receipt["environments"]) == {*EVAL_ENVIRONMENTS, "nominal-p1"}  # a cell per policy seed
+    assert receipt["environments"]["nominal-p1"]["run_id"] == newest
+    assert receipt["environments"]["nominal"]["run_id"] == older
 
     # a second training of the same config (a job rerun by hand): the loader cannot tell which one is meant
     assert study_cli.main(["train", "--agent", "nominal", "--seed", "0", "--profile", "smoke",

@@ -40,3 +40,25 @@ def test_every_committed_receipt_reads():
     for path in paths:
         receipt = read_receipt(path)
         assert receipt["stage"] in receipts.STAGES, path
+
+
+def _evaluation(training_run: str, cells: dict[str, str], seconds: float, **extra) -> dict:
+    return {"stage": "evaluate", "profile": "paper", "run_name": "nominal-seed0", "training_run_id": training_run,
+            "seconds": seconds, "config_hashes": {cell: f"hash-{run}" for cell, run in cells.items()},
+            "environments": {cell: {"run_id": run, "mean_return": 1.0, "episodes": 100} for cell, run in cells.items()},
+            **extra}
+
+
+def test_an_evaluation_of_some_environments_keeps_the_other_cells_of_the_same_training_run():
+    earlier = _evaluation("t1", {"nominal": "a", "mas-l1": "b", "mas-l2": "c"}, 300.0)
+    again = _evaluation("t1", {"nominal": "d"}, 100.0)
+    merged = receipts.merge_evaluation(earlier, again)
+    assert {cell: entry["run_id"] for cell, entry in merged["environments"].items()} == {
+        "nominal": "d", "mas-l1": "b", "mas-l2": "c"}
+    assert merged["config_hashes"] == {"nominal": "hash-d", "mas-l1": "hash-b", "mas-l2": "hash-c"}
+    assert merged["seconds"] == 400.0 and earlier["environments"]["nominal"]["run_id"] == "a"  # earlier untouched
+    # another training run, or the other snapshot of the same one: the new receipt alone
+    assert receipts.merge_evaluation(earlier, _evaluation("t2", {"nominal": "d"}, 1.0))["environments"].keys() == {"nominal"}
+    best = _evaluation("t1", {"nominal": "d"}, 1.0, snapshot="best")
+    assert receipts.merge_evaluation(earlier, best) == best
+    assert receipts.merge_evaluation(None, again) == again
