@@ -119,7 +119,8 @@ def merge_evaluation(earlier: EvaluationReceipt | None, new: EvaluationReceipt) 
     and with them the runs that make, `make status` and `make export` know of.
     """
     if not earlier or earlier.get("training_run_id") != new["training_run_id"] \
-            or earlier.get("snapshot") != new.get("snapshot"):
+            or earlier.get("snapshot") != new.get("snapshot") \
+            or set(earlier.get("environments", {})) <= set(new["environments"]):  # a whole job again
         return new
     merged = dict(new)
     merged["environments"] = {**earlier.get("environments", {}), **new["environments"]}

@@ -62,3 +62,5 @@ def test_an_evaluation_of_some_environments_keeps_the_other_cells_of_the_same_tr
     best = _evaluation("t1", {"nominal": "d"}, 1.0, snapshot="best")
     assert receipts.merge_evaluation(earlier, best) == best
     assert receipts.merge_evaluation(None, again) == again
+    whole = _evaluation("t1", {"nominal": "e", "mas-l1": "f", "mas-l2": "g"}, 250.0)  # the job rerun: its own time
+    assert receipts.merge_evaluation(earlier, whole) == whole
