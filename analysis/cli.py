@@ -342,19 +342,18 @@ def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir:
     A norm whose robust agent was not trained (an ablation arm without robust-l2) is left out, with a note.
     """
     from analysis.rollouts import rollout_gif
-    from study import trained_agent, tracking
+    from study import receipts, trained_agent
 
     seed = profile.seeds[0] if seed is None else seed
     agents = {}
     for kind in ("nominal", "robust-l1", "robust-l2"):
         name = f"{variant}/{kind}-seed{seed}" if variant else f"{kind}-seed{seed}"
-        runs = [r for r in tracking.finished_runs(profile.name, "train", results_dir, agent_kind=kind, seed=str(seed))
-                if r.info.run_name == name]
-        if runs:
-            agents[kind] = trained_agent.load_agent(runs[0].info.run_id, results_dir)
+        path = Path(receipts.receipt(str(results_dir), profile.name, "train", name))
+        if path.exists():  # the agent its training job made
+            agents[kind] = trained_agent.load_agent(receipts.read_receipt(path)["run_id"], results_dir)
     norms = [norm for norm in ("l1", "l2") if f"robust-{norm}" in agents]
     if "nominal" not in agents or not norms:
-        raise StoreError(f"profile {profile.name!r} has no FINISHED nominal and robust training runs named "
+        raise StoreError(f"profile {profile.name!r} has no receipts of a trained nominal and robust agent named "
                          f"{(variant + '/') if variant else ''}<kind>-seed{seed}; train them first")
     for norm in ("l1", "l2"):
         if norm not in norms:

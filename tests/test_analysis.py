@@ -389,3 +389,14 @@ def test_the_committed_released_page_reruns_from_its_committed_snapshot_byte_for
     for path in figures.iterdir():
         assert (tmp_path / "figures" / "released" / path.name).read_bytes() == path.read_bytes(), path.name
     assert not (results / "mlflow.db").exists()
+
+
+def test_rollouts_animate_the_agents_the_receipts_name(store, tmp_path, capsys):
+    figures = tmp_path / "figures"
+    common = ["--profile", "smoke", "--results-dir", str(store), "--figures-dir", str(figures)]
+    assert cli.main(["rollouts", *common]) == 0
+    for norm in ("l1", "l2"):
+        gif = (figures / "smoke" / f"rollouts-{norm}.gif").read_bytes()
+        assert gif.startswith(b"GIF89a") and len(gif) > 10_000
+    assert cli.main(["rollouts", *common, "--seed", "5"]) == 2  # no agent of that seed was trained
+    assert "no receipts of a trained nominal and robust agent named <kind>-seed5" in capsys.readouterr().err
