@@ -5,6 +5,7 @@ Tags under the `study.` prefix say what a run is; they are named here once.
 
 from __future__ import annotations
 
+import functools
 import shlex
 import subprocess
 import sys
@@ -60,6 +61,7 @@ def git_commit() -> str:
     return commit + ("-dirty" if dirty else "")
 
 
+@functools.cache  # one process, one platform
 def platform() -> str:
     """The libraries and CPU vector instructions a run's numbers depend on, e.g. 'torch 2.13.0+cpu AVX2;
     numpy 2.4.6 X86_V3; gymnasium 1.4.0; Box2D 2.3.10; python 3.11.7'.
