@@ -14,6 +14,7 @@ from analysis.paper import PROJECTIONS
 from analysis.table import ALPHA, control_environments
 from study.config import AGENT_KINDS
 
+
 def _f(value: float, digits: int = 2) -> str:
     return "n/a" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
 

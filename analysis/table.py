@@ -2,7 +2,8 @@
 
 Pure statistics: functions take the loader's evaluation table (one row per episode: kind, seed,
 environment, episode, return_scaled, ...) and return DataFrames; `analysis.report` typesets
-them and `analysis.cli` writes the files. Every bootstrap is seeded from the cell's name, so reruns give identical numbers.
+them and `analysis.cli` writes the files. Every bootstrap is seeded from the cell's name, so
+reruns give identical numbers.
 
 Units. Episodes of one seed share a policy, so episode-level tests (Welch, Mann-Whitney) speak
 about these trained agents; the seed is the unit of replication for "agents trained this way",

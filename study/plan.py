@@ -90,7 +90,7 @@ def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     (study.released), as `make authors-...` runs them; a log is named as the Makefile's `released_job`."""
     root = Path(results_dir) / released.PROFILE
     log = lambda name, label: root / "logs" / f"{name}.{label}.log"  # noqa: E731
-    agent = f"{released.RELEASED}/nominal-seed0"
+    agent = released.RELEASED_JOB
     agent_receipt = Path(released.released_receipt(str(results_dir)))
     jobs = [Job(agent, "nominal", "train", released.PROFILE, agent_receipt, log(agent, "import"),
                 released.import_argv()),

@@ -17,6 +17,8 @@ from study.receipts import best_snapshot, receipt
 PROFILE = "released"
 RELEASED = "released"
 """the run-name prefix (variant) of the imported agent: released/nominal-seed0"""
+RELEASED_JOB = f"{RELEASED}/nominal-seed0"
+"""the imported agent's job name (its receipts' and logs' name)"""
 
 CHAINERRL = ("--recipe", "authors", "--ppo.obs-norm-epsilon", "0.01", "--ppo.normalizer-update",
              "rollout-before-epochs", "--ppo.adam-epsilon", "1e-05", "--ppo.reward-scale", "1")
@@ -156,11 +158,11 @@ SIZES = ("full", "smoke")
 
 
 def released_receipt(results: str) -> str:
-    return receipt(results, PROFILE, "train", f"{RELEASED}/nominal-seed0")
+    return receipt(results, PROFILE, "train", RELEASED_JOB)
 
 
 def released_eval_receipt(results: str) -> str:
-    return receipt(results, PROFILE, "evaluate", f"{RELEASED}/nominal-seed0")
+    return receipt(results, PROFILE, "evaluate", RELEASED_JOB)
 
 
 def import_argv() -> tuple[str, ...]:
@@ -225,9 +227,9 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     lines += [f"{released_receipt(results)}: | $(RELEASED_STORE) $(NEED_PY)",
               "\t@test -n \"$(AUTHORS_AGENT)\" || { echo \"set AUTHORS_AGENT=<folder holding the authors' model.npz, "
               "obs_normalizer.npz, optimizer.npz> (docs/method.md)\" >&2; exit 2; }",
-              f"\t$(call released_job,{RELEASED}/nominal-seed0.import,{shlex.join(import_argv())} --from $(AUTHORS_AGENT))",
+              f"\t$(call released_job,{RELEASED_JOB}.import,{shlex.join(import_argv())} --from $(AUTHORS_AGENT))",
               f"{released_eval_receipt(results)}: {released_receipt(results)} | $(RELEASED_STORE) $(NEED_PY)",
-              f"\t$(call released_job,{RELEASED}/nominal-seed0.evaluate,{shlex.join(released_eval)})", ""]
+              f"\t$(call released_job,{RELEASED_JOB}.evaluate,{shlex.join(released_eval)})", ""]
     lines += [f"RELEASED_AGENT_EVAL := {released_eval_receipt(results)}",
               "RELEASED_CALIBRATION_RECEIPTS := " + " ".join(calibration),
               "RELEASED_ARM_RECEIPTS := " + " ".join(robust),
