@@ -249,24 +249,28 @@ def controls(fitted_setting: str | None) -> list[tuple[str, str, str, str]]:
     return pairs
 
 
-def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None) -> pd.DataFrame:
-    """Robust vs its control, final snapshots, in its own attack and unattacked.
+def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot: str = "final") -> pd.DataFrame:
+    """Robust vs its control, both at the same snapshot ('final', or 'best': each run's picked
+    snapshot), in its own attack and unattacked.
 
     Seed level: exact permutation test of the seed means (3 vs 3 seeds cannot go below p = 0.1: a
     direction, not significance); episode level: Welch's t-test over the pooled episodes (these
-    trained agents). Each Holm-adjusted over the rows."""
+    trained agents). Each Holm-adjusted over the rows of this snapshot."""
     rows = []
     for arm, kind, control_arm, control_kind in controls(fitted_setting):
+        if snapshot != "final" and control_arm.startswith("cal-"):
+            continue  # the calibration's agents kept no best snapshot
         norm = kind.removeprefix("robust-")
         for environment in (f"mas-{norm}", "nominal"):
-            robust = _seed_means(evaluation, arm, kind, environment).to_numpy()
-            control = _seed_means(evaluation, control_arm, control_kind, environment).to_numpy()
+            robust = _seed_means(evaluation, arm, kind, environment, snapshot).to_numpy()
+            control = _seed_means(evaluation, control_arm, control_kind, environment, snapshot).to_numpy()
             if len(robust) == 0 or len(control) == 0:
                 continue
-            r_episodes = _cell_episodes(evaluation, arm, kind, environment)
-            c_episodes = _cell_episodes(evaluation, control_arm, control_kind, environment)
+            r_episodes = _cell_episodes(evaluation, arm, kind, environment, snapshot)
+            c_episodes = _cell_episodes(evaluation, control_arm, control_kind, environment, snapshot)
             p = stats.permutation_test_means(robust, control) if min(len(robust), len(control)) > 1 else math.nan
-            rows.append({"arm": arm, "kind": kind, "control": f"{control_arm}/{control_kind}", "environment": environment,
+            rows.append({"arm": arm, "kind": kind, "snapshot": snapshot, "control": f"{control_arm}/{control_kind}",
+                         "environment": environment,
                          "robust_seeds": len(robust), "control_seeds": len(control), "robust_mean": robust.mean(),
                          "control_mean": control.mean(), "difference": robust.mean() - control.mean(), "p": p,
                          "smallest_possible_p": 2 / math.comb(len(robust) + len(control), len(robust)),
@@ -279,9 +283,9 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None) -> pd.Dat
     return table
 
 
-def _cell_episodes(evaluation: pd.DataFrame, arm: str, kind: str, environment: str) -> np.ndarray:
+def _cell_episodes(evaluation: pd.DataFrame, arm: str, kind: str, environment: str, snapshot: str) -> np.ndarray:
     cell = evaluation[(evaluation["arm"] == arm) & (evaluation["kind"] == kind)
-                      & (evaluation["environment"] == environment) & (evaluation["snapshot"] == "final")]
+                      & (evaluation["environment"] == environment) & (evaluation["snapshot"] == snapshot)]
     return cell["return_scaled"].to_numpy()
 
 
@@ -371,7 +375,9 @@ def findings_markdown(attacks: pd.DataFrame, tests: pd.DataFrame | None) -> list
         for row in tests.itertuples():
             norm = row.kind.removeprefix("robust-")
             attacked = row.environment != "nominal"
-            claim = (claims if attacked else keeps)[row.arm]
+            if row.snapshot != "final" and not attacked:
+                continue  # the page's best-snapshot table has them; the claim is about robustness
+            claim = (claims if attacked else keeps)[row.arm] + ("" if row.snapshot == "final" else ", best snapshots")
             key = ("l1" if norm == "l1" else "l2", row.kind, row.environment)
             paper_robust = PAPER_TABLE.get(key, (math.nan,))[0]
             paper_control = PAPER_NOMINAL.get(row.environment, math.nan)
@@ -435,17 +441,25 @@ def arms_markdown(arms: pd.DataFrame, tests: pd.DataFrame, selection: pd.DataFra
     for row in arms.itertuples():
         lines.append(f"| {row.arm} | {row.kind} | {row.snapshot} | {row.environment} | {row.seeds} | "
                      f"{row.mean:.2f} {_ci(row.ci_low, row.ci_high)} | {row.seed_means} |")
-    if not tests.empty:
-        lines += ["", "### Robust vs its control (final agents)", "",
+    titles = {"final": ("final agents", ""),
+              "best": ("best snapshots", "Each robust run's picked snapshot (see the selection below) against its "
+                       "control's, Holm-adjusted over these rows; the `fitted` arm's control, the calibration's "
+                       "agents, kept no snapshot.")}
+    for snapshot, (title, text) in titles.items():
+        rows = tests[tests["snapshot"] == snapshot] if not tests.empty else tests
+        if rows.empty:
+            continue
+        lines += ["", f"### Robust vs its control ({title})", "", *([text, ""] if text else []),
                   "| arm | robust | control | environment | robust | control | difference | seed p (Holm) "
                   "| episode p (Holm) | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
-        for row in tests.itertuples():
+        for row in rows.itertuples():
             lines.append(f"| {row.arm} | {row.kind} | {row.control} | {row.environment} | {row.robust_mean:.2f} | "
                          f"{row.control_mean:.2f} | {row.difference:+.2f} | {row.p_holm:.2g} | "
                          f"{row.episode_p_holm:.2g} | {row.verdict} |")
     if not selection.empty:
         lines += ["", "### Snapshot selection: what picking the best does to a number", "",
-                  f"Every {released.SELECT_EVERY} updates the agent played 10 fixed episodes (environment seeds "
+                  f"Every {released.SELECT_EVERY} updates ({released.PAPER_LENGTH_SELECT_EVERY} in "
+                  f"`{released.PAPER_LENGTH}`) the agent played 10 fixed episodes (environment seeds "
                   "50000 + i) in the environment it trained in, and the best-scoring snapshot was kept. Fresh: the "
                   "same snapshot, and the final agent, on the study's 100 paired episodes (seeds 10000 + i). "
                   "Inflation: selection score minus the picked snapshot's fresh score.", "",
@@ -472,7 +486,10 @@ def outputs(tables: dict[str, pd.DataFrame], study_eval: pd.DataFrame | None, pr
               "`study/released.py`, method in `docs/method.md`, \"The authors' released agent\"). "
               "Rewards are return / 100.", ""]
     arms = arms_table(evaluation)
-    tests = robust_tests(evaluation, fitted_setting) if not arms.empty else None
+    tests = None
+    if not arms.empty:
+        per_snapshot = [robust_tests(evaluation, fitted_setting, snapshot) for snapshot in ("final", "best")]
+        tests = pd.concat([t for t in per_snapshot if not t.empty] or [pd.DataFrame()], ignore_index=True)
     if (evaluation["arm"] == released.RELEASED).any():
         attacks = attack_tests(evaluation)
         products["attack_tests.csv"] = attacks

@@ -215,3 +215,25 @@ def test_robust_arms_are_tested_against_their_controls_seed_by_seed():
     few = evaluation[evaluation["seed"] < 3]
     row = page.robust_tests(few, None).set_index(["kind", "environment"]).loc[("robust-l1", "mas-l1")]
     assert row["p"] == pytest.approx(0.1) and row["verdict"].startswith("cannot tell over seeds: these robust agents better")
+
+
+def test_best_snapshots_are_tested_against_their_controls_best_snapshots():
+    import pandas as pd
+
+    from analysis import released as page
+
+    # final agents: robust ahead of a collapsed control; best snapshots: the control ahead
+    evaluation = pd.concat([_episodes(arm, kind, s, "mas-l1", level + 0.01 * s, snapshot=snapshot)
+                            for s in range(3) for snapshot, arm, kind, level in (
+                                ("final", "finetune", "robust-l1", 1.0), ("final", "finetune", "nominal", -3.0),
+                                ("best", "finetune", "robust-l1", 1.2), ("best", "finetune", "nominal", 1.5),
+                                ("final", "fitted", "robust-l1", 1.0), ("best", "fitted", "robust-l1", 1.2),
+                                ("final", "cal-x", "nominal", 0.5))])
+    final = page.robust_tests(evaluation, "x", "final").set_index(["arm", "kind", "environment"])
+    best = page.robust_tests(evaluation, "x", "best").set_index(["arm", "kind", "environment"])
+    assert final.loc[("finetune", "robust-l1", "mas-l1"), "difference"] == pytest.approx(4.0)
+    assert best.loc[("finetune", "robust-l1", "mas-l1"), "difference"] == pytest.approx(-0.3)
+    assert set(best["snapshot"]) == {"best"} and set(final["snapshot"]) == {"final"}
+    # the fitted arm's control (a calibration setting) kept no best snapshot: no best-snapshot row for it
+    assert ("fitted", "robust-l1", "mas-l1") not in best.index
+    assert (final.reset_index()["control"] == "cal-x/nominal").any()
