@@ -18,7 +18,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
   ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
                <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
   released     results/released/released.md, released_agent.csv, calibration.csv, arms.csv, arms_tests.csv,
-               selection.csv, <figures>/released/histograms-released.{png,pdf} (the authors' released agent)
+               selection.csv, curves.csv, <figures>/released/histograms-released.{png,pdf},
+               convergence-<arm>.{png,pdf} (the authors' released agent)
 """
 
 from __future__ import annotations
@@ -142,8 +143,7 @@ def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
 
     root = Path(results_dir) / ("partial/released" if available else "released")
     figures_root = Path(figures_dir) / ("partial/released" if available else "released")
-    paths = {"eval": root / released.EVAL_FILE, "runs": root / released.RUNS_FILE,
-             "sections": root / released.SECTIONS_FILE}
+    paths = {part: root / name for part, name in released.SNAPSHOT_FILES.items()}
     if available or rebuild or not all(path.exists() for path in paths.values()):
         tables = released.load(results_dir, size, available_only=available)
         for part, path in paths.items():

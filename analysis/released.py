@@ -18,6 +18,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from analysis import stats
+from analysis.figures import PAPER_CONVERGENCE, Curve, convergence_curves, plot_convergence
 from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from analysis.paper import PAPER_TABLE, ZONES
 from analysis.table import cell_stats
@@ -26,9 +27,9 @@ from study.config import EVAL_ENVIRONMENTS
 from study.receipts import read_receipt
 
 N_RESAMPLES = 10_000
-EVAL_FILE = "eval_episodes.parquet"
-RUNS_FILE = "runs.parquet"
-SECTIONS_FILE = "sections.parquet"
+SNAPSHOT_FILES = {"eval": "eval_episodes.parquet", "train": "train_episodes.parquet", "runs": "runs.parquet",
+                  "sections": "sections.parquet"}
+"""the experiment's snapshot: each table `load` returns, and the file it is kept in"""
 PAPER_NOMINAL = {env: PAPER_TABLE[(proj, "nominal", env)][0] for proj, _, env in PAPER_TABLE if _ == "nominal"}
 """the paper's nominal agent, per environment (Table I)"""
 FINGERPRINTS = ("fingerprint_policy_std_0", "fingerprint_policy_std_1", "fingerprint_v_s0_raw",
@@ -37,6 +38,7 @@ FINGERPRINTS = ("fingerprint_policy_std_0", "fingerprint_policy_std_1", "fingerp
 RETURN_FINGERPRINTS = ("nominal", "mas-l1")
 EVAL_COLUMNS = ["arm", "kind", "seed", "snapshot", "environment", "policy_seed", "episode", "env_seed",
                 "return_scaled", "length", "attack_delta_norm", "outcome"]
+TRAIN_COLUMNS = ["arm", "kind", "seed", "episode", "return_scaled"]
 TARGETS = {"released agent": "agent", "calibration": "calibration", "robust arms": "robust",
            "paper length": "paper-length"}
 _CELL = re.compile(  # read back what study.jobs.evaluation_cell writes
@@ -72,8 +74,9 @@ def _section(arm: str) -> str:
 
 
 def load(results_dir: Path, size: str = "full", available_only: bool = False) -> dict[str, pd.DataFrame]:
-    """{'eval': episodes of every evaluation, 'runs': one row per training run with its metrics,
-    'sections': each part's jobs and how many are evaluated}.
+    """{'eval': episodes of every evaluation, 'train': the training episodes of every trained run (the
+    released agent has none here), 'runs': one row per training run with its metrics, 'sections':
+    each part's jobs and how many are evaluated}.
 
     A part is loaded once every one of its jobs is evaluated (available_only: whatever is evaluated,
     a preliminary look); refuses, naming what to run, when no part is."""
@@ -91,13 +94,16 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
             f"{row['section']} {row['evaluated']} of {row['jobs']} jobs" for row in sections)
             + "; run `make authors-agent AUTHORS_AGENT=<folder>` first")
     store = tracking.client(results_dir)
-    runs, episodes = [], []
+    runs, episodes, training = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for arm, kind, seed, train_receipt, eval_receipts in wanted:
             trained = read_receipt(train_receipt)
             run = store.get_run(trained["run_id"])
             if run.info.status != "FINISHED":
                 raise LoaderError(f"{arm}/{kind}-seed{seed}: training run {trained['run_id']} is {run.info.status}")
+            if arm != released.RELEASED:
+                frame = finished_run_episodes(store, trained["run_id"], tmp)
+                training.append(frame.assign(arm=arm, kind=kind, seed=seed)[TRAIN_COLUMNS])
             metrics = run.data.metrics
             runs.append({"arm": arm, "kind": kind, "seed": seed, "run_id": trained["run_id"],
                          **{key: metrics.get(key, math.nan) for key in
@@ -116,7 +122,8 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
                                                  policy_seed=int(match["policy_seed"] or 0)))
     evaluation = pd.concat(episodes, ignore_index=True)
     evaluation = evaluation[[c for c in EVAL_COLUMNS if c in evaluation.columns]]
-    return {"eval": evaluation, "runs": pd.DataFrame(runs), "sections": pd.DataFrame(sections)}
+    train = pd.concat(training, ignore_index=True) if training else pd.DataFrame(columns=TRAIN_COLUMNS)
+    return {"eval": evaluation, "train": train, "runs": pd.DataFrame(runs), "sections": pd.DataFrame(sections)}
 
 
 # --------------------------------------------------------------------------- the released agent
@@ -247,6 +254,37 @@ def controls(fitted_setting: str | None) -> list[tuple[str, str, str, str]]:
         pairs.append(("fitted", kind, fitted_control, "nominal"))
         pairs.append((released.PAPER_LENGTH, kind, released.PAPER_LENGTH, "nominal"))
     return pairs
+
+
+ROBUST_ARMS = ("finetune", "fitted", released.PAPER_LENGTH)
+
+
+def arm_curves(train: pd.DataFrame, fitted_setting: str | None) -> dict[str, dict[str, Curve]]:
+    """Per robust arm: each kind's training curve (figures.convergence_curves: seed mean of the
+    100-episode moving average, seeds cut to their common length); the `fitted` arm's nominal curve
+    is its control's, the calibration's agents of the fitted setting."""
+    curves = {}
+    for arm in ROBUST_ARMS:
+        rows = train[train["arm"] == arm]
+        if arm == "fitted" and fitted_setting:
+            rows = pd.concat([rows, train[(train["arm"] == f"cal-{fitted_setting}") & (train["kind"] == "nominal")]])
+        if not rows.empty:
+            curves[arm] = convergence_curves(rows)
+    return curves
+
+
+def curves_table(curves: dict[str, dict[str, Curve]]) -> pd.DataFrame:
+    """One row per (arm, kind): where the seed-mean training curve converges (stays within 5% of its
+    final level), its final level, and its peak (a curve that collapses converges only to its fall)."""
+    rows = []
+    for arm, kinds in curves.items():
+        for kind, curve in kinds.items():
+            peak = int(np.argmax(curve.mean))
+            rows.append({"arm": arm, "kind": kind, "seeds": len(curve.seeds), "episodes": curve.n_episodes,
+                         "convergence_episode": curve.convergence_episode, "final_level": float(curve.mean[-1]),
+                         "peak_level": float(curve.mean[peak]), "peak_episode": int(curve.episodes[peak]),
+                         "paper_convergence_episode": PAPER_CONVERGENCE.get(kind, math.nan)})
+    return pd.DataFrame(rows)
 
 
 def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot: str = "final") -> pd.DataFrame:
@@ -473,6 +511,22 @@ def arms_markdown(arms: pd.DataFrame, tests: pd.DataFrame, selection: pd.DataFra
     return lines
 
 
+def curves_markdown(table: pd.DataFrame) -> list[str]:
+    lines = ["### Training curves", "",
+             "The training reward (return / 100 of the episodes the agent trained on, under its own attack) as "
+             "the seed mean of each seed's 100-episode moving average; seeds cut to their common length. "
+             "Converged: the first episode from which the curve stays within 5% of its final level. The "
+             "`fitted` arm's nominal row is its control, the calibration's agents of the fitted setting. Figures: "
+             "`paper_figures/released/convergence-<arm>.png`.", "",
+             "| arm | agent | seeds | episodes | converged at | final level | peak (at episode) | paper: converged at |",
+             "|---|---|---|---|---|---|---|---|"]
+    for row in table.itertuples():
+        paper = "" if math.isnan(row.paper_convergence_episode) else f"{row.paper_convergence_episode:,.0f}"
+        lines.append(f"| {row.arm} | {row.kind} | {row.seeds} | {row.episodes:,} | {row.convergence_episode:,} | "
+                     f"{row.final_level:.2f} | {row.peak_level:.2f} ({row.peak_episode:,}) | {paper} |")
+    return lines
+
+
 def outputs(tables: dict[str, pd.DataFrame], study_eval: pd.DataFrame | None, preliminary: str = "",
             size: str = "full") -> dict[str, object]:
     """Every product of the experiment, in memory: name -> DataFrame, text or Figure."""
@@ -506,6 +560,15 @@ def outputs(tables: dict[str, pd.DataFrame], study_eval: pd.DataFrame | None, pr
         selection = selection_table(runs, evaluation)
         products.update({"arms.csv": arms, "arms_tests.csv": tests, "selection.csv": selection})
         lines += arms_markdown(arms, tests, selection) + [""]
+        curves = arm_curves(tables["train"], fitted_setting)
+        if curves:
+            table = curves_table(curves)
+            products["curves.csv"] = table
+            for arm, kinds in curves.items():
+                products[f"convergence-{arm}"] = plot_convergence(
+                    kinds, title=f"{arm}: training reward, seed mean of the 100-episode moving average\n"
+                    "band: 95% bootstrap CI of the seed mean; diamond: convergence (within 5% of the final level)")
+            lines += curves_markdown(table) + [""]
     pending = [row for row in tables["sections"].itertuples() if row.evaluated < row.jobs or not row.jobs]
     if pending and not preliminary:
         lines += ["## Not run yet", ""] + [

@@ -378,7 +378,7 @@ def test_the_committed_released_page_reruns_from_its_committed_snapshot_byte_for
     results = tmp_path / "results"
     (results / "released").mkdir(parents=True)
     (results / "paper").mkdir()
-    for name in (released.EVAL_FILE, released.RUNS_FILE, released.SECTIONS_FILE):
+    for name in released.SNAPSHOT_FILES.values():
         shutil.copy(committed / name, results / "released" / name)
     shutil.copy(COMMITTED / loader.EVAL_FILE, results / "paper" / loader.EVAL_FILE)
     assert cli.main(["released", "--results-dir", str(results), "--figures-dir", str(tmp_path / "figures")]) == 0

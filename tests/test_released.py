@@ -237,3 +237,28 @@ def test_best_snapshots_are_tested_against_their_controls_best_snapshots():
     # the fitted arm's control (a calibration setting) kept no best snapshot: no best-snapshot row for it
     assert ("fitted", "robust-l1", "mas-l1") not in best.index
     assert (final.reset_index()["control"] == "cal-x/nominal").any()
+
+
+def test_training_curves_name_where_each_arm_peaks_and_where_it_ends():
+    import pandas as pd
+
+    from analysis import released as page
+
+    def run(arm, kind, seed, curve):
+        return pd.DataFrame({"arm": arm, "kind": kind, "seed": seed, "episode": np.arange(1, len(curve) + 1),
+                             "return_scaled": curve})
+
+    rise_and_fall = np.concatenate([np.full(300, 2.0), np.full(300, -1.0)])  # peaks, then collapses
+    train = pd.concat([run("fitted-paper-length", "nominal", s, rise_and_fall + 0.1 * s) for s in range(3)]
+                      + [run("fitted", "robust-l1", s, np.full(200, 0.5)) for s in range(2)]
+                      + [run("cal-x", "nominal", s, np.full(250, 1.5)) for s in range(2)]
+                      + [run("cal-y", "nominal", 0, np.full(250, 9.0))])
+    table = page.curves_table(page.arm_curves(train, "x")).set_index(["arm", "kind"])
+    collapsed = table.loc[("fitted-paper-length", "nominal")]
+    # the 100-episode window ending at episode 100..300 holds only the plateau: the first such is the peak
+    assert collapsed["peak_level"] == pytest.approx(2.1) and collapsed["peak_episode"] == 100
+    # it converges only to its fall: once its window has left the plateau (stats.convergence_episode)
+    assert collapsed["final_level"] == pytest.approx(-0.9) and 300 < collapsed["convergence_episode"] <= 400
+    # the fitted arm's nominal curve is its control's (setting x), not another calibration setting's
+    assert table.loc[("fitted", "nominal"), "final_level"] == pytest.approx(1.5)
+    assert table.loc[("fitted", "nominal"), "seeds"] == 2 and table.loc[("fitted", "robust-l1"), "episodes"] == 200
