@@ -145,7 +145,9 @@ def convergence_table(curves: dict[str, Curve]) -> pd.DataFrame:
 
 
 def plot_convergence(curves: dict[str, Curve], title: str = "") -> Figure:
-    """Seed-mean smoothed training reward per kind, its 95% band, and each convergence episode."""
+    """Seed-mean smoothed training reward per kind, its 95% band, and each convergence episode.
+
+    title: what the curves are (default 'Training reward'); the smoothing and the band are said after it."""
     with style():
         fig = Figure(figsize=(7.0, 4.0))
         ax = fig.add_subplot()
@@ -170,7 +172,7 @@ def plot_convergence(curves: dict[str, Curve], title: str = "") -> Figure:
         window = max(curve.window for curve in curves.values())
         ax.set_xlabel(f"training episode (end of the {window}-episode moving-average window)")
         ax.set_ylabel("training reward / 100")
-        ax.set_title(title or f"Training reward: seed mean, {window}-episode moving average\n"
+        ax.set_title(f"{title or 'Training reward'}: seed mean, {window}-episode moving average\n"
                      "band: 95% bootstrap CI of the seed mean; diamond: convergence (the curve stays within 5% of "
                      "its final level)", fontsize=8)
         ax.legend(loc="lower right", frameon=True)

@@ -223,10 +223,13 @@ def calibration_table(runs: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFr
 # --------------------------------------------------------------------------- the robust arms
 
 
-def _seed_means(evaluation: pd.DataFrame, arm: str, kind: str, environment: str, snapshot: str = "final") -> pd.Series:
-    cell = evaluation[(evaluation["arm"] == arm) & (evaluation["kind"] == kind)
+def _cell(evaluation: pd.DataFrame, arm: str, kind: str, environment: str, snapshot: str) -> pd.DataFrame:
+    return evaluation[(evaluation["arm"] == arm) & (evaluation["kind"] == kind)
                       & (evaluation["environment"] == environment) & (evaluation["snapshot"] == snapshot)]
-    return cell.groupby("seed")["return_scaled"].mean()
+
+
+def _seed_means(evaluation: pd.DataFrame, arm: str, kind: str, environment: str, snapshot: str = "final") -> pd.Series:
+    return _cell(evaluation, arm, kind, environment, snapshot).groupby("seed")["return_scaled"].mean()
 
 
 def arms_table(evaluation: pd.DataFrame) -> pd.DataFrame:
@@ -304,8 +307,8 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot:
             control = _seed_means(evaluation, control_arm, control_kind, environment, snapshot).to_numpy()
             if len(robust) == 0 or len(control) == 0:
                 continue
-            r_episodes = _cell_episodes(evaluation, arm, kind, environment, snapshot)
-            c_episodes = _cell_episodes(evaluation, control_arm, control_kind, environment, snapshot)
+            r_episodes = _cell(evaluation, arm, kind, environment, snapshot)["return_scaled"].to_numpy()
+            c_episodes = _cell(evaluation, control_arm, control_kind, environment, snapshot)["return_scaled"].to_numpy()
             p = stats.permutation_test_means(robust, control) if min(len(robust), len(control)) > 1 else math.nan
             rows.append({"arm": arm, "kind": kind, "snapshot": snapshot, "control": f"{control_arm}/{control_kind}",
                          "environment": environment,
@@ -319,12 +322,6 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot:
         table["episode_p_holm"] = stats.holm_bonferroni(table["episode_p"].to_numpy())
         table["verdict"] = [_verdict(row) for _, row in table.iterrows()]
     return table
-
-
-def _cell_episodes(evaluation: pd.DataFrame, arm: str, kind: str, environment: str, snapshot: str) -> np.ndarray:
-    cell = evaluation[(evaluation["arm"] == arm) & (evaluation["kind"] == kind)
-                      & (evaluation["environment"] == environment) & (evaluation["snapshot"] == snapshot)]
-    return cell["return_scaled"].to_numpy()
 
 
 def _verdict(row) -> str:
@@ -565,9 +562,7 @@ def outputs(tables: dict[str, pd.DataFrame], study_eval: pd.DataFrame | None, pr
             table = curves_table(curves)
             products["curves.csv"] = table
             for arm, kinds in curves.items():
-                products[f"convergence-{arm}"] = plot_convergence(
-                    kinds, title=f"{arm}: training reward, seed mean of the 100-episode moving average\n"
-                    "band: 95% bootstrap CI of the seed mean; diamond: convergence (within 5% of the final level)")
+                products[f"convergence-{arm}"] = plot_convergence(kinds, title=f"{arm}, training reward")
             lines += curves_markdown(table) + [""]
     pending = [row for row in tables["sections"].itertuples() if row.evaluated < row.jobs or not row.jobs]
     if pending and not preliminary:
