@@ -40,6 +40,9 @@ NORMALIZER_UPDATES = ("step", "rollout", "rollout-before-epochs")
 LANDER_STEPS = ("python", "gymnasium")
 """EnvConfig.lander_step's choices"""
 
+UPDATE_PATHS = ("reference", "fast")
+"""PPOConfig.update_path's choices"""
+
 
 @dataclass(frozen=True)
 class EnvConfig:
@@ -109,6 +112,8 @@ class PPOConfig:
     """Adam's epsilon (the authors' scripts: 1e-5)"""
     gradients: str = "manual"
     """how the loss's gradient is computed: 'manual' (study/backprop.py: autograd's formulas written out, the same bits, faster) or 'autograd' (torch's backward, the reference)"""
+    update_path: str = "reference"
+    """the update's minibatch loop: 'reference' (study/ppo.py, the committed runs' bits) or 'fast' (study/fast_update.py: preallocated buffers, numpy's tanh, torch's fused Adam; other last bits, shown to learn the same in results/fast-path/)"""
 
 
 @dataclass(frozen=True)
@@ -367,6 +372,10 @@ def _validate_run_config(config: RunConfig) -> None:
     _require_choice("ppo.time_limit", ppo.time_limit, ("bootstrap", "terminal"))
     _require_choice("ppo.normalizer_update", ppo.normalizer_update, NORMALIZER_UPDATES)
     _require_choice("ppo.gradients", ppo.gradients, ("autograd", "manual"))
+    _require_choice("ppo.update_path", ppo.update_path, UPDATE_PATHS)
+    if ppo.update_path == "fast" and ppo.gradients != "manual":
+        raise ConfigError("ppo.update_path 'fast' computes its own gradient: it takes ppo.gradients 'manual' only, "
+                          f"got {ppo.gradients!r}")
     _require_choice("env.lander_step", config.env.lander_step, LANDER_STEPS)
     if ppo.minibatch_size > ppo.rollout_steps * config.env.num_envs:
         raise ConfigError(

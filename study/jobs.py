@@ -182,9 +182,10 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
     elif source_config is not None:
         if source_config.seed != config.seed:
             problems.append(f"its seed is {source_config.seed}, not {config.seed}")
-        # how the gradient and the lander's step are computed are not agent settings: either way
-        # gives the same bits
-        source_ppo = dataclasses.replace(source_config.ppo, gradients=config.ppo.gradients)
+        # how the gradient, the update's loop and the lander's step are computed are not agent
+        # settings (the first and last give the same bits; the update path is recorded on its own)
+        source_ppo = dataclasses.replace(source_config.ppo, gradients=config.ppo.gradients,
+                                         update_path=config.ppo.update_path)
         source_env = dataclasses.replace(source_config.env, lander_step=config.env.lander_step)
         if source_ppo != config.ppo or source_env != config.env:
             problems.append("its agent settings (ppo.*, env.*) differ from this run's")

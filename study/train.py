@@ -21,6 +21,7 @@ from study.agent import ActorCritic, gaussian_log_prob
 from study.config import RunConfig
 from study.diagnostics import EpisodeDiagnostics
 from study.envs import make_vector_env
+from study.fast_update import FastUpdate
 from study.memory import release_freed_memory
 from study.optim import FlatAdam
 from study.ppo import Batch, compute_gae, ppo_update
@@ -101,6 +102,8 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
     if initial_optimizer is not None:
         optimizer.load_state_dict(initial_optimizer)
     envs = build_envs(config, agent)
+    # the update's minibatch loop: study/ppo.py (the reference) or study/fast_update.py's buffers
+    fast_update = FastUpdate(agent, optimizer, ppo, horizon * n_envs) if ppo.update_path == "fast" else None
     attacked = config.attack_norm is not None
     store_executed = attacked and config.attack.buffer_action == "executed"
     normalize_every_step = ppo.normalizer_update == "step"
@@ -224,7 +227,7 @@ def train(config: RunConfig, on_episodes: Callable[[list[Episode], int], None] |
             raw_obs = raw_obs_buf.reshape(horizon * n_envs, -1)
             agent.normalizer.update(raw_obs)
             batch = batch._replace(obs=agent.normalizer(torch.from_numpy(raw_obs.astype(np.float32))))
-        stats = ppo_update(agent, optimizer, batch, ppo, generator, clip_range)
+        stats = (fast_update or ppo_update)(agent, optimizer, batch, ppo, generator, clip_range)
         release_freed_memory()  # else glibc keeps what each update freed, and a long run grows to GBs
         if ppo.normalizer_update == "rollout":  # the normaliser learns from the rollout after the epochs
             agent.normalizer.update(raw_obs_buf.reshape(horizon * n_envs, -1))
