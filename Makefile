@@ -74,6 +74,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs \
+        fast-path fast-path-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs \
         tracking-server
@@ -292,6 +293,52 @@ ablation: $(ABLATION_OUTPUTS) ## the ablation: arms x kinds x seeds, tables and 
 	@echo "done: $(AR)/ablation.md, $(AF)/training-curves.png"
 endif
 
+# ---- The experiments of study/plan.py's EXPERIMENTS: one job list each, its make rules generated into
+# .make/, its own MLflow experiment and receipts under $(RESULTS)/<name>/; `make <name>-jobs` runs its
+# jobs (resumable), `make <name>` its jobs and then its page. EXPERIMENT_SIZE=smoke: the test size.
+EXPERIMENT_SIZE ?= full
+EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
+EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%)
+ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
+include $(foreach e,$(EXPERIMENTS),.make/rules-$(e)-$(EXPERIMENT_SIZE).mk)
+endif
+
+.make/rules-%-$(EXPERIMENT_SIZE).mk: study/plan.py study/config.py study/receipts.py study/released.py
+	@mkdir -p $(dir $@)
+	@$(PYTHON) -m study.plan experiment $* '$$(RESULTS)' $(EXPERIMENT_SIZE) > $@.tmp && mv $@.tmp $@
+
+$(foreach e,$(EXPERIMENTS),$(RESULTS)/$(e)/store.json): $(RESULTS)/%/store.json: | $(NEED_PY)
+	@mkdir -p $(RESULTS)/$*/logs
+	@$(PY) -m study init-store --profile $* --results-dir $(RESULTS) > $(RESULTS)/$*/logs/init-store.log 2>&1 \
+	  || $(call show_failure,init-store,$(RESULTS)/$*/logs/init-store.log)
+	@echo '{"profile": "$*"}' > $@.tmp && mv $@.tmp $@
+
+# $(1) what the job is (train arm/kind-seedN, ...), $(2) its experiment, $(3) its log, $(4) its `python -m study` arguments
+define experiment_job
+@mkdir -p $(dir $(3))
+@echo "$(1) ($(2)): log in $(3)"
+@$(PY) -m study $(4) --results-dir $(RESULTS) > $(3) 2>&1 || $(call show_failure,$(1),$(3))
+@tail -n 1 $(3)
+@$(PY) -m study status --profile $(2) --results-dir $(RESULTS) --line 2>/dev/null || true
+endef
+
+FP := $(RESULTS)/fast-path
+FAST_PATH_OUTPUTS := $(FP)/fast-path.md $(FP)/fast-path.csv $(FP)/train_episodes.parquet $(FP)/eval_episodes.parquet \
+  $(FIGURES)/fast-path/training-curves.png $(FIGURES)/fast-path/training-curves.pdf
+
+ifeq ($(EXECUTOR),make)
+fast-path-jobs: $(FAST_PATH_RECEIPTS) ## both update paths of the authors' recipe, 5 seeds x nominal, robust-l1 (resumable)
+
+$(FAST_PATH_OUTPUTS) &: $(FAST_PATH_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(FP)/logs
+	@echo "analysis fast-path: log in $(FP)/logs/analysis.log"
+	@$(PY) -m analysis fast-path --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(FP)/logs/analysis.log 2>&1 || $(call show_failure,analysis fast-path,$(FP)/logs/analysis.log)
+
+fast-path: $(FAST_PATH_OUTPUTS) ## does --ppo.update-path fast learn as the reference does? results/fast-path/fast-path.md
+	@echo "done: $(FP)/fast-path.md"
+endif
+
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names
 # (without it, a local Ray instance), one driver on this machine writing the receipts; then the
 # analysis as above, with every receipt in place. See docs/cluster.md.
@@ -312,7 +359,7 @@ tracking-server: | $(NEED_PY) $(call EXTRAS,cluster) ## MLflow server on Postgre
 	$(PY) -m study.server --data-dir $(RESULTS)/tracking-server --port $(TRACKING_PORT) $(if $(filter 1,$(AUTH)),--auth) \
 	  $(if $(HOST),--host $(HOST))
 
-EXPORT_PROFILES := $(PROFILES) ablation released
+EXPORT_PROFILES := $(PROFILES) ablation released $(EXPERIMENTS)
 
 export: | $(NEED_PY) ## copy PROFILE's finished runs into results/PROFILE/exported-runs/ (to commit; PROFILE=ablation too)
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))

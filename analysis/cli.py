@@ -20,6 +20,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
   released     results/released/released.md, released_agent.csv, calibration.csv, arms.csv, arms_tests.csv,
                selection.csv, curves.csv, <figures>/released/histograms-released.{png,pdf},
                convergence-<arm>.{png,pdf} (the authors' released agent)
+  fast-path    results/fast-path/fast-path.{md,csv}, <figures>/fast-path/training-curves.{png,pdf}
+               (the fast update path against the reference)
 """
 
 from __future__ import annotations
@@ -102,7 +104,8 @@ def make_parser() -> argparse.ArgumentParser:
                      help=f"environment seed of every panel (default: {EvalConfig.env_seed}, the evaluation's first)")
     sub.add_argument("--variant", default="", help="an ablation arm (with --profile ablation), e.g. authors-head")
     for name, helped in (("released", "the authors' released agent: its table, the calibration, the robust arms"),
-                         ("ablation", "the ablation's tables, diagnostics and training curves")):
+                         ("ablation", "the ablation's tables, diagnostics and training curves"),
+                         ("fast-path", "does the fast update path learn as the reference does (docs/method.md, section 11)")):
         sub = commands.add_parser(name, help=helped)
         sub.add_argument("--size", default="full", choices=("full", "smoke"), help=f"the {name} experiment's size (default: full)")
         _common(sub, profile=False, rebuild="rebuild the snapshot from the store", available=name)
@@ -132,6 +135,26 @@ def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
                        "so far (`python -m analysis ablation --available`); `make ablation` writes the full one "
                        "under results/ablation/.")
     return list(paths.values()) + write_products(ablation.outputs(tables, size, preliminary), root, figures_root)
+
+
+def run_fast_path(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
+    """The fast-path experiment's page, from its snapshot (built from the store when missing or
+    asked for); available: the jobs evaluated so far, always from the store, written apart under partial/."""
+    from analysis import fast_path
+    from study.plan import FAST_PATH
+
+    root = Path(results_dir) / (f"partial/{FAST_PATH}" if available else FAST_PATH)
+    figures_root = Path(figures_dir) / (f"partial/{FAST_PATH}" if available else FAST_PATH)
+    paths = {part: root / name for part, name in fast_path.SNAPSHOT_FILES.items()}
+    if available or rebuild or not all(path.exists() for path in paths.values()):
+        tables = fast_path.load(results_dir, size, available_only=available)
+        for part, path in paths.items():
+            loader.write_parquet_atomic(tables[part], path)
+    tables = {part: pd.read_parquet(path) for part, path in paths.items()}
+    preliminary = (f"the jobs evaluated so far (`python -m analysis {FAST_PATH} --available`); `make {FAST_PATH}` "
+                   f"writes the full page under results/{FAST_PATH}/.") if available else ""
+    return list(paths.values()) + write_products(fast_path.outputs(tables, results_dir, size, preliminary), root,
+                                                 figures_root)
 
 
 def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
@@ -389,6 +412,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "released":
             for path in run_released(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
                                      args.available):
+                print(path)
+            return 0
+        if args.command == "fast-path":
+            for path in run_fast_path(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
+                                      args.available):
                 print(path)
             return 0
         if args.command == "ablation":

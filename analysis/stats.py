@@ -236,6 +236,27 @@ def welch_t_test(x, y) -> TTestResult:
     return TTestResult(float(res.statistic), float(res.pvalue))
 
 
+def mean_t_interval(x, *, confidence: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high) of x (n,), n >= 2: Student's t-interval of the mean (n - 1 degrees of
+    freedom), e.g. of paired differences over seeds."""
+    a = _sample(x, "x", 2)
+    half = float(sps.t.ppf(0.5 + _check_confidence(confidence) / 2, a.size - 1) * a.std(ddof=1) / np.sqrt(a.size))
+    mean = float(a.mean())
+    return mean, mean - half, mean + half
+
+
+def equivalence_verdict(low: float, high: float, margin: float) -> str:
+    """The verdict of an interval [low, high] of a difference against a margin (docs/method.md,
+    section 11): 'the same' inside [-margin, margin], 'differs' when it excludes 0, else 'cannot tell'."""
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "cannot tell"
+    if -margin <= low and high <= margin:
+        return "the same"
+    if low > 0 or high < 0:
+        return "differs"
+    return "cannot tell"
+
+
 class MannWhitneyResult(NamedTuple):
     u: float  # pairs with x > y, plus half the ties
     p: float  # two-sided, scipy.stats.mannwhitneyu(method='auto')

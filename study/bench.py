@@ -5,7 +5,9 @@ Python-float LunarLander step and with gymnasium's own, and through gymnasium's 
 training (rollout, attack, PPO update, logging excluded) is reported against it, for the study's
 agent (recipe authors-head, the defaults) and for the authors' whole agent (recipe authors),
 whose update dominates its time; both also with autograd's backward instead of the hand-written gradient (`--ppo.gradients autograd`, the same
-bits), whose speed-up they show. Measurements are interleaved in several short rounds (raw,
+bits), whose speed-up they show, and with the fast update path (`--ppo.update-path fast`, other last
+bits: study/fast_update.py), nominal and robust-l1 for the authors' agent, nominal and robust-l2 for
+the study's. Measurements are interleaved in several short rounds (raw,
 nominal, robust-l1, robust-l2, nominal with autograd, authors, authors with autograd, raw, ...)
 so that a drift of the machine's speed hits every figure alike; each ratio is taken within a
 round and reported as its median and range over the rounds. Results are written to
@@ -106,7 +108,12 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
                "robust_l2": RunConfig(agent="robust-l2", episodes=10**9),
                "nominal_autograd": _recipe("authors-head", "nominal", **{"ppo.gradients": "autograd"}),
                "authors_nominal": _recipe("authors", "nominal"),
-               "authors_autograd_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "autograd"})}
+               "authors_autograd_nominal": _recipe("authors", "nominal", **{"ppo.gradients": "autograd"}),
+               "authors_fast_nominal": _recipe("authors", "nominal", **{"ppo.update_path": "fast"}),
+               "authors_robust_l1": _recipe("authors", "robust-l1"),
+               "authors_fast_robust_l1": _recipe("authors", "robust-l1", **{"ppo.update_path": "fast"}),
+               "nominal_fast": _recipe("authors-head", "nominal", **{"ppo.update_path": "fast"}),
+               "robust_l2_fast": _recipe("authors-head", "robust-l2", **{"ppo.update_path": "fast"})}
     # a rate is measured between the ends of two rollouts, so a measurement spans two at least
     least = 2 * max(config.ppo.rollout_steps * config.env.num_envs for config in configs.values())
     if steps < least or rounds < 1:
@@ -158,6 +165,15 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         "train_authors_nominal_steps_per_s": _spread(measured["authors_nominal"], 0),
         "train_authors_autograd_nominal_steps_per_s": _spread(measured["authors_autograd_nominal"], 0),
         "train_authors_manual_gradients_speedup": _spread(ratio("authors_nominal", "authors_autograd_nominal")),
+        # --ppo.update-path fast (study/fast_update.py): the goal is 2.0 times the default and 5,000 steps/s
+        "train_authors_fast_nominal_steps_per_s": _spread(measured["authors_fast_nominal"], 0),
+        "train_authors_fast_path_speedup": _spread(ratio("authors_fast_nominal", "authors_nominal")),
+        "train_authors_robust_l1_steps_per_s": _spread(measured["authors_robust_l1"], 0),
+        "train_authors_fast_robust_l1_steps_per_s": _spread(measured["authors_fast_robust_l1"], 0),
+        "train_authors_fast_path_robust_l1_speedup": _spread(ratio("authors_fast_robust_l1", "authors_robust_l1")),
+        # the same path on the study's own recipe (minibatch 1,024: its update was never the bottleneck)
+        "train_nominal_fast_vs_raw_env": _spread(ratio("nominal_fast", "raw")),
+        "train_robust_l2_fast_vs_nominal_fast_cost": _spread(ratio("nominal_fast", "robust_l2_fast")),
     }
     path = Path(results_dir) / "bench.json"
     write_json_atomic(path, {**numbers, "num_envs": configs["nominal"].env.num_envs, "steps_per_measurement": steps,

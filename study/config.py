@@ -225,6 +225,8 @@ PROFILES = {
     "released": Profile("released", 15_000, (0,), 100, committed=True),
     # The ablation's arms set their own episodes and seeds (study/ablation.py); these are its defaults.
     "ablation": Profile("ablation", 10_000, (0, 1, 2), 100, committed=True),
+    # The fast update path against the reference, the quick profile's length (study/plan.py, FAST_PATH).
+    "fast-path": Profile("fast-path", 3_000, (0, 1, 2, 3, 4), 100, committed=True),
 }
 
 OURS = {

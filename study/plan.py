@@ -136,6 +136,65 @@ def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", tr
     raise ValueError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
 
 
+FAST_PATH = "fast-path"
+"""the experiment (and profile) that shows the fast update path learns as the reference does"""
+FAST_PATH_PATHS = ("reference", "fast")
+"""ppo.update_path of its two arms, which are also the runs' variants: fast/nominal-seed0"""
+FAST_PATH_KINDS = ("nominal", "robust-l1")
+FAST_PATH_ENVIRONMENTS = ("nominal", "mas-l1")
+"""where its agents are evaluated: each kind's own training environment, and the other"""
+FAST_PATH_RECIPE = "raw-ent0-lr3e-4-16x128"
+"""the fitted authors' recipe (study.released.FITTED, its flags study.released.combination_flags)"""
+
+
+def fast_path_jobs(results_dir: Path, size: str = "full") -> list[Job]:
+    """Both update paths x FAST_PATH_KINDS x the profile's seeds, seed by seed (so that whatever is
+    finished holds whole pairs), each trained for the profile's episodes and evaluated on the
+    study's 100 paired episodes (docs/method.md, "The fast update path")."""
+    if size not in released.SIZES:
+        raise SystemExit(f"unknown size {size!r}; known: {', '.join(released.SIZES)}")
+    profile = get_profile(FAST_PATH)
+    smoke = size == "smoke"
+    root = Path(results_dir) / FAST_PATH
+    recipe = (*released.CHAINERRL, *released.combination_flags(FAST_PATH_RECIPE))
+    jobs = []
+    for seed in profile.seeds[:1] if smoke else profile.seeds:
+        for kind in FAST_PATH_KINDS:
+            for path in FAST_PATH_PATHS:
+                name = f"{path}/{kind}-seed{seed}"
+                train_receipt = Path(receipt(str(results_dir), FAST_PATH, "train", name))
+                argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAST_PATH, *recipe,
+                        "--ppo.update-path", path, "--variant", path, *(("--max-updates", "1") if smoke else ()))
+                jobs.append(Job(name, kind, "train", FAST_PATH, train_receipt, root / "logs" / f"{name}.train.log",
+                                argv, episodes=profile.train_episodes))
+                argv = ("evaluate", "--profile", FAST_PATH, "--train-receipt", str(train_receipt), "--environments",
+                        *FAST_PATH_ENVIRONMENTS, "--episodes", "4" if smoke else str(profile.eval_episodes))
+                jobs.append(Job(name, kind, "evaluate", FAST_PATH, Path(receipt(str(results_dir), FAST_PATH, "evaluate", name)),
+                                root / "logs" / f"{name}.evaluate.log", argv, needs=train_receipt))
+    return jobs
+
+
+EXPERIMENTS = {FAST_PATH: fast_path_jobs}
+"""experiments whose make rules `experiment_rules` writes (`python3 -m study.plan experiment NAME RESULTS SIZE`):
+each a function (results folder, size) -> its jobs"""
+
+
+def experiment_rules(name: str, results: str, size: str = "full") -> str:
+    """The make rules of an experiment of EXPERIMENTS: a rule per job (its receipt, after the receipt
+    it needs, the experiment's store first) run by the Makefile's `experiment_job`, and the list
+    <NAME>_RECEIPTS of every receipt (NAME upper-cased, '-' as '_')."""
+    jobs = EXPERIMENTS[name](Path(results), size)
+    variable = name.upper().replace("-", "_")
+    user_flags = {"train": "$(TRAIN_FLAGS)", "evaluate": "$(EVAL_FLAGS)"}  # the user's extra flags, last
+    lines = [f"# Generated from study/plan.py by `python3 -m study.plan experiment {name} {results} {size}`; do not edit.",
+             "", f"{variable}_RECEIPTS := " + " ".join(str(job.receipt) for job in jobs), ""]
+    for job in jobs:
+        lines += [f"{job.receipt}: {job.needs or ''} | {Path(results) / name / 'store.json'} $(NEED_PY)",
+                  f"\t$(call experiment_job,{job.stage} {job.name},{job.profile},{job.log},"
+                  f"{shlex.join(job.argv)} {user_flags[job.stage]})"]
+    return "\n".join(lines) + "\n"
+
+
 TRAIN_FLAGS, EVAL_FLAGS = "@TRAIN_FLAGS@", "@EVAL_FLAGS@"
 """placeholders in the generated rules for make's variables of the same names (shlex leaves them unquoted)"""
 
@@ -167,9 +226,13 @@ def make_rules(results: str, profile: str) -> str:
 if __name__ == "__main__":
     import sys
 
-    if sys.argv[1:] == ["profiles"]:  # the study's own profiles (the ablation and the released agent have theirs)
+    if sys.argv[1:] == ["profiles"]:  # the study's own profiles (the other experiments have theirs)
         from study.config import PROFILES
 
-        print(" ".join(name for name, profile in PROFILES.items() if name not in ("ablation", "released")))
+        print(" ".join(name for name, profile in PROFILES.items() if name not in ("ablation", "released", *EXPERIMENTS)))
+    elif sys.argv[1:] == ["experiments"]:
+        print(" ".join(EXPERIMENTS))
+    elif sys.argv[1:2] == ["experiment"]:
+        sys.stdout.write(experiment_rules(*sys.argv[2:5]))
     else:
         sys.stdout.write(make_rules(*sys.argv[1:3]))

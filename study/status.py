@@ -29,12 +29,14 @@ def jobs(profile: str, results_dir: Path) -> list[Job]:
         return plan.ablation_jobs(results_dir)
     if profile == "released":
         return plan.released_jobs(results_dir)
+    if profile in plan.EXPERIMENTS:
+        return plan.EXPERIMENTS[profile](results_dir)
     return plan.study_jobs(profile, results_dir)
 
 
 def _arm(job: Job) -> str:
     """the arm of an ablation or released-agent job ('' in the study)"""
-    return job.name.split("/")[0] if job.profile in ("ablation", "released") else ""
+    return job.name.split("/")[0] if job.profile in ("ablation", "released", *plan.EXPERIMENTS) else ""
 
 
 def _attacked(job: Job) -> bool:
