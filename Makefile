@@ -241,7 +241,7 @@ ABLATION_SIZE ?= full
 AR := $(RESULTS)/ablation
 AF := $(FIGURES)/ablation
 ABLATION_STORE := $(AR)/store.json
-ABLATION_RULES := $(AR)/rules-$(ABLATION_SIZE).mk
+ABLATION_RULES := .make/rules-ablation-$(ABLATION_SIZE).mk
 ABLATION_OUTPUTS := $(AR)/ablation.md $(AR)/ablation.csv $(AR)/ablation_tests.csv $(AR)/diagnostics.csv \
   $(AR)/train_episodes.parquet $(AR)/eval_episodes.parquet $(AF)/training-curves.png $(AF)/training-curves.pdf
 
@@ -250,8 +250,8 @@ include $(ABLATION_RULES)
 endif
 
 $(ABLATION_RULES): study/ablation.py study/receipts.py
-	@mkdir -p $(AR)
-	@$(PYTHON) -m study.ablation $(RESULTS) $(ABLATION_SIZE) > $@.tmp && mv $@.tmp $@
+	@mkdir -p $(dir $@)
+	@$(PYTHON) -m study.ablation '$$(RESULTS)' $(ABLATION_SIZE) > $@.tmp && mv $@.tmp $@
 
 $(ABLATION_STORE): | $(NEED_PY)
 	@mkdir -p $(AR)/logs
@@ -388,17 +388,21 @@ AUTHORS_AGENT ?=
 RELEASED_SIZE ?= full
 RR := $(RESULTS)/released
 RELEASED_STORE := $(RR)/store.json
-RELEASED_RULES := $(RR)/rules-$(RELEASED_SIZE).mk
+RELEASED_RULES := .make/rules-released-$(RELEASED_SIZE).mk
 
 ifneq ($(filter authors-% $(RR)/%,$(MAKECMDGOALS)),)
 include $(RELEASED_RULES)
 endif
 
 $(RELEASED_RULES): study/released.py study/receipts.py
-	@mkdir -p $(RR)
-	@$(PYTHON) -m study.released $(RESULTS) $(RELEASED_SIZE) > $@.tmp && mv $@.tmp $@
+	@mkdir -p $(dir $@)
+	@$(PYTHON) -m study.released '$$(RESULTS)' $(RELEASED_SIZE) > $@.tmp && mv $@.tmp $@
 
+# Every job of the released experiment starts from the imported agent: without it and without
+# AUTHORS_AGENT nothing is written, not even the store.
 $(RELEASED_STORE): | $(NEED_PY)
+	@test -n "$(AUTHORS_AGENT)$(wildcard $(RELEASED_AGENT_RECEIPT))" || { echo "set AUTHORS_AGENT=<folder holding the" \
+	  "authors' model.npz, obs_normalizer.npz, optimizer.npz> (docs/method.md): the released agent is imported first" >&2; exit 2; }
 	@mkdir -p $(RR)/logs
 	@$(PY) -m study init-store --profile released --results-dir $(RESULTS) > $(RR)/logs/init-store.log 2>&1 \
 	  || $(call show_failure,init-store,$(RR)/logs/init-store.log)

@@ -17,6 +17,7 @@ the files tell about how that agent was trained.
 from __future__ import annotations
 
 import hashlib
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,20 +91,37 @@ class Checkpoint:
         return count // 2048 if count % 2048 == 0 else None
 
 
+ZIP_MAGIC = b"PK\x03\x04"
+"""the first bytes of a zip archive (an .npz is one); a pickle starts with 0x80 (protocol 2 and later)"""
+
+
 def _read_npz(path: Path, shapes: dict[str, tuple[int, ...]], extra_ok: bool = False) -> dict[str, np.ndarray]:
+    """The arrays of an .npz, checked against `shapes`; CheckpointError in one line naming the file and
+    what is wrong: missing, not a zip, cut short, a pickle, missing or unexpected keys, wrong shapes."""
+    try:
+        head = path.open("rb").read(4)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: missing") from None
+    if head[:1] == b"\x80":
+        raise CheckpointError(f"{path}: a Python pickle, not an .npz; refused (loading a pickle can run code)")
+    if head != ZIP_MAGIC:
+        raise CheckpointError(f"{path}: not an .npz (a numpy zip archive); it starts with {head!r}")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
-    except FileNotFoundError:
-        raise CheckpointError(f"{path}: missing") from None
-    except (OSError, ValueError) as error:  # not a zip, or an object array that would need pickle
-        raise CheckpointError(f"{path}: not a numpy .npz of plain arrays ({error})") from error
+    except (zipfile.BadZipFile, EOFError, OSError) as error:
+        raise CheckpointError(f"{path}: not a complete .npz (cut short or damaged: {error})") from None
+    except ValueError:  # an object array: numpy would need pickle for it
+        raise CheckpointError(f"{path}: holds object arrays, which only a pickle could load; refused") from None
     missing = [key for key in shapes if key not in arrays]
+    unexpected = [] if extra_ok else [key for key in arrays if key not in shapes]
     wrong = [f"{key} {tuple(arrays[key].shape)} (expected {shapes[key]})" for key in shapes
              if key in arrays and tuple(arrays[key].shape) != shapes[key]]
     problems = []
     if missing:
         problems.append("missing " + ", ".join(missing))
+    if unexpected:
+        problems.append("unexpected " + ", ".join(unexpected))
     if wrong:
         problems.append("wrong shape: " + ", ".join(wrong))
     if problems:
@@ -115,18 +133,46 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def read_checkpoint(folder: Path) -> Checkpoint:
-    """Read and check a checkpoint folder; CheckpointError names every missing key or wrong shape."""
+def check_network(config) -> None:
+    """CheckpointError unless `config` (a RunConfig) builds the checkpoint's network: separate 3 x 128
+    policy and value MLPs, the bounded tanh-softplus head."""
+    ppo = config.ppo
+    wanted = {"architecture": "separate", "hidden_sizes": HIDDEN, "policy_head": "tanh-softplus"}
+    clashes = [f"--ppo.{key.replace('_', '-')} {getattr(ppo, key)} (the checkpoint's: {value})"
+               for key, value in wanted.items() if tuple(getattr(ppo, key)) != value and getattr(ppo, key) != value]
+    if clashes:
+        raise CheckpointError("the checkpoint's network is not this config's; leave out " + ", ".join(clashes))
+
+
+def find_checkpoint(folder: Path) -> Path:
+    """The folder that holds model.npz: `folder` itself, or its one subfolder that does (the authors'
+    repository keeps it in PPOLunarLanderContinuous-v2/); CheckpointError saying where it looked."""
     folder = Path(folder)
     if not folder.is_dir():
         raise CheckpointError(f"{folder}: not a folder (the folder holding {', '.join(FILES)})")
+    if (folder / "model.npz").exists():
+        return folder
+    below = sorted(path.parent for path in folder.glob("*/model.npz"))
+    if len(below) == 1:
+        return below[0]
+    if below:
+        raise CheckpointError(f"{folder}: no model.npz, and {len(below)} subfolders hold one "
+                              f"({', '.join(p.name for p in below)}); name the one to import")
+    raise CheckpointError(f"{folder}: no model.npz there or in a subfolder (the folder holding {', '.join(FILES)}, "
+                          "e.g. PPOLunarLanderContinuous-v2 of the authors' repository)")
+
+
+def read_checkpoint(folder: Path) -> Checkpoint:
+    """Read and check a checkpoint folder (or its one subfolder that holds it, find_checkpoint);
+    CheckpointError names the file and every missing, unexpected or wrongly shaped key."""
+    folder = find_checkpoint(folder)
     model = _read_npz(folder / "model.npz", MODEL_SHAPES)
     normalizer = _read_npz(folder / "obs_normalizer.npz", NORMALIZER_SHAPES)
     optimizer = None
     names = ["model.npz", "obs_normalizer.npz"]
     if (folder / "optimizer.npz").exists():
         moments = {f"{name}/{m}": shape for name, shape in MODEL_SHAPES.items() for m in ("m", "v")}
-        optimizer = _read_npz(folder / "optimizer.npz", {**moments, "t": ()})
+        optimizer = _read_npz(folder / "optimizer.npz", {**moments, "t": ()}, extra_ok=True)
         names.append("optimizer.npz")
     return Checkpoint(folder, model, normalizer, optimizer, {name: sha256(folder / name) for name in names})
 

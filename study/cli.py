@@ -52,6 +52,22 @@ def add_config_flags(parser: argparse.ArgumentParser, cls, prefix: str = "", ski
                            **_flag_type(f.type))
 
 
+def with_checkpoint_settings(values: dict) -> dict:
+    """The flags of an import, on top of what a ChainerRL checkpoint fixes of its agent (study.released.
+    CHAINERRL: recipe authors, the normaliser's eps and update order, Adam's eps, rewards unscaled);
+    ConfigError naming a flag that contradicts them."""
+    from study.released import CHAINERRL
+
+    parsed = vars(make_parser().parse_args(["import-chainerrl", "--from", ".", *CHAINERRL]))
+    fixed = {key: value for key, value in parsed.items() if value is not None and key in values
+             and key not in ("command", "source", "results_dir", "no_progress", "allow_dirty")}
+    clashes = [f"--{key.replace('_', '-')} {values[key]} (the checkpoint's: {value})" for key, value in fixed.items()
+               if values.get(key) is not None and values[key] != value]
+    if clashes:
+        raise ConfigError("a ChainerRL checkpoint fixes these settings; leave out " + ", ".join(clashes))
+    return {**values, **fixed}
+
+
 def require_clean_tree(profile, allow_dirty: bool) -> None:
     """A job of a committed profile starts only from a commit (its runs' code must be checkable out)."""
     if profile.committed and not allow_dirty:
@@ -183,12 +199,14 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "import-chainerrl":
             profile = get_profile(values.get("profile") or "paper")
+            values = with_checkpoint_settings(values)
             config = build_config(RunConfig, with_recipe(values), {"episodes": profile.train_episodes})
-            require_clean_tree(profile, args.allow_dirty)
-            from study.chainerrl import CheckpointError
+            from study.chainerrl import CheckpointError, check_network
             from study.jobs import import_chainerrl_job
 
             try:
+                check_network(config)
+                require_clean_tree(profile, args.allow_dirty)
                 import_chainerrl_job(args.source, config, args.results_dir, command=command)
             except CheckpointError as error:
                 raise ConfigError(str(error)) from error

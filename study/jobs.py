@@ -349,7 +349,7 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
     tags = tracked_run.training_tags(config, command or tracked_run.command_line())
     tags[tracked_run.TAG_SOURCE] = "chainerrl"
     tags[tracked_run.TAG_WEIGHTS_WITHHELD] = WITHHELD_REASON
-    source = {"source.folder": str(Path(folder).resolve()), "source.format": "chainerrl-0.7-ppo",
+    source = {"source.folder": str(checkpoint.folder.resolve()), "source.format": "chainerrl-0.7-ppo",
               "source.updates": str(checkpoint.updates), "source.normalizer_count": str(int(checkpoint.normalizer["count"])),
               "source.adam_steps": str(int(checkpoint.optimizer["t"])) if optimizer is not None else "",
               "source.is_the_released_agent": str(checkpoint.sha256 == {k: chainerrl.RELEASED_SHA256[k]
@@ -369,7 +369,7 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
         "updates": checkpoint.updates, "seconds": 0.0,
     }
     write_json_atomic(receipts.receipt_path(results_dir, config.profile, "train", config.run_name), receipt)
-    print(f"{config.run_name}: imported {folder} ({checkpoint.updates} updates; "
+    print(f"{config.run_name}: imported {checkpoint.folder} ({checkpoint.updates} updates; "
           f"{'the authors released agent' if source['source.is_the_released_agent'] == 'True' else 'not the released files'}), "
           f"run {run.run_id}", flush=True)
     return receipt

@@ -230,7 +230,8 @@ def make_rules(results: str = "results", size: str = "full") -> str:
               f"\t$(call released_job,{RELEASED_JOB}.import,{shlex.join(import_argv())} --from $(AUTHORS_AGENT))",
               f"{released_eval_receipt(results)}: {released_receipt(results)} | $(RELEASED_STORE) $(NEED_PY)",
               f"\t$(call released_job,{RELEASED_JOB}.evaluate,{shlex.join(released_eval)})", ""]
-    lines += [f"RELEASED_AGENT_EVAL := {released_eval_receipt(results)}",
+    lines += [f"RELEASED_AGENT_RECEIPT := {released_receipt(results)}",
+              f"RELEASED_AGENT_EVAL := {released_eval_receipt(results)}",
               "RELEASED_CALIBRATION_RECEIPTS := " + " ".join(calibration),
               "RELEASED_ARM_RECEIPTS := " + " ".join(robust),
               "RELEASED_PAPER_LENGTH_RECEIPTS := " + " ".join(paper_length),

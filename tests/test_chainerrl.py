@@ -6,6 +6,7 @@ float64 numpy (study.chainerrl.reference_forward) and against an independent for
 """
 
 import json
+import pickle
 import tempfile
 
 import numpy as np
@@ -19,7 +20,8 @@ from study.optim import FlatAdam
 from study.train import train
 
 RELEASED_FLAGS = ["--allow-dirty", "--recipe", "authors", "--ppo.obs-norm-epsilon", "0.01", "--env.num-envs", "2",
-                  "--ppo.rollout-steps", "1024", "--ppo.reward-scale", "1"]
+                  "--ppo.rollout-steps", "1024", "--ppo.reward-scale", "1", "--ppo.normalizer-update", "rollout-before-epochs",
+                  "--ppo.adam-epsilon", "1e-05"]
 
 
 def released_architecture() -> ActorCritic:
@@ -104,13 +106,24 @@ def _rewrite(folder, name, drop=(), reshape=None, extra=None):
     np.savez(folder / name, **data)
 
 
+def _rename(folder, name, old, new):
+    data = dict(np.load(folder / name))
+    data[new] = data.pop(old)
+    np.savez(folder / name, **data)
+
+
 @pytest.mark.parametrize("change, named", [
     (lambda f: _rewrite(f, "model.npz", drop=["pi/var_param", "v/output/b"]), ["pi/var_param", "v/output/b"]),
     (lambda f: _rewrite(f, "model.npz", reshape="pi/hidden_layers/1/W"), ["pi/hidden_layers/1/W", "(128, 127)"]),
     (lambda f: _rewrite(f, "obs_normalizer.npz", drop=["count"]), ["obs_normalizer.npz", "count"]),
     (lambda f: _rewrite(f, "optimizer.npz", drop=["v/output/W/v"]), ["optimizer.npz", "v/output/W/v"]),
-    (lambda f: (f / "model.npz").unlink(), ["model.npz", "missing"]),
-    (lambda f: (f / "model.npz").write_bytes(b"not a zip"), ["model.npz", "not a numpy"]),
+    (lambda f: (f / "model.npz").unlink(), ["no model.npz there or in a subfolder"]),
+    (lambda f: (f / "model.npz").write_bytes(b"not a zip"), ["model.npz", "not an .npz"]),
+    (lambda f: (f / "model.npz").write_bytes((f / "model.npz").read_bytes()[:5000]), ["model.npz", "cut short"]),
+    (lambda f: (f / "model.npz").write_bytes(pickle.dumps({"pi/var_param": 1})), ["model.npz", "pickle", "refused"]),
+    (lambda f: _rename(f, "model.npz", "pi/var_param", "pi/var_param_renamed"),
+     ["missing pi/var_param", "unexpected pi/var_param_renamed"]),
+    (lambda f: _rename(f, "obs_normalizer.npz", "count", "n"), ["obs_normalizer.npz", "missing count", "unexpected n"]),
     (lambda f: _rewrite(f, "model.npz", extra={"pi/var_param": np.array([object()] * 2, dtype=object)}),
      ["model.npz"]),
 ])
@@ -121,6 +134,45 @@ def test_a_folder_that_does_not_fit_is_refused_naming_what_is_wrong(tmp_path, ch
         chainerrl.read_checkpoint(folder)
     for text in named:
         assert text in str(error.value)
+
+
+def test_a_checkpoint_one_folder_down_is_found_and_none_is_refused_saying_where_it_looked(tmp_path):
+    chainerrl.write_synthetic(tmp_path / "repo" / "PPOLunarLanderContinuous-v2", 5)
+    assert chainerrl.read_checkpoint(tmp_path / "repo").folder == tmp_path / "repo" / "PPOLunarLanderContinuous-v2"
+    (tmp_path / "empty" / "sub").mkdir(parents=True)
+    with pytest.raises(chainerrl.CheckpointError, match="no model.npz there or in a subfolder"):
+        chainerrl.read_checkpoint(tmp_path / "empty")
+    chainerrl.write_synthetic(tmp_path / "repo" / "another", 6)
+    with pytest.raises(chainerrl.CheckpointError, match="2 subfolders hold one"):
+        chainerrl.read_checkpoint(tmp_path / "repo")
+
+
+@pytest.mark.parametrize("flags, named", [
+    (["--ppo.reward-scale", "0.01"], "--ppo.reward-scale 0.01"),
+    (["--ppo.normalizer-update", "rollout"], "--ppo.normalizer-update rollout"),
+    (["--recipe", "ours"], "--recipe ours"),
+    (["--ppo.hidden-sizes", "64", "64"], "--ppo.hidden-sizes"),
+])
+def test_import_takes_the_checkpoints_settings_and_refuses_a_flag_that_contradicts_them(tmp_path, capsys, flags, named):
+    folder = chainerrl.write_synthetic(tmp_path / "ckpt", 6)
+    results = tmp_path / "r"
+    code = main(["import-chainerrl", "--from", str(folder), "--profile", "released", "--allow-dirty", *flags,
+                 "--results-dir", str(results)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and named in err, err
+    assert not results.exists()
+
+
+def test_import_with_no_flags_builds_the_checkpoints_agent(tmp_path):
+    folder = chainerrl.write_synthetic(tmp_path / "ckpt", 6)
+    results = tmp_path / "r"
+    assert main(["import-chainerrl", "--from", str(folder), "--profile", "released", "--allow-dirty",
+                 "--results-dir", str(results)]) == 0
+    receipt = json.loads((results / "released/receipts/train/nominal-seed0.json").read_text())
+    config = trained_agent.load_training_config(receipt["run_id"], results)
+    assert (config.recipe, config.ppo.obs_norm_epsilon, config.ppo.normalizer_update, config.ppo.reward_scale,
+            config.ppo.adam_epsilon, config.ppo.hidden_sizes) == (
+        "authors", 0.01, "rollout-before-epochs", 1.0, 1e-5, (128, 128, 128))
 
 
 def test_import_refuses_a_broken_folder_in_one_line_and_writes_nothing(tmp_path, capsys):
