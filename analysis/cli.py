@@ -157,6 +157,18 @@ def run_fast_path(results_dir: Path, figures_dir: Path, size: str, rebuild: bool
                                                  figures_root)
 
 
+def _refuse_to_drop_sections(before: pd.DataFrame, now: pd.DataFrame) -> None:
+    """MissingRunsError when a page rebuilt from this store would lose a part the snapshot there
+    holds whole (a clone whose store has only some of the committed jobs)."""
+    complete = lambda sections: {row.section for row in sections.itertuples() if row.jobs and row.evaluated == row.jobs}  # noqa: E731
+    lost = sorted(complete(before) - complete(now))
+    if lost:
+        raise loader.MissingRunsError(
+            f"the store holds only part of what the page shows (whole in the snapshot, not in the store: "
+            f"{', '.join(lost)}); rebuilding would drop it: load the committed runs first (`make import "
+            f"PROFILE=released`), or look at the store's part with --available (written under results/partial/)")
+
+
 def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
     """The released experiment's outputs, from its snapshot (built from the store when missing or
     asked for); beside the study's nominal agents of the committed `paper` snapshot when it exists.
@@ -169,6 +181,8 @@ def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     paths = {part: root / name for part, name in released.SNAPSHOT_FILES.items()}
     if available or rebuild or not all(path.exists() for path in paths.values()):
         tables = released.load(results_dir, size, available_only=available)
+        if not available and paths["sections"].exists():
+            _refuse_to_drop_sections(pd.read_parquet(paths["sections"]), tables["sections"])
         for part, path in paths.items():
             loader.write_parquet_atomic(tables[part], path)
     tables = {part: pd.read_parquet(path) for part, path in paths.items()}
