@@ -80,7 +80,8 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
         tracking-server
 
 help: ## this list
-	@echo "Usage: make <target> [PROFILE=paper|quick|smoke] [-j N]"
+	@echo "Usage: make <target> [PROFILE=$(subst $(eval) ,|,$(PROFILES))] [-j N]"
+	@echo "  (export, import and status take the other experiments too: PROFILE=$(subst $(eval) ,|,$(filter-out $(PROFILES),$(EXPORT_PROFILES))))"
 	@grep -E '^[a-z][a-zA-Z0-9_-]*:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | \
 	  awk -F'\t' '{printf "  %-18s %s\n", $$1, $$2}'
 	@echo "Variables: PROFILE (default paper), RESULTS=$(RESULTS), FIGURES=$(FIGURES), PORT=$(PORT) (ui),"
@@ -205,9 +206,13 @@ analysis: table figures ## every analysis output from the finished runs
 # One worker, and no job runner (MLflow's GenAI job execution: a second process and 7 s more to start).
 UI_DB := $(if $(filter sqlite:///%,$(MLFLOW_TRACKING_URI)),$(patsubst sqlite:///%,%,$(MLFLOW_TRACKING_URI)),$(abspath $(RESULTS))/mlflow.db)
 
+# the profiles whose runs are committed (results/<profile>/exported-runs/)
+COMMITTED_PROFILES = $(filter $(EXPORT_PROFILES),$(patsubst $(RESULTS)/%/exported-runs,%,$(wildcard $(RESULTS)/*/exported-runs)))
+
 ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (PORT=5000 by default)
 	@$(if $(filter-out sqlite:///%,$(MLFLOW_TRACKING_URI)),{ echo "runs go to the server MLFLOW_TRACKING_URI=$(MLFLOW_TRACKING_URI): open that server's own UI" >&2; exit 1; })
-	@test -f $(UI_DB) || { echo "no store at $(UI_DB): create one with 'make train PROFILE=smoke' (or quick, paper)" >&2; exit 1; }
+	@test -f $(UI_DB) || { echo "no store at $(UI_DB):$(if $(COMMITTED_PROFILES), load the committed runs with 'make" \
+	  "import PROFILE=<$(subst $(eval) ,|,$(COMMITTED_PROFILES))>' and then 'make ui'; or) train some with 'make train PROFILE=smoke'" >&2; exit 1; }
 	@echo "MLflow UI on http://127.0.0.1:$(PORT) for $(UI_DB) (Ctrl-C stops it); the study's runs tables:"
 	@$(PY) -c "import sys; from study.tracking import runs_table_links; print('\n'.join('  ' + l for l in runs_table_links(sys.argv[1], sys.argv[2])))" \
 	  http://127.0.0.1:$(PORT) $(RESULTS) 2>/dev/null || true

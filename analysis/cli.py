@@ -1,4 +1,4 @@
-"""Command line: `python -m analysis {snapshot,convergence,histograms,controls,figures,table,all}`.
+"""The analysis's command line: `python -m analysis <command> [flags]`, the commands below.
 
 Every step reads the snapshot (`results/<profile>/{train,eval}_episodes.parquet`) and builds
 it from the tracking store only when it is missing (`snapshot` or `--rebuild-snapshot` rebuild it).

@@ -1,4 +1,4 @@
-"""Command line: `python -m study {init-store,train,evaluate,export,import,bench}`.
+"""The study's command line: `python -m study <command> [flags]` (`--help` lists the commands).
 
 Every config field becomes a flag whose help is the field's docstring (`--ppo.gamma 0.99`).
 Bad input prints one line naming the value and exits with status 2 before the store is touched.
@@ -19,6 +19,8 @@ from study.tracked_run import command_line
 from study.tracking import DEFAULT_RESULTS, StoreError
 
 SIZE_FIELDS = {"episodes"}  # set by the profile unless given
+FLAG_CHOICES = {"profile": tuple(PROFILES)}
+"""config flags whose help lists their choices from the definitions (study.config.PROFILES)"""
 
 
 def _flag_type(annotation: str):
@@ -46,6 +48,8 @@ def add_config_flags(parser: argparse.ArgumentParser, cls, prefix: str = "", ski
         name = f"{prefix}{f.name}"
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         help_text = docs.get(f.name, "")
+        if name in FLAG_CHOICES:  # choices that grow with the study, listed from where they are defined
+            help_text += f": one of {', '.join(FLAG_CHOICES[name])}"
         if name not in SIZE_FIELDS:
             help_text += f" (default: {default})"
         group.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None, help=help_text,
@@ -137,7 +141,7 @@ def make_parser() -> argparse.ArgumentParser:
     common(imports)
 
     status = commands.add_parser("status", help="jobs done, running and missing, time spent and left")
-    status.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}, or ablation")
+    status.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
     status.add_argument("--line", action="store_true", help="one line: jobs done and the time left")
     common(status)
 

@@ -143,7 +143,7 @@ class RunConfig:
     seed: int = 0
     """seed of python, numpy, torch and the environments"""
     profile: str = "paper"
-    """named size profile: paper, quick, smoke or ablation"""
+    """named size profile (study.config.PROFILES)"""
     recipe: str = "authors-head"
     """named bundle of agent settings applied before the other flags: authors-head (the defaults: it trains stably to the paper's length, the authors' whole agent does not), authors or ours"""
     variant: str = ""

@@ -68,6 +68,32 @@ def _committed_duration(job: Job, results_dir: Path) -> float | None:
     return _duration(job, root / "exported-runs" / "receipts" / relative)
 
 
+SCALED_FROM = "paper"
+"""the profile whose committed receipts time a smaller study profile's jobs (quick, smoke: the same jobs, fewer episodes)"""
+
+
+def _scaled_committed_duration(job: Job, results_dir: Path) -> float | None:
+    """A study profile's job timed by the committed receipt of the same job of SCALED_FROM, scaled by
+    the profiles' episodes (training or evaluation): a rough guide, since later episodes are longer."""
+    from study.config import get_profile
+
+    if job.profile in ("ablation", "released", SCALED_FROM, *plan.EXPERIMENTS):
+        return None
+    relative = job.receipt.relative_to(receipts_root(str(results_dir), job.profile))
+    seconds = _duration(job, Path(results_dir) / SCALED_FROM / "exported-runs" / "receipts" / relative)
+    if seconds is None:
+        return None
+    ours, theirs = get_profile(job.profile), get_profile(SCALED_FROM)
+    ratio = (ours.train_episodes / theirs.train_episodes if job.stage == "train"
+             else ours.eval_episodes / theirs.eval_episodes)
+    return seconds * ratio
+
+
+def committed_jobs(profile: str, results_dir: Path) -> int:
+    """Jobs of the profile whose runs are committed (their receipts under exported-runs/): `make import` loads them."""
+    return sum(_committed_duration(job, results_dir) is not None for job in jobs(profile, results_dir))
+
+
 def report(profile: str, results_dir: Path, cores: int | None = None, now: float | None = None,
            one_line: bool = False) -> str:
     """The status text of a profile (or the ablation); one_line: its first and last lines, joined."""
@@ -78,8 +104,12 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
     durations = {job: _duration(job) for job in all_jobs if states[job] == "done"}
     # a fresh clone has no receipts of its own: the committed runs' receipts say how long each job took
     committed = {job: _committed_duration(job, results_dir) for job in all_jobs if states[job] != "done"}
-    by_committed = False
-    lines = [f"{profile}: {sum(s == 'done' for s in states.values())} of {len(all_jobs)} jobs done"]
+    importable = sum(value is not None for value in committed.values())
+    scaled = {job: _scaled_committed_duration(job, results_dir) for job, value in committed.items() if value is None}
+    by_committed = by_scaled = False
+    lines = [f"{profile}: {sum(s == 'done' for s in states.values())} of {len(all_jobs)} jobs done"
+             + (f"; {importable} not done here are committed (results/{profile}/exported-runs): `make import "
+                f"PROFILE={profile}` loads their runs, no training" if importable else "")]
     left = 0.0
     unknown: list[str] = []  # stages with jobs to do and none finished to time them by
     proxied: list[str] = []  # kinds with jobs to do and none finished: timed by their stage's other kinds
@@ -107,6 +137,8 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             expected = statistics.median(known) if known else None
             if expected is None and committed.get(job) is not None:
                 expected, by_committed = committed[job], True
+            if expected is None and scaled.get(job) is not None:
+                expected, by_scaled = scaled[job], True
             if expected is None:
                 if stage not in unknown:
                     unknown.append(stage)
@@ -124,6 +156,9 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             notes = [f"none finished yet to time {' and '.join(unknown)}"] if unknown else []
             if proxied:
                 notes.append(f"{' and '.join(proxied)} timed by other kinds' jobs")
+            if by_scaled:
+                notes.append(f"timed by profile {SCALED_FROM}'s committed receipts of the same jobs, scaled by "
+                             "episodes (a rough guide)")
             if by_committed:
                 notes.append("jobs none of whose kind finished here timed by the committed runs' receipts "
                              "(their machine's speed, not this one's)")
