@@ -90,10 +90,12 @@ help: ## this list
 	@echo "  EXECUTOR=ray: jobs as Ray tasks on the cluster RAY_ADDRESS names (runs to MLFLOW_TRACKING_URI)."
 	@echo "Logs of every job: $(RESULTS)/<profile>/logs/. Rerunning a target redoes only the missing jobs."
 
+comma := ,
 # $(1): the extras (pyproject.toml) beside the study's own packages. One install at a time
 # (flock): `make install test` under -j would otherwise run two pips into one venv.
 define install_venv
-mkdir -p $(VENV); exec 9> $(VENV)/.install.lock; flock 9; \
+@echo "installing: $(VENV) with the pinned versions of constraints.txt (torch 2.13.0 CPU, gymnasium, mlflow, ...$(if $(1),$(comma) extras $(1))): about 5 minutes the first time, then never again"
+@mkdir -p $(VENV); exec 9> $(VENV)/.install.lock; flock 9; \
   test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV); \
   $(VENV)/bin/python -m pip install --quiet --upgrade pip; \
   $(VENV)/bin/python -m pip install --quiet -c constraints.txt torch==2.13.0; \
