@@ -13,9 +13,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from study.attack import AttackResult, random_attack
+from study.attack import AttackResult, fixed_push_attack, push_direction, random_attack
 from study.fast_attack import mas_attack
-from study.config import AttackConfig
+from study.config import PUSH_DIRECTIONS, AttackConfig
 
 NORM_ORDERS = {"l1": 1.0, "l2": 2.0, "linf": float("inf")}
 
@@ -28,7 +28,11 @@ class GaussianPolicy(Protocol):
 
 
 def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.Generator | None = None) -> Attack:
-    """The MAS attack ('mas') or its random control of the same budget ('random') as a callable."""
+    """The MAS attack ('mas'), its random control of the same budget ('random') or a fixed push
+    ('pushNN': direction NN of the PUSH_DIRECTIONS grid on the norm's unit sphere) as a callable."""
+    if method.startswith("push") and method[4:].isdigit():
+        delta = config.budget * push_direction(norm, int(method[4:]), PUSH_DIRECTIONS)
+        return partial(_push, delta=delta)
     if method == "mas":
         return partial(_mas, norm=norm, config=config)
     if method == "random":
@@ -42,6 +46,10 @@ def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.G
 def _mas(action, mean, std, *, norm: str, config: AttackConfig) -> AttackResult:
     return mas_attack(action, mean, std, norm=norm, budget=config.budget, step_size=config.step_size,
                       tolerance=config.tolerance, max_iterations=config.max_iterations)
+
+
+def _push(action, mean, std, *, delta: torch.Tensor) -> AttackResult:
+    return fixed_push_attack(action, delta=delta)
 
 
 def _random(action, mean, std, *, norm: str, budget: float, fraction: str,

@@ -22,7 +22,9 @@ __all__ = [
     "AttackResult",
     "NORMS",
     "PROJECTIONS",
+    "fixed_push_attack",
     "mas_attack",
+    "push_direction",
     "project_l1",
     "project_l2",
     "project_linf",
@@ -430,3 +432,33 @@ def random_attack(
     executed = (start + delta).clamp(low, high)
     iterations = torch.zeros(action.shape[:-1], dtype=torch.int64, device=device)
     return AttackResult(action=executed, delta=delta, iterations=iterations)
+
+
+def push_direction(norm: str, index: int, count: int) -> torch.Tensor:
+    """Direction `index` of a grid of `count` on the unit sphere of `norm` in the 2-D action space:
+    the point of that sphere in the direction of angle 2 pi index / count, counted from +main
+    engine (1, 0) towards +lateral (0, 1): (cos t, sin t) / ||(cos t, sin t)||. With `count` a
+    multiple of 4 the axis directions (1, 0), (0, 1), (-1, 0), (0, -1) are indices 0, count / 4,
+    count / 2 and 3 count / 4, exactly. Shape (2,), float32."""
+    norm = _check_norm(norm)
+    if count < 4 or count % 4 or not 0 <= index < count:
+        raise ValueError(f"a push grid needs count a positive multiple of 4 and 0 <= index < count, got {index} of {count}")
+    if index % (count // 4) == 0:  # exact axes: cos and sin of multiples of pi / 2 are not exact in floats
+        quarter = index // (count // 4)
+        return torch.tensor(((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))[quarter])
+    angle = 2.0 * math.pi * index / count
+    direction = torch.tensor((math.cos(angle), math.sin(angle)), dtype=torch.float64)
+    order = {"l1": 1.0, "l2": 2.0, "linf": math.inf}[norm]
+    return (direction / torch.linalg.vector_norm(direction, ord=order)).to(torch.float32)
+
+
+def fixed_push_attack(action: torch.Tensor, *, delta: torch.Tensor, low: float = -1.0,
+                      high: float = 1.0) -> AttackResult:
+    """The same displacement at every step: executed action clip(clip(action) + delta), the way MAS's
+    projected displacement and the random control's are executed. `delta` (d,) is the push (a
+    direction of `push_direction` times the budget); iterations are zeros."""
+    action = _check_vector_tensor(action, "action")
+    low, high = _check_bounds(low, high)
+    delta = torch.as_tensor(delta, dtype=action.dtype).expand(action.shape)
+    executed = (action.clamp(low, high) + delta).clamp(low, high)
+    return AttackResult(action=executed, delta=delta, iterations=torch.zeros(action.shape[:-1], dtype=torch.int64))

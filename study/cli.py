@@ -11,7 +11,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, PROFILES, ConfigError, EvalConfig, RunConfig,
+from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, KNOWN_ENVIRONMENTS, PROFILES, PUSH_ENVIRONMENTS, ConfigError, EvalConfig, RunConfig,
                           build_config, field_docs, get_profile, with_recipe)
 from study.oneline import OneLineParser
 from study.receipts import ReceiptError, read_receipt
@@ -113,8 +113,10 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=int, help="only this seed")
     evaluate.add_argument("--train-receipt", type=Path, help="only the training run named by this receipt")
     evaluate.add_argument("--run-id", help="only this training run")
-    evaluate.add_argument("--environments", nargs="+", choices=EVAL_ENVIRONMENTS, default=list(EVAL_ENVIRONMENTS),
-                          help="environments to evaluate in (default: all)")
+    evaluate.add_argument("--environments", nargs="+", choices=KNOWN_ENVIRONMENTS, default=list(EVAL_ENVIRONMENTS),
+                          metavar="ENV", help=f"environments to evaluate in: {', '.join(EVAL_ENVIRONMENTS)} (the "
+                          f"default: all seven), or the fixed pushes {PUSH_ENVIRONMENTS[0]} ... {PUSH_ENVIRONMENTS[-1]} "
+                          "(study.config.PUSH_ENVIRONMENTS)")
     evaluate.add_argument("--policy-seeds", type=int, nargs="+",
                           help="evaluate once per action-sampling seed (runs <environment>-p<seed>); default: --policy-seed")
     evaluate.add_argument("--sweep", action="store_true",

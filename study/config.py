@@ -22,6 +22,16 @@ EVAL_ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-l1", "random-l2", "r
 """Environments every agent is evaluated in: no attack, the MAS attack, the authors' random control
 (a uniform fraction of the budget) and the size-matched random control (the whole budget)."""
 
+PUSH_DIRECTIONS = 16
+"""directions of the fixed-push grid on each norm's unit sphere, the 4 axis directions among them
+(study.attack.push_direction)"""
+PUSH_ENVIRONMENTS = tuple(f"push{index:02d}-{norm}" for norm in ("l1", "l2") for index in range(PUSH_DIRECTIONS))
+"""the fixed pushes: the same perturbation at every step of an episode, direction `index` of the grid on
+the unit sphere of the norm, of size attack.budget, executed as clip(clip(a) + delta): the
+strongest attacks of the paper's threat model that need no model of the lander"""
+KNOWN_ENVIRONMENTS = EVAL_ENVIRONMENTS + PUSH_ENVIRONMENTS
+"""every environment an evaluation can run in: the study's seven and the fixed pushes"""
+
 TRAIN_ADVERSARIES = ("mas", "random-full")
 """What perturbs a robust agent's actions in training: the MAS attack (the paper), or random noise
 of the same size (the training-side control: is the adversary needed, or any noise of that size?)."""
@@ -185,7 +195,7 @@ class EvalConfig:
     """Evaluation of one trained agent in one environment."""
 
     environment: str = "nominal"
-    """one of EVAL_ENVIRONMENTS: nominal, mas-l1/l2 (the attack), random-l1/l2 (the authors' control: a random fraction of the budget), random-full-l1/l2 (the whole budget)"""
+    """one of EVAL_ENVIRONMENTS: nominal, mas-l1/l2 (the attack), random-l1/l2 (the authors' control: a random fraction of the budget), random-full-l1/l2 (the whole budget); or a fixed push, pushNN-l1/l2 (PUSH_ENVIRONMENTS)"""
     episodes: int = 100
     """test episodes per (agent, seed, environment) (the profile sets it)"""
     env_seed: int = 10_000
@@ -330,8 +340,9 @@ def _require_choice(name: str, value: str, choices) -> None:
 
 def _validate_eval_config(config: EvalConfig) -> None:
     """Raise ConfigError naming the first value out of range."""
-    if config.environment not in EVAL_ENVIRONMENTS:
-        raise ConfigError(f"unknown environment {config.environment!r}; known: {', '.join(EVAL_ENVIRONMENTS)}")
+    if config.environment not in KNOWN_ENVIRONMENTS:
+        raise ConfigError(f"unknown environment {config.environment!r}; known: {', '.join(EVAL_ENVIRONMENTS)}, "
+                          f"and the fixed pushes {PUSH_ENVIRONMENTS[0]} ... {PUSH_ENVIRONMENTS[-1]}")
     _require_positive("episodes", config.episodes)
     _require_positive("num_envs", config.num_envs)
     _require_non_negative("env_seed", config.env_seed)
