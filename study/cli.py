@@ -32,6 +32,8 @@ def _flag_type(annotation: str):
         return {"action": argparse.BooleanOptionalAction}
     if annotation.startswith("tuple[int"):
         return {"type": int, "nargs": "+"}
+    if annotation.startswith("tuple[str"):
+        return {"type": str, "nargs": "+"}
     return {"type": str}
 
 

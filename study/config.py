@@ -170,6 +170,8 @@ class RunConfig:
     """score the agent every this many PPO updates on `select_episodes` fixed episodes under its own training attack and keep the best snapshot beside the final one (study/selection.py; 0: never)"""
     select_episodes: int = 10
     """episodes of each selection score"""
+    select_environments: tuple[str, ...] = ()
+    """environments every selection check scores the agent in too, each score a metric of the run, and every scored snapshot's weights kept in the local store (artifacts snapshots/, not exported) for a rule applied after training (docs/method.md, section 12); empty: only its own environment, the best snapshot kept"""
     torch_threads: int = 1
     """torch intra-op threads; one per job keeps runs bit-identical and lets jobs run side by side"""
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -369,6 +371,12 @@ def _validate_run_config(config: RunConfig) -> None:
     _require_non_negative("max_updates", config.max_updates)
     _require_non_negative("select_every", config.select_every)
     _require_positive("select_episodes", config.select_episodes)
+    for environment in config.select_environments:
+        if environment not in KNOWN_ENVIRONMENTS:
+            raise ConfigError(f"select_environments: unknown environment {environment!r}; known: "
+                              f"{', '.join(EVAL_ENVIRONMENTS)}, and the fixed pushes")
+    if config.select_environments and not config.select_every:
+        raise ConfigError("select_environments needs select_every: the checks that score in them")
     for name in ("rollout_steps", "minibatch_size", "update_epochs", "learning_rate", "max_grad_norm",
                  "reward_scale", "obs_clip", "obs_norm_epsilon", "adam_epsilon"):
         _require_positive(f"ppo.{name}", getattr(ppo, name))

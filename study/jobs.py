@@ -18,6 +18,7 @@ import pandas as pd
 from study import receipts, tracked_run, tracking, trained_agent
 from study.atomic import write_json_atomic
 from study.config import RunConfig, config_hash
+from study.selection import selection_metric
 from study.diagnostics import OUTCOMES
 from study.fingerprint import fingerprint
 from study.optim import detached_state
@@ -135,6 +136,12 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
             run.log_metrics([{"selection_best_return": selection.best_score,
                               "selection_best_update": selection.best_update}], [len(result.updates)])
             tracked_run.save_weights(run, selection.best_state, "best.pt")
+        if selection.scores_by_environment:  # every score a metric; every scored snapshot in the local store
+            run.log_metrics([{selection_metric(environment): score}
+                             for _, environment, score in selection.scores_by_environment],
+                            [update for update, _, _ in selection.scores_by_environment])
+            for update, state in selection.snapshots.items():
+                tracked_run.save_weights(run, state, tracked_run.snapshot_file(update), tracked_run.SNAPSHOTS_ARTIFACTS)
 
     receipt: receipts.TrainReceipt = {
         "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,

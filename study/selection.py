@@ -20,6 +20,11 @@ SELECT_ENV_SEED = 50_000
 """first environment seed of the selection episodes (the study's evaluation starts at 10,000)"""
 
 
+def selection_metric(environment: str) -> str:
+    """The metric of a run's selection scores in one environment, at step = update."""
+    return f"selection_return_{environment}"
+
+
 def selection_environment(config: RunConfig) -> str:
     """Where a run's snapshots are scored: under its own training attack, else unattacked."""
     return "nominal" if config.attack_norm is None else f"{config.adversary}-{config.attack_norm}"
@@ -35,19 +40,31 @@ class SnapshotSelector:
     best_state: dict[str, torch.Tensor] | None = None
     scores: list[tuple[int, float]] = field(default_factory=list)
     """(update, mean return of the selection episodes) of every check"""
+    scores_by_environment: list[tuple[int, str, float]] = field(default_factory=list)
+    """(update, environment, mean return) of every check in every environment of config.select_environments"""
+    snapshots: dict[int, dict[str, torch.Tensor]] = field(default_factory=dict)
+    """every scored snapshot's weights by update, kept when config.select_environments is set"""
 
     def due(self, update: int) -> bool:
         return self.config.select_every > 0 and update % self.config.select_every == 0
 
-    def check(self, agent, update: int) -> float:
+    def _score(self, agent, environment: str) -> float:
         from study.evaluate import evaluate  # noqa: PLC0415
 
-        eval_config = EvalConfig(environment=selection_environment(self.config),
-                                 episodes=self.config.select_episodes, env_seed=SELECT_ENV_SEED,
-                                 attack=self.config.attack)
+        eval_config = EvalConfig(environment=environment, episodes=self.config.select_episodes,
+                                 env_seed=SELECT_ENV_SEED, attack=self.config.attack)
         episodes = evaluate(agent, eval_config, self.config.env)
-        score = sum(e.env_return for e in episodes) / len(episodes)
+        return sum(e.env_return for e in episodes) / len(episodes)
+
+    def check(self, agent, update: int) -> float:
+        """Score the agent in its own environment (and in config.select_environments); keep the best."""
+        own = selection_environment(self.config)
+        score = self._score(agent, own)
         self.scores.append((update, score))
+        if self.config.select_environments:  # the episodes of each environment are the same fixed ones
+            self.scores_by_environment += [(update, environment, score if environment == own else self._score(agent, environment))
+                                           for environment in self.config.select_environments]
+            self.snapshots[update] = detached_state(agent)
         if score > self.best_score:
             self.best_score, self.best_update = score, update
             self.best_state = detached_state(agent)

@@ -173,15 +173,26 @@ def log_config(run: TrackedRun, config) -> None:
     run.log_json(to_dict(config), "config.json")
 
 
-def save_weights(run: TrackedRun, state_dict: dict, name: str = "weights.pt") -> None:
-    """A dict of tensors alone under model/, so it loads with torch.load(weights_only=True):
-    weights.pt the final agent, best.pt the selection's best snapshot, optimizer.pt Adam's state."""
+SNAPSHOTS_ARTIFACTS = "snapshots"
+"""a training run's artifact folder of its scored snapshots (RunConfig.select_environments): kept in
+the local store, left out of `make export` (tens of MB a run)"""
+
+
+def snapshot_file(update: int) -> str:
+    """The scored snapshot of `update` under SNAPSHOTS_ARTIFACTS."""
+    return f"update-{update:05d}.pt"
+
+
+def save_weights(run: TrackedRun, state_dict: dict, name: str = "weights.pt", folder: str = "model") -> None:
+    """A dict of tensors alone under `folder`/, so it loads with torch.load(weights_only=True):
+    model/weights.pt the final agent, model/best.pt the selection's best snapshot, model/optimizer.pt
+    Adam's state, snapshots/update-NNNNN.pt every scored snapshot (RunConfig.select_environments)."""
     import torch  # here, not at the top: `python -m study --help`, a bad flag and `status` need no torch
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / name
         torch.save(state_dict, path)
-        run.log_file(path, "model")
+        run.log_file(path, folder)
 
 
 def supersede(store, runs: list, replacement_id: str) -> None:

@@ -111,6 +111,8 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
         for item in store.list_artifacts(run_id):
             if withheld and item.path == "model":  # not ours to redistribute (the tag says why)
                 continue
+            if item.path == tracked_run.SNAPSHOTS_ARTIFACTS:  # every scored snapshot: the local store's, not the repository's
+                continue
             store.download_artifacts(run_id, item.path, str(staging / "artifacts"))
         tags = {k: exported_ids.get(v, v) if k in RUN_ID_TAGS else v for k, v in run.data.tags.items()
                 if k not in (TAG_ORIGINAL, TAG_HISTORY) and (not k.startswith("mlflow.") or k in KEPT_MLFLOW_TAGS)}

@@ -1,0 +1,61 @@
+"""Selection as a measurement (RunConfig.select_environments; docs/method.md, section 12): every check
+scores the agent in every environment asked, each score a metric of the run, every scored snapshot
+kept in the local store and left out of the export; the run's own training and its best snapshot are
+what they are without it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from study import tracked_run, tracking
+from study.cli import main
+from study.config import ConfigError, RunConfig, build_config, with_recipe
+from study.selection import selection_metric
+from study.transfer import export_runs
+
+ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2")
+
+
+def _train(results, *extra):
+    argv = ["train", "--agent", "robust-l1", "--seed", "0", "--profile", "smoke", "--episodes", "60",
+            "--env.num-envs", "4", "--ppo.rollout-steps", "64", "--ppo.minibatch-size", "64",
+            "--select-every", "1", "--select-episodes", "2", *extra, "--results-dir", str(results), "--no-progress"]
+    assert main(argv) == 0
+    receipt = json.loads((results / "smoke/receipts/train/robust-l1-seed0.json").read_text())
+    return tracking.client(results), receipt
+
+
+def test_every_check_scores_every_environment_and_keeps_its_snapshot(tmp_path):
+    store, receipt = _train(tmp_path / "with", "--select-environments", *ENVIRONMENTS)
+    run_id = receipt["run_id"]
+    updates = [m.step for m in store.get_metric_history(run_id, "selection_return")]
+    assert len(updates) >= 2
+    for environment in ENVIRONMENTS:
+        history = store.get_metric_history(run_id, selection_metric(environment))
+        assert [m.step for m in history] == updates, environment
+    own = {m.step: m.value for m in store.get_metric_history(run_id, "selection_return")}
+    assert {m.step: m.value for m in store.get_metric_history(run_id, selection_metric("mas-l1"))} == own
+    kept = {item.path for item in store.list_artifacts(run_id, tracked_run.SNAPSHOTS_ARTIFACTS)}
+    assert kept == {f"{tracked_run.SNAPSHOTS_ARTIFACTS}/{tracked_run.snapshot_file(u)}" for u in updates}
+    path = store.download_artifacts(run_id, f"{tracked_run.SNAPSHOTS_ARTIFACTS}/{tracked_run.snapshot_file(updates[0])}",
+                                    str(tmp_path))
+    assert "var_param" in torch.load(path, weights_only=True)
+    # the run itself is the one without the extra scores: the same training, the same best snapshot
+    plain_store, plain = _train(tmp_path / "without")
+    for key in ("final_mean_return", "env_steps", "selection"):
+        assert plain[key] == receipt[key], key
+    assert [m.value for m in plain_store.get_metric_history(plain["run_id"], "selection_return")] == list(own.values())
+    # the snapshots stay in the local store
+    export_runs("smoke", tmp_path / "with")
+    exported = tmp_path / "with/smoke/exported-runs" / run_id / "artifacts"
+    assert (exported / "model").exists() and not (exported / tracked_run.SNAPSHOTS_ARTIFACTS).exists()
+
+
+def test_scoring_environments_are_checked():
+    with pytest.raises(ConfigError, match="unknown environment 'mas-l3'"):
+        build_config(RunConfig, with_recipe({"select_every": 1, "select_environments": ("mas-l3",)}))
+    with pytest.raises(ConfigError, match="needs select_every"):
+        build_config(RunConfig, with_recipe({"select_environments": ("nominal",)}))
