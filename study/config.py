@@ -42,7 +42,10 @@ class ConfigError(ValueError):
 
 
 SNAPSHOTS = ("final", "best")
-"""EvalConfig.snapshot's choices"""
+"""EvalConfig.snapshot's fixed choices; besides them `best-in-<environment>` (BEST_IN)"""
+BEST_IN = "best-in-"
+"""EvalConfig.snapshot `best-in-<environment>`: the scored snapshot (RunConfig.select_environments) with the
+highest selection score in that environment, the earliest of ties (study.selection.pick_update)"""
 
 NORMALIZER_UPDATES = ("step", "rollout", "rollout-before-epochs")
 """PPOConfig.normalizer_update's choices"""
@@ -209,7 +212,7 @@ class EvalConfig:
     policy_seed: int = 0
     """seed of the action sampling and of the random control"""
     snapshot: str = "final"
-    """which weights of the training run: 'final', or 'best' (the snapshot its selection kept, study/selection.py)"""
+    """which weights of the training run: 'final'; 'best' (the snapshot its selection kept, study/selection.py); or 'best-in-<environment>' (the scored snapshot best in that environment: the rules own and matched, docs/method.md, section 12)"""
     attack: AttackConfig = field(default_factory=AttackConfig)
 
     def __post_init__(self) -> None:
@@ -349,7 +352,11 @@ def _validate_eval_config(config: EvalConfig) -> None:
     _require_positive("num_envs", config.num_envs)
     _require_non_negative("env_seed", config.env_seed)
     _require_non_negative("policy_seed", config.policy_seed)
-    _require_choice("snapshot", config.snapshot, SNAPSHOTS)
+    if config.snapshot.startswith(BEST_IN):
+        if config.snapshot.removeprefix(BEST_IN) not in KNOWN_ENVIRONMENTS:
+            raise ConfigError(f"snapshot {config.snapshot!r}: {config.snapshot.removeprefix(BEST_IN)!r} is not an environment")
+    else:
+        _require_choice("snapshot", config.snapshot, SNAPSHOTS)
     _validate_attack(config.attack)
 
 

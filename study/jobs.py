@@ -263,8 +263,8 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
     `receipt_name(run name)` names the receipt, which also holds `receipt_fields`."""
     snapshot = configs[0].snapshot
     if any(config.snapshot != snapshot for config in configs):
-        raise tracking.StoreError("one evaluation job evaluates one snapshot ('final' or 'best')")
-    suffix += "-best" if snapshot == "best" else ""
+        raise tracking.StoreError("one evaluation job evaluates one snapshot ('final', 'best' or 'best-in-<environment>')")
+    suffix += "" if snapshot == "final" else f"-{snapshot}"
     from study.evaluate import evaluate
 
     if run_id is not None:
@@ -284,6 +284,7 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
         train_tags = training_run.data.tags
         name = training_run.info.run_name
         policy = trained_agent.load_agent(training_run.info.run_id, results_dir, snapshot)
+        picked = trained_agent.snapshot_update(training_run.info.run_id, snapshot, results_dir)
         train_config = trained_agent.load_training_config(training_run.info.run_id, results_dir)
         summary = {}
         for config in configs:
@@ -324,9 +325,11 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
         }
         receipt.update(receipt_fields)
         path = receipt_name(name)
-        if snapshot == "best":
-            path = receipts.best_snapshot(path)
-            receipt["snapshot"] = "best"
+        if snapshot != "final":
+            path = receipts.snapshot_job(path, snapshot)
+            receipt["snapshot"] = snapshot
+        if picked is not None:
+            receipt["snapshot_update"] = picked
         target = receipts.receipt_path(results_dir, profile, stage, path)
         try:
             earlier = receipts.read_receipt(target) if target.exists() else None

@@ -58,7 +58,8 @@ class EvaluationReceipt(TypedDict, total=False):
     seconds: float
     config_hashes: dict  # {cell: config hash}
     environments: dict  # {cell: CellReceipt}; a cell is the environment, `-p<seed>` for another policy seed
-    snapshot: str  # "best" for the selection's snapshot (absent: the final agent)
+    snapshot: str  # "best" (the selection's snapshot) or "best-in-<environment>" (absent: the final agent)
+    snapshot_update: int  # the update a best-in-<environment> snapshot was taken at
     budget: float  # a sweep cell's attack budget
 
 
@@ -78,7 +79,12 @@ def sweep_cell(run: str, budget) -> str:
 
 def best_snapshot(name: str) -> str:
     """The job name of the evaluation of a training run's best snapshot (`arm/nominal-seed0/best`)."""
-    return f"{name}/best"
+    return snapshot_job(name, "best")
+
+
+def snapshot_job(name: str, snapshot: str) -> str:
+    """The job name of the evaluation of a snapshot other than the final one (`nominal-seed0/best-in-mas-l1`)."""
+    return f"{name}/{snapshot}"
 
 
 def receipt(results: str, profile: str, stage: str, name: str) -> str:

@@ -69,3 +69,13 @@ class SnapshotSelector:
             self.best_score, self.best_update = score, update
             self.best_state = detached_state(agent)
         return score
+
+
+def pick_update(scores: list[tuple[int, float]]) -> int:
+    """The update of the highest score in (update, score) pairs, the earliest of ties: the snapshot a
+    rule `best-in-<environment>` names (`own`: the agent's training environment; `matched`: the
+    comparison's, docs/method.md, section 12)."""
+    if not scores:
+        raise ValueError("no selection scores to pick from")
+    best = max(score for _, score in scores)
+    return min(update for update, score in scores if score == best)

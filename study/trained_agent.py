@@ -20,18 +20,38 @@ def load_training_config(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> Ru
         return from_dict(RunConfig, json.loads(Path(path).read_text()))
 
 
+def snapshot_update(run_id: str, snapshot: str, results_dir: Path = DEFAULT_RESULTS) -> int | None:
+    """The update a `best-in-<environment>` snapshot names (from the run's selection scores in that
+    environment); None for 'final' and 'best'. StoreError when the run scored none there."""
+    from study.config import BEST_IN
+    from study.selection import pick_update, selection_metric
+
+    if not snapshot.startswith(BEST_IN):
+        return None
+    environment = snapshot.removeprefix(BEST_IN)
+    history = client(results_dir).get_metric_history(run_id, selection_metric(environment))
+    if not history:
+        raise StoreError(f"run {run_id} has no selection scores in {environment} (train it with --select-every and "
+                         f"--select-environments {environment})")
+    return pick_update([(m.step, m.value) for m in history])
+
+
 def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS, snapshot: str = "final"):
     """Rebuild the trained policy of a training run from the store (no unpickling of code).
 
-    snapshot: 'final' (model/weights.pt) or 'best' (model/best.pt, the selection's best snapshot)."""
+    snapshot: 'final' (model/weights.pt), 'best' (model/best.pt, the selection's best snapshot) or
+    'best-in-<environment>' (snapshots/update-NNNNN.pt of the update snapshot_update names)."""
     import torch
 
     from study.agent import ActorCritic
+    from study.tracked_run import SNAPSHOTS_ARTIFACTS, snapshot_file
 
     get_run(run_id, results_dir)
     config = load_training_config(run_id, results_dir)
     agent = ActorCritic.from_config(config)
-    artifact = "model/best.pt" if snapshot == "best" else "model/weights.pt"
+    update = snapshot_update(run_id, snapshot, results_dir)
+    artifact = ("model/best.pt" if snapshot == "best" else "model/weights.pt" if update is None
+                else f"{SNAPSHOTS_ARTIFACTS}/{snapshot_file(update)}")
     with tempfile.TemporaryDirectory() as tmp:
         try:
             path = client(results_dir).download_artifacts(run_id, artifact, tmp)

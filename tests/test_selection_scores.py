@@ -13,7 +13,8 @@ import torch
 from study import tracked_run, tracking
 from study.cli import main
 from study.config import ConfigError, RunConfig, build_config, with_recipe
-from study.selection import selection_metric
+from study import trained_agent
+from study.selection import pick_update, selection_metric
 from study.transfer import export_runs
 
 ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2")
@@ -52,6 +53,30 @@ def test_every_check_scores_every_environment_and_keeps_its_snapshot(tmp_path):
     export_runs("smoke", tmp_path / "with")
     exported = tmp_path / "with/smoke/exported-runs" / run_id / "artifacts"
     assert (exported / "model").exists() and not (exported / tracked_run.SNAPSHOTS_ARTIFACTS).exists()
+
+
+def test_a_rule_picks_the_best_scored_snapshot_of_an_environment_and_evaluates_it(tmp_path):
+    results = tmp_path / "r"
+    store, trained = _train(results, "--select-environments", *ENVIRONMENTS)
+    scores = [(m.step, m.value) for m in store.get_metric_history(trained["run_id"], selection_metric("mas-l2"))]
+    picked = pick_update(scores)
+    train_receipt = results / "smoke/receipts/train/robust-l1-seed0.json"
+    assert main(["evaluate", "--profile", "smoke", "--train-receipt", str(train_receipt), "--environments", "nominal",
+                 "--episodes", "2", "--snapshot", "best-in-mas-l2", "--results-dir", str(results), "--no-progress"]) == 0
+    receipt = json.loads((results / "smoke/receipts/evaluate/robust-l1-seed0/best-in-mas-l2.json").read_text())
+    assert receipt["snapshot"] == "best-in-mas-l2" and receipt["snapshot_update"] == picked
+    path = store.download_artifacts(trained["run_id"], f"{tracked_run.SNAPSHOTS_ARTIFACTS}/{tracked_run.snapshot_file(picked)}",
+                                    str(tmp_path))
+    expected = torch.load(path, weights_only=True)
+    loaded = trained_agent.load_agent(trained["run_id"], results, "best-in-mas-l2").state_dict()
+    assert all(torch.equal(loaded[key], value) for key, value in expected.items())
+    assert store.get_run(receipt["environments"]["nominal"]["run_id"]).info.run_name.endswith("-best-in-mas-l2")
+
+
+def test_the_pick_is_the_highest_score_and_the_earliest_of_ties():
+    assert pick_update([(10, 1.0), (20, 3.0), (30, 3.0), (40, 2.0)]) == 20
+    with pytest.raises(ValueError):
+        pick_update([])
 
 
 def test_scoring_environments_are_checked():
