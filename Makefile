@@ -74,7 +74,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs \
-        fast-path fast-path-jobs \
+        fast-path fast-path-jobs faithful-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs \
         tracking-server
@@ -344,6 +344,8 @@ $(FAST_PATH_OUTPUTS) &: $(FAST_PATH_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 
 fast-path: $(FAST_PATH_OUTPUTS) ## does --ppo.update-path fast learn as the reference does? results/fast-path/fast-path.md
 	@echo "done: $(FP)/fast-path.md"
+
+faithful-jobs: $(FAITHFUL_RECEIPTS) ## the faithful arm: 3 kinds x 10 seeds of the authors' recipe, 15,000 episodes, scored snapshots (hours; resumable)
 endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names

@@ -242,6 +242,8 @@ PROFILES = {
     "ablation": Profile("ablation", 10_000, (0, 1, 2), 100, committed=True),
     # The fast update path against the reference, the quick profile's length (study/plan.py, FAST_PATH).
     "fast-path": Profile("fast-path", 3_000, (0, 1, 2, 3, 4), 100, committed=True),
+    # Claim 2 over agents: the authors' fitted recipe at 10 seeds (study/plan.py, FAITHFUL; docs/method.md, section 12).
+    "faithful": Profile("faithful", 15_000, tuple(range(10)), 100, committed=True),
 }
 
 OURS = {

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from study import ablation, released
 from study.config import AGENT_KINDS, get_profile
-from study.receipts import receipt, sweep_cell
+from study.receipts import receipt, snapshot_job, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
 """the budget sweep's budgets, as its receipts and run names spell them (analysis.sweep.BUDGETS: as floats)"""
@@ -174,7 +174,52 @@ def fast_path_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     return jobs
 
 
-EXPERIMENTS = {FAST_PATH: fast_path_jobs}
+FAITHFUL = "faithful"
+"""the faithful arm: claim 2 over 10 seeds of the authors' recipe (docs/method.md, section 12)"""
+FAITHFUL_UPDATE_PATH = "fast"
+"""the update path of all its runs: the fast one unless the fast-path experiment reads "differs" (section 11)"""
+FAITHFUL_SELECTION = ("--select-every", "50", "--select-episodes", "10", "--select-environments", "nominal",
+                      "mas-l1", "mas-l2")
+"""every 50 updates, 10 selection episodes in each environment a comparison uses"""
+
+
+def faithful_snapshots(kind: str) -> tuple[str, ...]:
+    """The snapshots of an agent the rules name: the final one; `own` and `matched` are each the best
+    in one environment: nominal, and each attack a comparison puts this kind in."""
+    if kind == "nominal":
+        return ("final", "best-in-nominal", "best-in-mas-l1", "best-in-mas-l2")
+    return ("final", f"best-in-mas-{kind.removeprefix('robust-')}", "best-in-nominal")
+
+
+def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
+    """3 kinds x the profile's seeds of the fitted authors' recipe for 15,000 episodes, scored every 50
+    updates, each picked snapshot evaluated in the study's 7 environments; seed by seed."""
+    if size not in released.SIZES:
+        raise SystemExit(f"unknown size {size!r}; known: {', '.join(released.SIZES)}")
+    profile = get_profile(FAITHFUL)
+    smoke = size == "smoke"
+    root = Path(results_dir) / FAITHFUL
+    recipe = (*released.CHAINERRL, *released.combination_flags(FAST_PATH_RECIPE), "--ppo.update-path", FAITHFUL_UPDATE_PATH)
+    selection = FAITHFUL_SELECTION if not smoke else (
+        "--select-every", "1", "--select-episodes", "2", *FAITHFUL_SELECTION[4:], "--max-updates", "2")
+    jobs = []
+    for seed in profile.seeds[:1] if smoke else profile.seeds:
+        for kind in ("robust-l1", "robust-l2", "nominal"):  # the long jobs of a seed first
+            name = f"{kind}-seed{seed}"
+            train_receipt = Path(receipt(str(results_dir), FAITHFUL, "train", name))
+            argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAITHFUL, *recipe, *selection)
+            jobs.append(Job(name, kind, "train", FAITHFUL, train_receipt, root / "logs" / f"{name}.train.log", argv,
+                            episodes=profile.train_episodes))
+            for snapshot in faithful_snapshots(kind):
+                job = name if snapshot == "final" else snapshot_job(name, snapshot)
+                argv = ("evaluate", "--profile", FAITHFUL, "--train-receipt", str(train_receipt),
+                        "--episodes", "4" if smoke else str(profile.eval_episodes), "--snapshot", snapshot)
+                jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
+                                root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt))
+    return jobs
+
+
+EXPERIMENTS = {FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs}
 """experiments whose make rules `experiment_rules` writes (`python3 -m study.plan experiment NAME RESULTS SIZE`):
 each a function (results folder, size) -> its jobs"""
 
