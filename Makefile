@@ -241,69 +241,11 @@ sweep: $(SWEEP_OUTPUTS) ## the budget sweep: robustness curves and the budgets w
 	@echo "done: $(R)/sweep.md, $(F)/robustness-curves.png"
 endif
 
-# ---- The ablation (study/ablation.py): which difference from the authors' agent decides the verdict.
-# Its own experiment and receipts under $(RESULTS)/ablation/; the rules of its jobs are generated
-# from the list of arms (with the system python: that module needs only the standard library).
-ABLATION_SIZE ?= full
-AR := $(RESULTS)/ablation
-AF := $(FIGURES)/ablation
-ABLATION_STORE := $(AR)/store.json
-ABLATION_RULES := .make/rules-ablation-$(ABLATION_SIZE).mk
-ABLATION_OUTPUTS := $(AR)/ablation.md $(AR)/ablation.csv $(AR)/ablation_tests.csv $(AR)/diagnostics.csv \
-  $(AR)/train_episodes.parquet $(AR)/eval_episodes.parquet $(AF)/training-curves.png $(AF)/training-curves.pdf
-
-ifneq ($(findstring ablation,$(MAKECMDGOALS)),)
-include $(ABLATION_RULES)
-endif
-
-$(ABLATION_RULES): study/ablation.py study/receipts.py
-	@mkdir -p $(dir $@)
-	@$(PYTHON) -m study.ablation '$$(RESULTS)' $(ABLATION_SIZE) > $@.tmp && mv $@.tmp $@
-
-$(ABLATION_STORE): | $(NEED_PY)
-	@mkdir -p $(AR)/logs
-	@$(PY) -m study init-store --profile ablation --results-dir $(RESULTS) > $(AR)/logs/init-store.log 2>&1 \
-	  || $(call show_failure,init-store,$(AR)/logs/init-store.log)
-	@echo '{"profile": "ablation"}' > $@.tmp && mv $@.tmp $@
-
-# $(1) arm/kind-seedN, $(2) kind, $(3) seed, $(4) the arm's flags
-define ablation_train
-@mkdir -p $(dir $(AR)/logs/$(1))
-@echo "train $(1) (ablation): log in $(AR)/logs/$(1).train.log"
-@$(PY) -m study train --agent $(2) --seed $(3) --profile ablation --results-dir $(RESULTS) $(4) $(TRAIN_FLAGS) \
-  > $(AR)/logs/$(1).train.log 2>&1 || $(call show_failure,train $(1),$(AR)/logs/$(1).train.log)
-@tail -n 1 $(AR)/logs/$(1).train.log
-@$(PY) -m study status --profile ablation --results-dir $(RESULTS) --line 2>/dev/null || true
-endef
-
-# $(1) arm/kind-seedN, $(2) its training receipt
-define ablation_evaluate
-@mkdir -p $(dir $(AR)/logs/$(1))
-@echo "evaluate $(1) (ablation): log in $(AR)/logs/$(1).evaluate.log"
-@$(PY) -m study evaluate --profile ablation --train-receipt $(2) --environments $(ABLATION_ENVIRONMENTS) \
-  --episodes $(ABLATION_EVAL_EPISODES) $(ABLATION_EVAL_FLAGS) --results-dir $(RESULTS) $(EVAL_FLAGS) \
-  > $(AR)/logs/$(1).evaluate.log 2>&1 || $(call show_failure,evaluate $(1),$(AR)/logs/$(1).evaluate.log)
-@tail -n 1 $(AR)/logs/$(1).evaluate.log
-@$(PY) -m study status --profile ablation --results-dir $(RESULTS) --line 2>/dev/null || true
-endef
-
-ifeq ($(EXECUTOR),make)
-ablation-jobs: $(ABLATION_EVAL_RECEIPTS) ## train and evaluate every arm of the ablation (resumable)
-
-$(ABLATION_OUTPUTS) &: $(ABLATION_EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
-	@mkdir -p $(AR)/logs
-	@echo "analysis ablation: log in $(AR)/logs/analysis.log"
-	@$(PY) -m analysis ablation --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(ABLATION_SIZE) \
-	  --rebuild-snapshot > $(AR)/logs/analysis.log 2>&1 || $(call show_failure,analysis ablation,$(AR)/logs/analysis.log)
-
-ablation: $(ABLATION_OUTPUTS) ## the ablation: arms x kinds x seeds, tables and training curves (ABLATION_SIZE=smoke for a test)
-	@echo "done: $(AR)/ablation.md, $(AF)/training-curves.png"
-endif
-
 # ---- The experiments of study/plan.py's EXPERIMENTS: one job list each, its make rules generated into
 # .make/, its own MLflow experiment and receipts under $(RESULTS)/<name>/; `make <name>-jobs` runs its
 # jobs (resumable), `make <name>` its jobs and then its page. EXPERIMENT_SIZE=smoke: the test size.
-EXPERIMENT_SIZE ?= full
+ABLATION_SIZE ?= full
+EXPERIMENT_SIZE ?= $(ABLATION_SIZE)
 EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
 EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%)
 ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
@@ -329,6 +271,27 @@ define experiment_job
 @$(PY) -m study status --profile $(2) --results-dir $(RESULTS) --line 2>/dev/null || true
 endef
 
+# ---- The ablation (study/ablation.py): which difference from the authors' agent decides the verdict.
+# One of the experiments above (its jobs: study/plan.py's ablation_jobs, from the list of arms): its
+# own experiment and receipts under $(RESULTS)/ablation/. ABLATION_SIZE=smoke is EXPERIMENT_SIZE=smoke.
+AR := $(RESULTS)/ablation
+AF := $(FIGURES)/ablation
+ABLATION_OUTPUTS := $(AR)/ablation.md $(AR)/ablation.csv $(AR)/ablation_tests.csv $(AR)/diagnostics.csv \
+  $(AR)/train_episodes.parquet $(AR)/eval_episodes.parquet $(AF)/training-curves.png $(AF)/training-curves.pdf
+
+ifeq ($(EXECUTOR),make)
+ablation-jobs: $(ABLATION_RECEIPTS) ## train and evaluate every arm of the ablation (resumable)
+
+$(ABLATION_OUTPUTS) &: $(ABLATION_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(AR)/logs
+	@echo "analysis ablation: log in $(AR)/logs/analysis.log"
+	@$(PY) -m analysis ablation --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(AR)/logs/analysis.log 2>&1 || $(call show_failure,analysis ablation,$(AR)/logs/analysis.log)
+
+ablation: $(ABLATION_OUTPUTS) ## the ablation: arms x kinds x seeds, tables and training curves (ABLATION_SIZE=smoke for a test)
+	@echo "done: $(AR)/ablation.md, $(AF)/training-curves.png"
+endif
+
 FP := $(RESULTS)/fast-path
 FAST_PATH_OUTPUTS := $(FP)/fast-path.md $(FP)/fast-path.csv $(FP)/train_episodes.parquet $(FP)/eval_episodes.parquet \
   $(FIGURES)/fast-path/training-curves.png $(FIGURES)/fast-path/training-curves.pdf
@@ -352,7 +315,7 @@ endif
 # (without it, a local Ray instance), one driver on this machine writing the receipts; then the
 # analysis as above, with every receipt in place. See docs/cluster.md.
 ifeq ($(EXECUTOR),ray)
-CLUSTER = $(PY) -m study.cluster $(1) --profile $(PROFILE) --size $(ABLATION_SIZE) --results-dir $(RESULTS) \
+CLUSTER = $(PY) -m study.cluster $(1) --profile $(PROFILE) --size $(EXPERIMENT_SIZE) --results-dir $(RESULTS) \
 	  --train-flags '$(TRAIN_FLAGS)' --eval-flags '$(EVAL_FLAGS)'
 train evaluate: | $(NEED_PY) $(call EXTRAS,cluster)
 	$(call CLUSTER,$@)

@@ -6,7 +6,8 @@ The arms are listed in the order make runs them: what decides the study first (t
 beside the authors' bounded head, nominal and robust-l1, 3 seeds), the rest after.
 
 This module is the one list of arms. It uses only the standard library, so that make can turn it
-into rules before the virtual environment exists: `python3 -m study.ablation` prints them.
+into rules before the virtual environment exists: study/plan.py's `ablation_jobs` lists its jobs,
+and `python3 -m study.plan experiment ablation RESULTS SIZE` prints their rules.
 """
 
 from __future__ import annotations
@@ -129,7 +130,7 @@ class JobSpec:
 
 
 def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
-    """The ablation's jobs, in the order make runs them (make_rules, study.plan and the Ray executor use these)."""
+    """The ablation's jobs, in the order make runs them (study.plan's ablation_jobs: make's rules and the Ray executor)."""
     if size not in SIZES:
         raise SystemExit(f"unknown ablation size {size!r}; known: {', '.join(SIZES)}")
     smoke = size == "smoke"
@@ -149,30 +150,3 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
         specs.append(JobSpec(name, kind, episodes, train, receipt(results, "ablation", "evaluate", name), source,
                              tuple(train_argv), eval_argv))
     return specs
-
-
-def make_rules(results: str = "results", size: str = "full") -> str:
-    """The make rules of the ablation's jobs (receipts are the targets, as in the study)."""
-    specs = job_specs(results, size)
-    lines = ["# Generated from study/ablation.py by `python3 -m study.ablation`; do not edit.", ""]
-    for spec in specs:
-        flags = " ".join(spec.train_argv[7:])  # after: train --agent K --seed S --profile ablation
-        lines += [
-            f"{spec.train_receipt}: {spec.source} | $(ABLATION_STORE) $(NEED_PY)",
-            f"\t$(call ablation_train,{spec.name},{spec.kind},{spec.train_argv[4]},{flags})",
-            f"{spec.eval_receipt}: {spec.train_receipt} | $(ABLATION_STORE) $(NEED_PY)",
-            f"\t$(call ablation_evaluate,{spec.name},{spec.train_receipt})",
-            "",
-        ]
-    lines += ["ABLATION_TRAIN_RECEIPTS := " + " ".join(s.train_receipt for s in specs),
-              "ABLATION_EVAL_RECEIPTS := " + " ".join(s.eval_receipt for s in specs),
-              f"ABLATION_ENVIRONMENTS := {' '.join(ENVIRONMENTS)}",
-              f"ABLATION_EVAL_EPISODES := {4 if size == 'smoke' else 100}",
-              f"ABLATION_EVAL_FLAGS := {' '.join(RAN_WITH)}", ""]
-    return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    import sys
-
-    print(make_rules(*sys.argv[1:3]))

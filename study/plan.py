@@ -219,7 +219,7 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     return jobs
 
 
-EXPERIMENTS = {FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs}
+EXPERIMENTS = {"ablation": ablation_jobs, FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs}
 """experiments whose make rules `experiment_rules` writes (`python3 -m study.plan experiment NAME RESULTS SIZE`):
 each a function (results folder, size) -> its jobs"""
 
