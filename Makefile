@@ -156,15 +156,6 @@ $(STUDY_RULES): study/plan.py study/config.py study/receipts.py study/ablation.p
 	@mkdir -p $(dir $@)
 	@$(PYTHON) -m study.plan '$$(RESULTS)' $(PROFILE) > $@.tmp && mv $@.tmp $@
 
-# The recipe of every generated job rule: $(1) what the job is (train kind-seedN, ...), $(2) its log,
-# $(3) its `python -m study` arguments.
-define study_job
-@mkdir -p $(dir $(2))
-@echo "$(1) ($(PROFILE)): log in $(2)"
-@$(PY) -m study $(3) --results-dir $(RESULTS) > $(2) 2>&1 || $(call show_failure,$(1),$(2))
-@tail -n 1 $(2)
-@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS) --line 2>/dev/null || true
-endef
 
 ifeq ($(EXECUTOR),make)
 evaluate: $(EVAL_RECEIPTS) ## evaluate every trained agent in every environment
@@ -262,7 +253,8 @@ $(foreach e,$(EXPERIMENTS),$(RESULTS)/$(e)/store.json): $(RESULTS)/%/store.json:
 	  || $(call show_failure,init-store,$(RESULTS)/$*/logs/init-store.log)
 	@echo '{"profile": "$*"}' > $@.tmp && mv $@.tmp $@
 
-# $(1) what the job is (train arm/kind-seedN, ...), $(2) its experiment, $(3) its log, $(4) its `python -m study` arguments
+# The recipe of every generated job rule (the study's, the sweep's and every experiment's):
+# $(1) what the job is (train kind-seedN, ...), $(2) its profile, $(3) its log, $(4) its `python -m study` arguments.
 define experiment_job
 @mkdir -p $(dir $(3))
 @echo "$(1) ($(2)): log in $(3)"
@@ -380,13 +372,6 @@ $(RELEASED_STORE): | $(NEED_PY)
 	  || $(call show_failure,init-store,$(RR)/logs/init-store.log)
 	@echo '{"profile": "released"}' > $@.tmp && mv $@.tmp $@
 
-# $(1) the log's name (arm/kind-seedN.stage), $(2) the job's `python -m study` arguments
-define released_job
-@mkdir -p $(dir $(RR)/logs/$(1))
-@echo "$(1) (released): log in $(RR)/logs/$(1).log"
-@$(PY) -m study $(2) --results-dir $(RESULTS) > $(RR)/logs/$(1).log 2>&1 || $(call show_failure,$(1),$(RR)/logs/$(1).log)
-@tail -n 1 $(RR)/logs/$(1).log
-endef
 
 authors-agent-jobs: $(RELEASED_AGENT_EVAL)
 authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS)

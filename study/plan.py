@@ -87,7 +87,7 @@ def ablation_jobs(results_dir: Path, size: str = "full", train_flags: str = "", 
 
 def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     """The released agent's import and evaluation, then every arm's training and evaluations
-    (study.released), as `make authors-...` runs them; a log is named as the Makefile's `released_job`."""
+    (study.released), as `make authors-...` runs them; a log is named as study.released's rules name it."""
     root = Path(results_dir) / released.PROFILE
     log = lambda name, label: root / "logs" / f"{name}.{label}.log"  # noqa: E731
     agent = released.RELEASED_JOB
@@ -248,7 +248,7 @@ def make_rules(results: str, profile: str) -> str:
     """The make rules of the study's and the sweep's jobs of `profile`, and the lists of their receipts.
 
     `results` is the results folder as the rules spell it: the Makefile passes `$(RESULTS)`, which
-    make expands where it reads them. Each rule's recipe is `$(call study_job,<what>,<log>,<argv>)`
+    make expands where it reads them. Each rule's recipe is `$(call experiment_job,<what>,<profile>,<log>,<argv>)`
     (the Makefile defines it); the user's TRAIN_FLAGS / EVAL_FLAGS go where the plan puts them.
     """
     jobs = plan("evaluate", profile, Path(results), train_flags=TRAIN_FLAGS, eval_flags=EVAL_FLAGS)
@@ -264,7 +264,7 @@ def make_rules(results: str, profile: str) -> str:
     for job in jobs + sweep:
         argv = shlex.join(job.argv).replace(TRAIN_FLAGS, "$(TRAIN_FLAGS)").replace(EVAL_FLAGS, "$(EVAL_FLAGS)")
         lines += [f"{job.receipt}: {job.needs or ''} | $(STORE) $(NEED_PY)",
-                  f"\t$(call study_job,{job.stage} {job.name},{job.log},{argv})"]
+                  f"\t$(call experiment_job,{job.stage} {job.name},{job.profile},{job.log},{argv})"]
     return "\n".join(lines) + "\n"
 
 

@@ -205,6 +205,11 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
     return specs
 
 
+def _log(results: str, name: str, label: str) -> str:
+    """A job's log, as study/plan.py's released_jobs names it: logs/<arm/kind-seedN>.<label>.log."""
+    return f"{results}/{PROFILE}/logs/{name}.{label}.log"
+
+
 def make_rules(results: str = "results", size: str = "full") -> str:
     """The make rules of the experiment's jobs (receipts are the targets, as in the study)."""
     import shlex
@@ -214,10 +219,12 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     lines = ["# Generated from study/released.py by `python3 -m study.released`; do not edit.", ""]
     for spec in specs:
         lines += [f"{spec.train_receipt}: {spec.source} | $(RELEASED_STORE) $(NEED_PY)",
-                  f"\t$(call released_job,{spec.name}.train,{shlex.join(spec.train_argv)})"]
+                  f"\t$(call experiment_job,{spec.name}.train,{PROFILE},{_log(results, spec.name, 'train')},"
+                  f"{shlex.join(spec.train_argv)})"]
         for eval_receipt, argv, label in zip(spec.eval_receipts, spec.eval_argvs, spec.eval_labels):
             lines += [f"{eval_receipt}: {spec.train_receipt} | $(RELEASED_STORE) $(NEED_PY)",
-                      f"\t$(call released_job,{spec.name}.{label},{shlex.join(argv)})"]
+                      f"\t$(call experiment_job,{spec.name}.{label},{PROFILE},{_log(results, spec.name, label)},"
+                      f"{shlex.join(argv)})"]
         lines.append("")
     calibration = [r for s in specs if s.name.startswith("cal-") for r in s.eval_receipts]
     paper_length = [r for s in specs if s.name.startswith(f"{PAPER_LENGTH}/") for r in s.eval_receipts]
@@ -227,9 +234,11 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     lines += [f"{released_receipt(results)}: | $(RELEASED_STORE) $(NEED_PY)",
               "\t@test -n \"$(AUTHORS_AGENT)\" || { echo \"set AUTHORS_AGENT=<folder holding the authors' model.npz, "
               "obs_normalizer.npz, optimizer.npz> (docs/method.md)\" >&2; exit 2; }",
-              f"\t$(call released_job,{RELEASED_JOB}.import,{shlex.join(import_argv())} --from $(AUTHORS_AGENT))",
+              f"\t$(call experiment_job,{RELEASED_JOB}.import,{PROFILE},{_log(results, RELEASED_JOB, 'import')},"
+              f"{shlex.join(import_argv())} --from $(AUTHORS_AGENT))",
               f"{released_eval_receipt(results)}: {released_receipt(results)} | $(RELEASED_STORE) $(NEED_PY)",
-              f"\t$(call released_job,{RELEASED_JOB}.evaluate,{shlex.join(released_eval)})", ""]
+              f"\t$(call experiment_job,{RELEASED_JOB}.evaluate,{PROFILE},{_log(results, RELEASED_JOB, 'evaluate')},"
+              f"{shlex.join(released_eval)})", ""]
     lines += [f"RELEASED_AGENT_RECEIPT := {released_receipt(results)}",
               f"RELEASED_AGENT_EVAL := {released_eval_receipt(results)}",
               "RELEASED_CALIBRATION_RECEIPTS := " + " ".join(calibration),
