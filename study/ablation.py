@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from study.config import job_eval_episodes
 from study.receipts import receipt
 
 EPISODES = 10_000
@@ -146,7 +147,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
             source = receipt(results, "ablation", "train", f"{a.init_from}/nominal-seed{seed}")
             train_argv += ["--init-from-receipt", source]
         eval_argv = ("evaluate", "--profile", "ablation", "--train-receipt", train, "--environments", *ENVIRONMENTS,
-                     "--episodes", str(4 if smoke else 100), *RAN_WITH)
+                     "--episodes", str(job_eval_episodes("ablation", size)), *RAN_WITH)
         specs.append(JobSpec(name, kind, episodes, train, receipt(results, "ablation", "evaluate", name), source,
                              tuple(train_argv), eval_argv))
     return specs

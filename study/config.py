@@ -308,6 +308,11 @@ LEGACY_RECIPE_NAMES = {"default": "ours"}
 """recipe names that configs written before the switch to the authors' agent carry"""
 
 
+def job_eval_episodes(profile: str, size: str = "full") -> int:
+    """Test episodes per cell of an experiment's evaluation jobs: its profile's, the smoke profile's at smoke size."""
+    return get_profile("smoke" if size == "smoke" else profile).eval_episodes
+
+
 def get_profile(name: str) -> Profile:
     if name not in PROFILES:
         raise ConfigError(f"unknown profile {name!r}; known: {', '.join(PROFILES)}")

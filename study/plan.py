@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from study import ablation, released
-from study.config import AGENT_KINDS, get_profile
+from study.config import AGENT_KINDS, get_profile, job_eval_episodes
 from study.receipts import receipt, snapshot_job, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
@@ -168,7 +168,7 @@ def fast_path_jobs(results_dir: Path, size: str = "full") -> list[Job]:
                 jobs.append(Job(name, kind, "train", FAST_PATH, train_receipt, root / "logs" / f"{name}.train.log",
                                 argv, episodes=profile.train_episodes))
                 argv = ("evaluate", "--profile", FAST_PATH, "--train-receipt", str(train_receipt), "--environments",
-                        *FAST_PATH_ENVIRONMENTS, "--episodes", "4" if smoke else str(profile.eval_episodes))
+                        *FAST_PATH_ENVIRONMENTS, "--episodes", str(job_eval_episodes(FAST_PATH, size)))
                 jobs.append(Job(name, kind, "evaluate", FAST_PATH, Path(receipt(str(results_dir), FAST_PATH, "evaluate", name)),
                                 root / "logs" / f"{name}.evaluate.log", argv, needs=train_receipt))
     return jobs
@@ -213,7 +213,7 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
             for snapshot in faithful_snapshots(kind):
                 job = name if snapshot == "final" else snapshot_job(name, snapshot)
                 argv = ("evaluate", "--profile", FAITHFUL, "--train-receipt", str(train_receipt),
-                        "--episodes", "4" if smoke else str(profile.eval_episodes), "--snapshot", snapshot)
+                        "--episodes", str(job_eval_episodes(FAITHFUL, size)), "--snapshot", snapshot)
                 jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
                                 root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt))
     return jobs

@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
+from study.config import job_eval_episodes
 from study.receipts import best_snapshot, receipt
 
 PROFILE = "released"
@@ -192,7 +193,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
                 argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", PROFILE, *flags,
                         "--variant", a.name, *(("--init-from-receipt", released_receipt(results)) if a.from_released else ()))
                 evals = [("evaluate", "--profile", PROFILE, "--train-receipt", train, "--environments", *a.environments,
-                          "--episodes", "4" if smoke else "100")]
+                          "--episodes", str(job_eval_episodes(PROFILE, size)))]
                 receipts = [receipt(results, PROFILE, "evaluate", name)]
                 labels = ["evaluate"]
                 if a.select:
@@ -230,7 +231,7 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     paper_length = [r for s in specs if s.name.startswith(f"{PAPER_LENGTH}/") for r in s.eval_receipts]
     robust = [r for s in specs if not s.name.startswith(("cal-", f"{PAPER_LENGTH}/")) for r in s.eval_receipts]
     released_eval = ("evaluate", "--profile", PROFILE, "--train-receipt", released_receipt(results), "--policy-seeds",
-                     *map(str, RELEASED_POLICY_SEEDS), "--episodes", "4" if smoke else "100")
+                     *map(str, RELEASED_POLICY_SEEDS), "--episodes", str(job_eval_episodes(PROFILE, size)))
     lines += [f"{released_receipt(results)}: | $(RELEASED_STORE) $(NEED_PY)",
               "\t@test -n \"$(AUTHORS_AGENT)\" || { echo \"set AUTHORS_AGENT=<folder holding the authors' model.npz, "
               "obs_normalizer.npz, optimizer.npz> (docs/method.md)\" >&2; exit 2; }",
@@ -245,7 +246,7 @@ def make_rules(results: str = "results", size: str = "full") -> str:
               "RELEASED_ARM_RECEIPTS := " + " ".join(robust),
               "RELEASED_PAPER_LENGTH_RECEIPTS := " + " ".join(paper_length),
               f"RELEASED_POLICY_SEEDS := {' '.join(map(str, RELEASED_POLICY_SEEDS))}",
-              f"RELEASED_EVAL_EPISODES := {4 if size == 'smoke' else 100}", ""]
+              f"RELEASED_EVAL_EPISODES := {job_eval_episodes(PROFILE, size)}", ""]
     return "\n".join(lines)
 
 
