@@ -245,6 +245,27 @@ def mean_t_interval(x, *, confidence: float = 0.95) -> tuple[float, float, float
     return mean, mean - half, mean + half
 
 
+def welch_interval(x, y, *, confidence: float = 0.95) -> tuple[float, float, float]:
+    """(mean(x) - mean(y), low, high): the Welch-Satterthwaite t-interval of a difference of means,
+    x (n,), y (m,), n, m >= 2 (the interval that goes with welch_t_test)."""
+    a, b = _sample(x, "x", 2), _sample(y, "y", 2)
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    se = float(np.sqrt(va + vb))
+    df = (va + vb) ** 2 / (va ** 2 / (a.size - 1) + vb ** 2 / (b.size - 1)) if se > 0 else float(a.size + b.size - 2)
+    half = float(sps.t.ppf(0.5 + _check_confidence(confidence) / 2, df)) * se
+    difference = float(a.mean() - b.mean())
+    return difference, difference - half, difference + half
+
+
+def paired_t_test(x, y) -> TTestResult:
+    """The two-sided paired t-test of x - y, x and y (n,) paired by position, n >= 2."""
+    a, b = _sample(x, "x", 2), _sample(y, "y", 2)
+    if a.shape != b.shape:
+        raise ValueError(f"paired samples need the same length, got {a.size} and {b.size}")
+    res = sps.ttest_rel(a, b)
+    return TTestResult(float(res.statistic), float(res.pvalue))
+
+
 def equivalence_verdict(low: float, high: float, margin: float) -> str:
     """The verdict of an interval [low, high] of a difference against a margin (docs/method.md,
     section 11): 'the same' inside [-margin, margin], 'differs' when it excludes 0, else 'cannot tell'."""

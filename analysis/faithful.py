@@ -1,0 +1,152 @@
+"""Claim 2 over agents: the faithful arm's analysis, as docs/method.md section 12 fixed it before the
+runs (commit PLAN_COMMIT). Per claim, projection and snapshot rule: the seed-level difference, its
+95% t-interval, the test over seeds (paired for claim 1, Welch for claims 2 and 3), Holm over the l1
+and l2 rows of a claim and rule, and the verdict of the pre-registered rule with the smallest effect
+that matters, SESOI. Pure functions over a table of seed means; `load` is the IO.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from analysis import stats
+from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
+from study import plan, tracking
+from study.receipts import read_receipt
+
+PLAN_COMMIT = "e17d76d"
+"""the commit that recorded this analysis (docs/method.md, section 12) before any run of the arm"""
+SESOI = 0.3
+"""the smallest difference in return / 100 that matters"""
+ALPHA = 0.05
+PRIMARY = {"the attack hurts the nominal agent": "own",
+           "adversarial training makes the agent robust": "matched",
+           "robust agents keep their nominal performance": "matched"}
+"""each claim's primary rule; the other rules are its checks"""
+RULES = ("matched", "own", "final")
+PROJECTIONS = ("l1", "l2")
+
+
+@dataclass(frozen=True)
+class Side:
+    """One side of a comparison: an agent kind in an environment, at the snapshot a rule names."""
+
+    kind: str
+    environment: str
+    snapshot: str
+
+
+def sides(claim: str, projection: str, rule: str) -> tuple[Side, Side]:
+    """The two cells a claim compares under a rule (docs/method.md, section 12): (left, right), the
+    difference being left - right."""
+    attack, robust = f"mas-{projection}", f"robust-{projection}"
+    best = lambda environment: "final" if rule == "final" else f"best-in-{environment}"  # noqa: E731
+    if claim == "the attack hurts the nominal agent":  # the same agents unattacked and attacked
+        attacked = best("nominal") if rule == "own" else best(attack)
+        return Side("nominal", attack, attacked), Side("nominal", "nominal", best("nominal"))
+    if claim == "adversarial training makes the agent robust":
+        nominal_pick = best("nominal") if rule == "own" else best(attack)
+        return Side(robust, attack, best(attack)), Side("nominal", attack, nominal_pick)
+    if claim == "robust agents keep their nominal performance":
+        robust_pick = best(attack) if rule == "own" else best("nominal")
+        return Side(robust, "nominal", robust_pick), Side("nominal", "nominal", best("nominal"))
+    raise ValueError(f"unknown claim {claim!r}; known: {', '.join(PRIMARY)}")
+
+
+def _values(means: pd.DataFrame, side: Side) -> pd.Series:
+    cell = means[(means["kind"] == side.kind) & (means["environment"] == side.environment)
+                 & (means["snapshot"] == side.snapshot)]
+    return cell.set_index("seed")["return_scaled"].sort_index()
+
+
+def verdict(claim: str, difference: float, low: float, high: float, p_holm: float) -> str:
+    """The pre-registered reading of one row (docs/method.md, section 12)."""
+    if not np.isfinite(p_holm):
+        return "cannot tell"
+    if claim == "robust agents keep their nominal performance":
+        if low > -SESOI:
+            return "holds"
+        if p_holm < ALPHA and difference < -SESOI:
+            return "does not hold"
+        return "cannot tell"
+    sign = -1.0 if claim == "the attack hurts the nominal agent" else 1.0  # the paper's direction
+    if p_holm < ALPHA and sign * difference > 0:
+        return "holds"
+    if (p_holm < ALPHA and sign * difference < 0) or (sign > 0 and high < SESOI) or (sign < 0 and low > -SESOI):
+        return "does not hold"
+    return "cannot tell"
+
+
+def claims_table(means: pd.DataFrame) -> pd.DataFrame:
+    """One row per claim, rule and projection: both sides' seed means, the difference with its 95%
+    interval, the test's p before and after Holm over the projections, and the verdict.
+
+    means: columns kind, seed, snapshot, environment, return_scaled (a seed's mean over its episodes)."""
+    rows = []
+    for claim, primary in PRIMARY.items():
+        for rule in (primary, *(r for r in RULES if r != primary)):
+            group = []
+            for projection in PROJECTIONS:
+                left, right = sides(claim, projection, rule)
+                x, y = _values(means, left), _values(means, right)
+                row = {"claim": claim, "rule": rule, "primary": rule == primary, "projection": projection,
+                       "left": f"{left.kind} in {left.environment} ({left.snapshot})",
+                       "right": f"{right.kind} in {right.environment} ({right.snapshot})",
+                       "seeds": f"{len(x)} vs {len(y)}", "left_mean": x.mean(), "right_mean": y.mean()}
+                if claim == "the attack hurts the nominal agent":  # the same agents: paired by seed
+                    paired = pd.concat([x, y], axis=1, keys=["x", "y"]).dropna()
+                    ok = len(paired) >= 2
+                    difference, low, high = (stats.mean_t_interval(paired["x"] - paired["y"]) if ok
+                                             else (np.nan,) * 3)
+                    p = stats.paired_t_test(paired["x"], paired["y"]).p if ok else np.nan
+                else:
+                    ok = len(x) >= 2 and len(y) >= 2
+                    difference, low, high = stats.welch_interval(x, y) if ok else (np.nan,) * 3
+                    p = stats.welch_t_test(x, y).p if ok else np.nan
+                row.update({"difference": difference, "ci_low": low, "ci_high": high, "p": p,
+                            "test": "paired t over seeds" if claim.startswith("the attack") else "Welch over seed means"})
+                group.append(row)
+            finite = [i for i, row in enumerate(group) if np.isfinite(row["p"])]
+            adjusted = stats.holm_bonferroni([group[i]["p"] for i in finite]) if finite else []
+            for row in group:
+                row["p_holm"] = np.nan
+            for i, value in zip(finite, adjusted):
+                group[i]["p_holm"] = float(value)
+            for row in group:
+                row["verdict"] = verdict(claim, row["difference"], row["ci_low"], row["ci_high"], row["p_holm"])
+            rows += group
+    return pd.DataFrame(rows)
+
+
+def seed_means(evaluation: pd.DataFrame) -> pd.DataFrame:
+    """evaluation: one row per episode (kind, seed, snapshot, environment, return_scaled) -> seed means."""
+    return (evaluation.groupby(["kind", "seed", "snapshot", "environment"], as_index=False)["return_scaled"].mean())
+
+
+def load(results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
+    """Every evaluation's episodes, read from the store through the arm's receipts; refuses unless every
+    job is evaluated (available_only: those that are)."""
+    jobs = [job for job in plan.faithful_jobs(Path(results_dir), size) if job.stage == "evaluate"]
+    done = [job for job in jobs if job.receipt.exists()]
+    if not done or (len(done) < len(jobs) and not available_only):
+        raise MissingRunsError(f"{len(done)} of the {len(jobs)} evaluations of experiment {plan.FAITHFUL!r} are done; "
+                               f"run `make {plan.FAITHFUL}-jobs` first (or look at those with --available)")
+    store = tracking.client(results_dir)
+    parts = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for job in done:
+            trained, evaluation = read_receipt(job.needs), read_receipt(job.receipt)
+            if evaluation["training_run_id"] != trained["run_id"]:
+                raise LoaderError(f"{job.receipt} evaluates run {evaluation['training_run_id']}, not {trained['run_id']}")
+            seed = int(job.name.rsplit("-seed", 1)[1])
+            for environment, entry in evaluation["environments"].items():
+                frame = finished_run_episodes(store, entry["run_id"], tmp)
+                parts.append(frame.assign(kind=job.kind, seed=seed, environment=environment,
+                                          snapshot=evaluation.get("snapshot", "final"))
+                             [["kind", "seed", "snapshot", "environment", "episode", "return_scaled"]])
+    return pd.concat(parts, ignore_index=True)
