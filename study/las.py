@@ -1,0 +1,181 @@
+"""LAS, the look-ahead attack of the authors' code (`ppo_inference.py --rollout LAS` with `norms.py`),
+read once: MAS's directions with a schedule of magnitudes over time (docs/method.md, section 14).
+
+A block starts every H real steps with the whole block budget B. At real step t the attacker brings
+a virtual copy of the environment to the real state, plays the `left` steps remaining in the block
+there (a shrinking, not receding, horizon), and at every virtual step runs MAS's inner loop on the
+policy's action (unprojected: MAS's raw displacement). The virtual copy steps with the unperturbed
+action and no reward is read. The spatial norms of the planned displacements share the block's
+remaining budget by the temporal norm (l2: rescaled into it; l1: projected onto its l1 ball, so
+the budget goes to the steps with the largest displacements); only the first displacement, projected
+spatially to its share, is executed, clip(clip(a) + delta), and its size is taken from the
+budget (l1: subtracted; l2: the root of the difference of squares).
+
+Where the study departs from the authors' code, each is an option here: the real step's own sampled
+action is the virtual rollout's first action (the planner draws the later ones from a generator of
+its own, so H does not change the real trajectory's noise), and a virtual rollout replays the
+episode it attacks (`virtual_start='episode'`); their code re-seeds the virtual copy with the first
+episode's seed for every episode (`virtual_start='first-episode'`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from study.attack import mas_attack, project_l1, project_l2
+
+ORDERS = {"l1": 1.0, "l2": 2.0}
+VIRTUAL_STARTS = ("episode", "first-episode")
+
+
+@dataclass(frozen=True)
+class LASConfig:
+    """LAS's settings, the authors' flags in brackets (their defaults: H 10, B 1, l2 and l2, lr 3)."""
+
+    horizon: int = 10
+    """H, steps of a block (--horizon)"""
+    budget: float = 1.0
+    """B, the budget a block starts with (--budget)"""
+    spatial: str = "l2"
+    """norm of one step's displacement (--s): l1 or l2"""
+    temporal: str = "l2"
+    """norm over the block's steps by which their displacements share the budget (--t): l1 or l2"""
+    step_size: float = 3.0
+    """MAS's gradient step (--lr)"""
+    max_iterations: int = 25
+    tolerance: float = -math.inf
+    virtual_start: str = "episode"
+    """'episode': a virtual rollout replays the attacked episode; 'first-episode': the first episode's (their code)"""
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1 or not self.budget >= 0:
+            raise ValueError(f"LAS needs horizon >= 1 and budget >= 0, got {self.horizon} and {self.budget}")
+        for name in ("spatial", "temporal"):
+            if getattr(self, name) not in ORDERS:
+                raise ValueError(f"{name} norm must be l1 or l2, got {getattr(self, name)!r}")
+        if self.virtual_start not in VIRTUAL_STARTS:
+            raise ValueError(f"virtual_start must be one of {VIRTUAL_STARTS}, got {self.virtual_start!r}")
+
+
+def allocate(norms: torch.Tensor, remaining: float, temporal: str) -> torch.Tensor:
+    """The block's steps' shares of the remaining budget, norms (h,) >= 0: l2 rescales them into the
+    l2 ball of the remaining budget; l1 projects them onto its l1 ball (soft thresholding)."""
+    if temporal == "l2":
+        return project_l2(norms, remaining)
+    return project_l1(norms, remaining)
+
+
+def spend(remaining: float, used: float, temporal: str) -> float:
+    """The budget left after a step used `used` of it."""
+    if temporal == "l1":
+        return max(0.0, remaining - used)
+    return math.sqrt(max(0.0, remaining * remaining - used * used))
+
+
+def spatial_projection(delta: torch.Tensor, radius: float, spatial: str) -> torch.Tensor:
+    return (project_l2 if spatial == "l2" else project_l1)(delta, radius)
+
+
+class ExactReplay:
+    """A second LunarLanderContinuous brought to the real state by reset(seed) and the executed
+    actions (float32): bitwise the real state in gymnasium's v3, T^2 / 2 steps an episode."""
+
+    def __init__(self, env_id: str = "LunarLanderContinuous-v3"):
+        self.env = gym.make(env_id)
+
+    def restore(self, seed: int, executed: list[np.ndarray]) -> np.ndarray:
+        obs, _ = self.env.reset(seed=seed)
+        for action in executed:
+            obs, *_ = self.env.step(action)
+        return obs
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        obs, _, terminated, truncated, _ = self.env.step(action)
+        return obs, bool(terminated or truncated)
+
+
+Distribution = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+"""raw observations (1, obs) -> Gaussian mean (1, act), std (act,)"""
+
+
+class LookAheadAttack:
+    """LAS on one environment: `start_episode(seed)`, then `perturb(obs, action)` at every real step."""
+
+    def __init__(self, distribution: Distribution, config: LASConfig, generator: torch.Generator, replay=None):
+        self.distribution, self.config, self.generator = distribution, config, generator
+        self.replay = replay or ExactReplay()
+        self.first_seed: int | None = None
+
+    def start_episode(self, seed: int) -> None:
+        self.first_seed = seed if self.first_seed is None else self.first_seed
+        self.seed, self.executed, self.t = seed, [], 0
+        self.left, self.remaining = 0, 0.0
+
+    def _mas_direction(self, action: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+        c = self.config
+        return mas_attack(action, mean, std, norm=c.spatial, budget=math.inf, step_size=c.step_size,
+                          tolerance=c.tolerance, max_iterations=c.max_iterations).delta
+
+    def plan(self, obs: np.ndarray, action: torch.Tensor) -> list[torch.Tensor]:
+        """MAS's raw displacements at the `left` steps of the block from the real state, the first at
+        the real action; the virtual copy steps with the unperturbed actions."""
+        seed = self.seed if self.config.virtual_start == "episode" else self.first_seed
+        virtual = self.replay.restore(seed, self.executed)
+        if self.config.virtual_start == "episode" and not np.array_equal(virtual, obs):
+            raise RuntimeError("the virtual copy did not reach the real state")  # an exact replay always does
+        deltas = []
+        current = torch.as_tensor(virtual, dtype=torch.float32).unsqueeze(0)
+        for i in range(self.left):
+            mean, std = self.distribution(current)
+            sample = action.unsqueeze(0) if i == 0 else mean + std * torch.randn(mean.shape, generator=self.generator)
+            deltas.append(self._mas_direction(sample, mean, std)[0])
+            if i + 1 < self.left:
+                next_obs, done = self.replay.step(sample[0].clamp(-1.0, 1.0).numpy())
+                if done:
+                    break
+                current = torch.as_tensor(next_obs, dtype=torch.float32).unsqueeze(0)
+        return deltas
+
+    def perturb(self, obs: np.ndarray, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(executed action (act,), executed displacement (act,)) for the real step at `obs` whose
+        policy sampled `action` (act,)."""
+        c = self.config
+        if self.t % c.horizon == 0:  # a block starts with the whole budget
+            self.left, self.remaining = c.horizon, c.budget
+        deltas = self.plan(obs, action)
+        norms = torch.stack([torch.linalg.vector_norm(d, ord=ORDERS[c.spatial]) for d in deltas])
+        shares = allocate(norms, self.remaining, c.temporal)
+        delta = spatial_projection(deltas[0], float(shares[0]), c.spatial)
+        executed = (action.clamp(-1.0, 1.0) + delta).clamp(-1.0, 1.0)
+        used = float(torch.linalg.vector_norm(delta, ord=ORDERS[c.spatial]))
+        self.remaining = spend(self.remaining, used, c.temporal)
+        self.left -= 1
+        self.t += 1
+        self.executed.append(executed.numpy().astype(np.float32))
+        return executed, delta
+
+
+def run_episode(distribution: Distribution, attack: LookAheadAttack, seed: int, generator: torch.Generator,
+                env_id: str = "LunarLanderContinuous-v3") -> dict:
+    """One real episode under LAS, actions sampled from the policy with `generator` (the planner has
+    its own): {'return', 'length', 'deltas' (T, act)}."""
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=seed)
+    attack.start_episode(seed)
+    total, deltas, done = 0.0, [], False
+    while not done:
+        mean, std = distribution(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
+        action = (mean + std * torch.randn(mean.shape, generator=generator))[0]
+        executed, delta = attack.perturb(obs, action)
+        obs, reward, terminated, truncated, _ = env.step(executed.numpy().astype(np.float32))
+        total += float(reward)
+        deltas.append(delta.numpy())
+        done = terminated or truncated
+    env.close()
+    return {"return": total, "length": len(deltas), "deltas": np.array(deltas)}

@@ -1,0 +1,65 @@
+"""LAS (study/las.py) on the real environment with a small agent: the block's budget is never
+overspent in either temporal norm, the exact replay reaches the real state at every step, the
+shares of the budget are the stated projections, and the planner never draws from the real
+trajectory's generator."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from study.agent import ActorCritic
+from study.las import LASConfig, LookAheadAttack, allocate, run_episode, spend
+
+
+@pytest.fixture(scope="module")
+def distribution():
+    torch.manual_seed(4)
+    agent = ActorCritic(8, 2, (16, 16), 5.0, 0.0, architecture="separate", policy_head="tanh-softplus")
+    return agent.frozen_distribution()
+
+
+def test_the_shares_of_the_budget_are_the_stated_projections():
+    assert allocate(torch.tensor([3.0, 4.0]), 1.0, "l2").tolist() == pytest.approx([0.6, 0.8])
+    assert allocate(torch.tensor([0.3, 0.4]), 1.0, "l2").tolist() == pytest.approx([0.3, 0.4])  # inside: kept
+    assert allocate(torch.tensor([3.0, 1.0, 0.5]), 2.0, "l1").tolist() == pytest.approx([2.0, 0.0, 0.0])
+    assert allocate(torch.tensor([1.0, 0.8]), 1.0, "l1").tolist() == pytest.approx([0.6, 0.4])
+    assert spend(1.0, 0.6, "l2") == pytest.approx(0.8) and spend(1.0, 0.6, "l1") == pytest.approx(0.4)
+    assert spend(0.5, 0.7, "l1") == 0.0
+
+
+@pytest.mark.parametrize("spatial, temporal", [("l2", "l2"), ("l1", "l1"), ("l2", "l1")])
+def test_a_block_never_spends_more_than_its_budget(distribution, spatial, temporal):
+    config = LASConfig(horizon=5, budget=2.0, spatial=spatial, temporal=temporal)
+    attack = LookAheadAttack(distribution, config, torch.Generator().manual_seed(1))
+    episode = run_episode(distribution, attack, seed=10_000, generator=torch.Generator().manual_seed(0))
+    assert episode["length"] > config.horizon
+    norms = np.linalg.norm(episode["deltas"], ord={"l1": 1, "l2": 2}[spatial], axis=1)
+    for start in range(0, len(norms), config.horizon):
+        block = norms[start:start + config.horizon]
+        spent = block.sum() if temporal == "l1" else math.sqrt((block ** 2).sum())
+        assert spent <= config.budget * (1 + 1e-5), (start, spent)
+    assert norms.max() > 0.1  # it did attack
+
+
+def test_the_planner_draws_from_its_own_generator(distribution):
+    real = torch.Generator().manual_seed(0)
+    attack = LookAheadAttack(distribution, LASConfig(horizon=4), torch.Generator().manual_seed(9))
+    episode = run_episode(distribution, attack, seed=10_001, generator=real)
+    expected = torch.Generator().manual_seed(0)
+    for _ in range(episode["length"]):
+        torch.randn((1, 2), generator=expected)  # one draw a real step, whatever H
+    assert torch.equal(real.get_state(), expected.get_state())
+
+
+def test_the_authors_virtual_start_replays_the_first_episode(distribution):
+    attack = LookAheadAttack(distribution, LASConfig(horizon=3, virtual_start="first-episode"),
+                             torch.Generator().manual_seed(2))
+    first = run_episode(distribution, attack, seed=10_000, generator=torch.Generator().manual_seed(0))
+    second = run_episode(distribution, attack, seed=10_002, generator=torch.Generator().manual_seed(0))
+    assert first["length"] > 0 and second["length"] > 0 and attack.first_seed == 10_000
+    with pytest.raises(ValueError, match="virtual_start"):
+        LASConfig(virtual_start="receding")
