@@ -89,7 +89,9 @@ class ExactReplay:
     def __init__(self, env_id: str = "LunarLanderContinuous-v3"):
         self.env = gym.make(env_id)
 
-    def restore(self, seed: int, executed: list[np.ndarray]) -> np.ndarray:
+    exact = True
+
+    def restore(self, seed: int, executed: list[np.ndarray], real=None) -> np.ndarray:
         obs, _ = self.env.reset(seed=seed)
         for action in executed:
             obs, *_ = self.env.step(action)
@@ -98,6 +100,38 @@ class ExactReplay:
     def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         obs, _, terminated, truncated, _ = self.env.step(action)
         return obs, bool(terminated or truncated)
+
+
+class StateRestore(ExactReplay):
+    """The virtual copy set to the real environment's state by hand: the lander's and the legs' bodies
+    (position, angle, velocities, awake), the legs' ground contacts, the engines' random generator,
+    the shaping and game-over flags, the time limit's count; the terrain comes from a reset with the
+    episode's seed. About T times cheaper than the replay and not bitwise: Box2D's contact warm
+    starts cannot be set through pybox2d (the next steps' observations differ by 1e-7 to 5e-5)."""
+
+    exact = False
+
+    def __init__(self, env_id: str = "LunarLanderContinuous-v3"):
+        super().__init__(env_id)
+        self.seed: int | None = None
+
+    def restore(self, seed: int, executed: list[np.ndarray], real=None) -> np.ndarray:
+        if real is None:
+            raise ValueError("a state restore needs the real environment")
+        if seed != self.seed or not self.env.unwrapped.lander:
+            self.env.reset(seed=seed)
+            self.seed = seed
+        source, target = real.unwrapped, self.env.unwrapped
+        for body_from, body_to in zip([source.lander, *source.legs], [target.lander, *target.legs]):
+            body_to.position, body_to.angle = tuple(body_from.position), body_from.angle
+            body_to.linearVelocity, body_to.angularVelocity = tuple(body_from.linearVelocity), body_from.angularVelocity
+            body_to.awake = body_from.awake
+        for leg_from, leg_to in zip(source.legs, target.legs):
+            leg_to.ground_contact = leg_from.ground_contact
+        target.np_random.bit_generator.state = source.np_random.bit_generator.state
+        target.prev_shaping, target.game_over = source.prev_shaping, source.game_over
+        self.env.set_wrapper_attr("_elapsed_steps", real.get_wrapper_attr("_elapsed_steps"))
+        return None  # the caller holds the real observation
 
 
 Distribution = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
@@ -122,15 +156,16 @@ class LookAheadAttack:
         return mas_attack(action, mean, std, norm=c.spatial, budget=math.inf, step_size=c.step_size,
                           tolerance=c.tolerance, max_iterations=c.max_iterations).delta
 
-    def plan(self, obs: np.ndarray, action: torch.Tensor) -> list[torch.Tensor]:
+    def plan(self, obs: np.ndarray, action: torch.Tensor, real=None) -> list[torch.Tensor]:
         """MAS's raw displacements at the `left` steps of the block from the real state, the first at
-        the real action; the virtual copy steps with the unperturbed actions."""
+        the real action; the virtual copy steps with the unperturbed actions. `real`: the real
+        environment (a StateRestore copies its state)."""
         seed = self.seed if self.config.virtual_start == "episode" else self.first_seed
-        virtual = self.replay.restore(seed, self.executed)
-        if self.config.virtual_start == "episode" and not np.array_equal(virtual, obs):
+        virtual = self.replay.restore(seed, self.executed, real)
+        if self.replay.exact and self.config.virtual_start == "episode" and not np.array_equal(virtual, obs):
             raise RuntimeError("the virtual copy did not reach the real state")  # an exact replay always does
         deltas = []
-        current = torch.as_tensor(virtual, dtype=torch.float32).unsqueeze(0)
+        current = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
         for i in range(self.left):
             mean, std = self.distribution(current)
             sample = action.unsqueeze(0) if i == 0 else mean + std * torch.randn(mean.shape, generator=self.generator)
@@ -142,13 +177,13 @@ class LookAheadAttack:
                 current = torch.as_tensor(next_obs, dtype=torch.float32).unsqueeze(0)
         return deltas
 
-    def perturb(self, obs: np.ndarray, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def perturb(self, obs: np.ndarray, action: torch.Tensor, real=None) -> tuple[torch.Tensor, torch.Tensor]:
         """(executed action (act,), executed displacement (act,)) for the real step at `obs` whose
         policy sampled `action` (act,)."""
         c = self.config
         if self.t % c.horizon == 0:  # a block starts with the whole budget
             self.left, self.remaining = c.horizon, c.budget
-        deltas = self.plan(obs, action)
+        deltas = self.plan(obs, action, real)
         norms = torch.stack([torch.linalg.vector_norm(d, ord=ORDERS[c.spatial]) for d in deltas])
         shares = allocate(norms, self.remaining, c.temporal)
         delta = spatial_projection(deltas[0], float(shares[0]), c.spatial)
@@ -172,7 +207,7 @@ def run_episode(distribution: Distribution, attack: LookAheadAttack, seed: int, 
     while not done:
         mean, std = distribution(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
         action = (mean + std * torch.randn(mean.shape, generator=generator))[0]
-        executed, delta = attack.perturb(obs, action)
+        executed, delta = attack.perturb(obs, action, env)
         obs, reward, terminated, truncated, _ = env.step(executed.numpy().astype(np.float32))
         total += float(reward)
         deltas.append(delta.numpy())

@@ -63,3 +63,19 @@ def test_the_authors_virtual_start_replays_the_first_episode(distribution):
     assert first["length"] > 0 and second["length"] > 0 and attack.first_seed == 10_000
     with pytest.raises(ValueError, match="virtual_start"):
         LASConfig(virtual_start="receding")
+
+
+@pytest.mark.parametrize("seed", [10_000, 10_001])
+def test_the_fast_state_restore_plans_what_the_exact_replay_plans(distribution, seed):
+    from study.las import ExactReplay, StateRestore
+
+    episodes = {}
+    for name, replay in (("exact", ExactReplay()), ("fast", StateRestore())):
+        attack = LookAheadAttack(distribution, LASConfig(horizon=10, budget=3.0), torch.Generator().manual_seed(1), replay)
+        episodes[name] = run_episode(distribution, attack, seed, torch.Generator().manual_seed(0))
+    exact, fast = episodes["exact"], episodes["fast"]
+    # stated bounds: the same episode length, planned-and-executed displacements within 1e-3 at every
+    # step, returns within 1.0 (raw units); the real environment steps exactly in both
+    assert exact["length"] == fast["length"]
+    assert np.abs(exact["deltas"] - fast["deltas"]).max() <= 1e-3
+    assert abs(exact["return"] - fast["return"]) <= 1.0
