@@ -95,7 +95,7 @@ def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     jobs = [Job(agent, "nominal", "train", released.PROFILE, agent_receipt, log(agent, "import"),
                 released.import_argv()),
             Job(agent, "nominal", "evaluate", released.PROFILE, Path(released.released_eval_receipt(str(results_dir))),
-                log(agent, "evaluate"), needs=agent_receipt)]
+                log(agent, "evaluate"), released.released_eval_argv(str(results_dir), size), needs=agent_receipt)]
     for spec in released.job_specs(str(results_dir), size):
         jobs.append(Job(spec.name, spec.kind, "train", released.PROFILE, Path(spec.train_receipt), log(spec.name, "train"),
                         spec.train_argv, needs=Path(spec.source) if spec.source else None))

@@ -166,6 +166,12 @@ def released_eval_receipt(results: str) -> str:
     return receipt(results, PROFILE, "evaluate", RELEASED_JOB)
 
 
+def released_eval_argv(results: str, size: str = "full") -> tuple[str, ...]:
+    """`python -m study` arguments that evaluate the imported agent: one agent, so once per policy seed."""
+    return ("evaluate", "--profile", PROFILE, "--train-receipt", released_receipt(results), "--policy-seeds",
+            *map(str, RELEASED_POLICY_SEEDS), "--episodes", str(job_eval_episodes(PROFILE, size)))
+
+
 def import_argv() -> tuple[str, ...]:
     """`python -m study` arguments that import the released agent (without --from): its network
     and what its files fix of its training (CHAINERRL, ONE_ENV); the rest is recorded as unknown."""
@@ -230,8 +236,7 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     calibration = [r for s in specs if s.name.startswith("cal-") for r in s.eval_receipts]
     paper_length = [r for s in specs if s.name.startswith(f"{PAPER_LENGTH}/") for r in s.eval_receipts]
     robust = [r for s in specs if not s.name.startswith(("cal-", f"{PAPER_LENGTH}/")) for r in s.eval_receipts]
-    released_eval = ("evaluate", "--profile", PROFILE, "--train-receipt", released_receipt(results), "--policy-seeds",
-                     *map(str, RELEASED_POLICY_SEEDS), "--episodes", str(job_eval_episodes(PROFILE, size)))
+    released_eval = released_eval_argv(results, size)
     lines += [f"{released_receipt(results)}: | $(RELEASED_STORE) $(NEED_PY)",
               "\t@test -n \"$(AUTHORS_AGENT)\" || { echo \"set AUTHORS_AGENT=<folder holding the authors' model.npz, "
               "obs_normalizer.npz, optimizer.npz> (docs/method.md)\" >&2; exit 2; }",
