@@ -132,7 +132,8 @@ def plot_training_curves(curves: dict) -> Figure:
         ax.set_title(kind)
         ax.set_xlabel("training episode")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel(f"return / 100 ({WINDOW}-episode moving average, seed mean)")
+    axes[0].set_ylabel("return / 100")
+    fig.suptitle(f"training return, {WINDOW}-episode moving average of the seed mean", fontsize="medium")
     if axes[0].lines:
         axes[0].legend(loc="lower right")
     fig.tight_layout()
