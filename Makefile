@@ -74,7 +74,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs \
-        fast-path fast-path-jobs faithful-jobs \
+        fast-path fast-path-jobs faithful faithful-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs \
         tracking-server
@@ -301,6 +301,18 @@ fast-path: $(FAST_PATH_OUTPUTS) ## does --ppo.update-path fast learn as the refe
 	@echo "done: $(FP)/fast-path.md"
 
 faithful-jobs: $(FAITHFUL_RECEIPTS) ## the faithful arm: 3 kinds x 10 seeds of the authors' recipe, 15,000 episodes, scored snapshots (hours; resumable)
+
+FA := $(RESULTS)/faithful
+FAITHFUL_OUTPUTS := $(FA)/faithful.md $(FA)/faithful.csv $(FA)/eval_episodes.parquet
+
+$(FAITHFUL_OUTPUTS) &: $(FAITHFUL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(FA)/logs
+	@echo "analysis faithful: log in $(FA)/logs/analysis.log"
+	@$(PY) -m analysis faithful --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(FA)/logs/analysis.log 2>&1 || $(call show_failure,analysis faithful,$(FA)/logs/analysis.log)
+
+faithful: $(FAITHFUL_OUTPUTS) ## claim 2 over agents: the faithful arm's page, results/faithful/faithful.md
+	@echo "done: $(FA)/faithful.md"
 endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names

@@ -22,6 +22,7 @@ without writing anything. Reruns on the same runs give byte-identical files.
                convergence-<arm>.{png,pdf} (the authors' released agent)
   fast-path    results/fast-path/fast-path.{md,csv}, <figures>/fast-path/training-curves.{png,pdf}
                (the fast update path against the reference)
+  faithful     results/faithful/faithful.{md,csv} (claim 2 over 10 seeds, the analysis planned before the runs)
 """
 
 from __future__ import annotations
@@ -105,7 +106,8 @@ def make_parser() -> argparse.ArgumentParser:
     sub.add_argument("--variant", default="", help="an ablation arm (with --profile ablation), e.g. authors-head")
     for name, helped in (("released", "the authors' released agent: its table, the calibration, the robust arms"),
                          ("ablation", "the ablation's tables, diagnostics and training curves"),
-                         ("fast-path", "does the fast update path learn as the reference does (docs/method.md, section 11)")):
+                         ("fast-path", "does the fast update path learn as the reference does (docs/method.md, section 11)"),
+                         ("faithful", "claim 2 over 10 seeds of the authors' recipe (docs/method.md, section 12)")):
         sub = commands.add_parser(name, help=helped)
         sub.add_argument("--size", default="full", choices=("full", "smoke"), help=f"the {name} experiment's size (default: full)")
         _common(sub, profile=False, rebuild="rebuild the snapshot from the store", available=name)
@@ -167,6 +169,21 @@ def _refuse_to_drop_sections(before: pd.DataFrame, now: pd.DataFrame) -> None:
             f"the store holds only part of what the page shows (whole in the snapshot, not in the store: "
             f"{', '.join(lost)}); rebuilding would drop it: load the committed runs first (`make import "
             f"PROFILE=released`), or look at the store's part with --available (written under results/partial/)")
+
+
+def run_faithful(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
+    """The faithful arm's page, from its snapshot (built from the store when missing or asked for);
+    available: the evaluations done so far, written apart under partial/."""
+    from analysis import faithful
+    from study.plan import FAITHFUL
+
+    root = Path(results_dir) / (f"partial/{FAITHFUL}" if available else FAITHFUL)
+    path = root / faithful.SNAPSHOT_FILES["eval"]
+    if available or rebuild or not path.exists():
+        loader.write_parquet_atomic(faithful.load(results_dir, size, available_only=available), path)
+    preliminary = f"the evaluations done so far (`python -m analysis {FAITHFUL} --available`)" if available else ""
+    products = faithful.outputs(pd.read_parquet(path), results_dir, size, preliminary)
+    return [path] + write_products(products, root, Path(figures_dir) / root.relative_to(results_dir))
 
 
 def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
@@ -425,6 +442,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "released":
             for path in run_released(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
+                                     args.available):
+                print(path)
+            return 0
+        if args.command == "faithful":
+            for path in run_faithful(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
                                      args.available):
                 print(path)
             return 0

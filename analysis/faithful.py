@@ -150,3 +150,39 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
                                           snapshot=evaluation.get("snapshot", "final"))
                              [["kind", "seed", "snapshot", "environment", "episode", "return_scaled"]])
     return pd.concat(parts, ignore_index=True)
+
+
+SNAPSHOT_FILES = {"eval": "eval_episodes.parquet"}
+
+
+def _number(value: float, digits: int = 2) -> str:
+    return "-" if not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def markdown(table: pd.DataFrame, evaluation: pd.DataFrame, jobs: int, preliminary: str = "") -> str:
+    """The page: the primary rows first (one headline per claim and projection), every check below."""
+    seeds = sorted(evaluation["seed"].unique())
+    evaluated = evaluation[["kind", "seed", "snapshot"]].drop_duplicates().shape[0]
+    lines = ["# Claim 2 over agents: the faithful arm", ""]
+    if preliminary:
+        lines += [f"**Preliminary:** {preliminary}", ""]
+    lines += [f"The analysis of docs/method.md, section 12, fixed at commit {PLAN_COMMIT} before the arm's first run. "
+              f"{evaluated} of {jobs} evaluations done; seeds {', '.join(map(str, seeds))}. Differences are left - right "
+              f"in return / 100 over seed means, 95% t-intervals; p after Holm over l1 and l2; the smallest effect that "
+              f"matters {SESOI}.", ""]
+    for title, primary in (("Primary analysis", True), ("Checks: the other snapshot rules", False)):
+        lines += [f"## {title}", "", "| claim | projection | rule | left | right | seeds | difference [95% CI] | test | "
+                  "p (Holm) | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for row in table[table["primary"] == primary].itertuples(index=False):
+            lines.append(f"| {row.claim} | {row.projection} | {row.rule} | {row.left}: {_number(row.left_mean)} | "
+                         f"{row.right}: {_number(row.right_mean)} | {row.seeds} | {_number(row.difference)} "
+                         f"[{_number(row.ci_low)}, {_number(row.ci_high)}] | {row.test} | "
+                         f"{'-' if not np.isfinite(row.p_holm) else f'{row.p_holm:.2g}'} | {row.verdict} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def outputs(evaluation: pd.DataFrame, results_dir: Path, size: str = "full", preliminary: str = "") -> dict:
+    table = claims_table(seed_means(evaluation))
+    jobs = sum(job.stage == "evaluate" for job in plan.faithful_jobs(Path(results_dir), size))
+    return {"faithful.md": markdown(table, evaluation, jobs, preliminary), "faithful.csv": table}

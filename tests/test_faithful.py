@@ -72,3 +72,15 @@ def test_verdicts_follow_the_rule():
     p = sorted(rows["p"])
     assert sorted(rows["p_holm"]) == pytest.approx([min(1, 2 * p[0]), min(1, max(2 * p[0], p[1]))])
     assert len(table) == 3 * len(faithful.RULES) * 2
+
+
+def test_the_page_leads_with_the_primary_rows_and_names_the_plans_commit():
+    episodes = _means(effect_l1=1.0, effect_l2=0.0).assign(episode=1)
+    products = faithful.outputs(episodes, results_dir=__import__("pathlib").Path("R"))
+    page = products["faithful.md"]
+    primary, checks = page.split("## Checks")
+    assert faithful.PLAN_COMMIT in page and "## Primary analysis" in primary
+    for claim, rule in faithful.PRIMARY.items():
+        assert f"| {claim} | l1 | {rule} |" in primary and f"| {claim} | l2 | {rule} |" in primary
+    assert "100 of 100 evaluations done" in page  # counted from the data: 10 seeds x 10 snapshots
+    assert len(products["faithful.csv"]) == 3 * len(faithful.RULES) * 2
