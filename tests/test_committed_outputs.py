@@ -41,7 +41,7 @@ def test_the_released_page_is_not_rebuilt_from_a_store_holding_only_the_released
 
 def test_an_experiment_page_is_not_rebuilt_from_an_empty_store(clone):
     for command in (["released", "--rebuild-snapshot"], ["ablation", "--rebuild-snapshot"],
-                    ["fast-path", "--rebuild-snapshot"]):
+                    ["fast-path", "--rebuild-snapshot"], ["faithful", "--rebuild-snapshot"]):
         done = subprocess.run([sys.executable, "-m", "analysis", *command], cwd=clone, env=clean_env(),
                               capture_output=True, text=True, timeout=300)
         assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, (command, done.stderr)
