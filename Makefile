@@ -335,7 +335,7 @@ tracking-server: | $(NEED_PY) $(call EXTRAS,cluster) ## MLflow server on Postgre
 	$(PY) -m study.server --data-dir $(RESULTS)/tracking-server --port $(TRACKING_PORT) $(if $(filter 1,$(AUTH)),--auth) \
 	  $(if $(HOST),--host $(HOST))
 
-EXPORT_PROFILES := $(PROFILES) ablation released $(EXPERIMENTS)
+EXPORT_PROFILES := $(PROFILES) released $(EXPERIMENTS)
 
 export: | $(NEED_PY) ## copy PROFILE's finished runs into results/PROFILE/exported-runs/ (to commit; PROFILE=ablation too)
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
