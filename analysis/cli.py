@@ -440,24 +440,11 @@ def main(argv: list[str] | None = None) -> int:
                                      args.figures_dir, args.variant):
                 print(path)
             return 0
-        if args.command == "released":
-            for path in run_released(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
-                                     args.available):
-                print(path)
-            return 0
-        if args.command == "faithful":
-            for path in run_faithful(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
-                                     args.available):
-                print(path)
-            return 0
-        if args.command == "fast-path":
-            for path in run_fast_path(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
-                                      args.available):
-                print(path)
-            return 0
-        if args.command == "ablation":
-            for path in run_ablation(args.results_dir, args.figures_dir, args.size, args.rebuild_snapshot,
-                                     args.available):
+        experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,
+                            "ablation": run_ablation}
+        if args.command in experiment_pages:
+            for path in experiment_pages[args.command](args.results_dir, args.figures_dir, args.size,
+                                                       args.rebuild_snapshot, args.available):
                 print(path)
             return 0
         profile, results_dir, figures_dir = get_profile(args.profile), args.results_dir, args.figures_dir
