@@ -283,8 +283,8 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
     for training_run in training_runs:
         train_tags = training_run.data.tags
         name = training_run.info.run_name
-        policy = trained_agent.load_agent(training_run.info.run_id, results_dir, snapshot)
         picked = trained_agent.snapshot_update(training_run.info.run_id, snapshot, results_dir)
+        policy = trained_agent.load_agent(training_run.info.run_id, results_dir, snapshot, picked)
         train_config = trained_agent.load_training_config(training_run.info.run_id, results_dir)
         summary = {}
         for config in configs:

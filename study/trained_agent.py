@@ -36,11 +36,12 @@ def snapshot_update(run_id: str, snapshot: str, results_dir: Path = DEFAULT_RESU
     return pick_update([(m.step, m.value) for m in history])
 
 
-def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS, snapshot: str = "final"):
+def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS, snapshot: str = "final", update: int | None = None):
     """Rebuild the trained policy of a training run from the store (no unpickling of code).
 
     snapshot: 'final' (model/weights.pt), 'best' (model/best.pt, the selection's best snapshot) or
-    'best-in-<environment>' (snapshots/update-NNNNN.pt of the update snapshot_update names)."""
+    'best-in-<environment>' (snapshots/update-NNNNN.pt of the update snapshot_update names; `update`:
+    that update, when the caller has looked it up already)."""
     import torch
 
     from study.agent import ActorCritic
@@ -49,7 +50,8 @@ def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS, snapshot: str =
     get_run(run_id, results_dir)
     config = load_training_config(run_id, results_dir)
     agent = ActorCritic.from_config(config)
-    update = snapshot_update(run_id, snapshot, results_dir)
+    if update is None:
+        update = snapshot_update(run_id, snapshot, results_dir)
     artifact = ("model/best.pt" if snapshot == "best" else "model/weights.pt" if update is None
                 else f"{SNAPSHOTS_ARTIFACTS}/{snapshot_file(update)}")
     with tempfile.TemporaryDirectory() as tmp:
