@@ -50,7 +50,7 @@ STORE := $(R)/store.json
 
 # Goals that need the study's job rules: its targets, or any file of the profile's results
 # folder (one job redone by naming its receipt).
-STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs
+STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes-jobs
 STUDY_FILE_GOALS := $(filter $(R)/%,$(MAKECMDGOALS))
 ifneq ($(filter $(STUDY_GOALS) clean-profile,$(MAKECMDGOALS))$(STUDY_FILE_GOALS),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
@@ -73,7 +73,7 @@ FIGURE_FILES := $(foreach name,convergence histograms-l1 histograms-l2 controls,
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs \
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes-jobs \
         fast-path fast-path-jobs faithful faithful-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs \
@@ -230,6 +230,10 @@ $(SWEEP_OUTPUTS) &: $(SWEEP_RECEIPTS) $(EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED
 
 sweep: $(SWEEP_OUTPUTS) ## the budget sweep: robustness curves and the budgets where each agent kind falls below 2.0 and 1.0
 	@echo "done: $(R)/sweep.md, $(F)/robustness-curves.png"
+
+# ---- The fixed pushes (docs/method.md, section 13): every trained agent of PROFILE under the 32
+# pushes at each budget of study/plan.py's PUSH_BUDGETS, on the test and the selection episodes.
+pushes-jobs: $(PUSHES_RECEIPTS) ## every trained agent of PROFILE under 32 fixed pushes at 4 budgets (resumable)
 endif
 
 # ---- The experiments of study/plan.py's EXPERIMENTS: one job list each, its make rules generated into

@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import sys
 from pathlib import Path
 
-from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, KNOWN_ENVIRONMENTS, PROFILES, PUSH_ENVIRONMENTS, ConfigError, EvalConfig, RunConfig,
+from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, KNOWN_ENVIRONMENTS, PROFILES, PUSH_ENVIRONMENTS, SELECT_ENV_SEED,
+                          ConfigError, EvalConfig, RunConfig,
                           build_config, field_docs, get_profile, with_recipe)
 from study.oneline import OneLineParser
-from study.receipts import ReceiptError, read_receipt
+from study.receipts import BUDGET_STAGES, ReceiptError, read_receipt
 from study.tracked_run import command_line
 from study.tracking import DEFAULT_RESULTS, StoreError
 
@@ -121,8 +123,13 @@ def make_parser() -> argparse.ArgumentParser:
                           "(study.config.PUSH_ENVIRONMENTS)")
     evaluate.add_argument("--policy-seeds", type=int, nargs="+",
                           help="evaluate once per action-sampling seed (runs <environment>-p<seed>); default: --policy-seed")
-    evaluate.add_argument("--sweep", action="store_true",
-                          help="a cell of the budget sweep (make sweep): stage 'sweep', receipt per budget")
+    evaluate.add_argument("--stage", choices=("evaluate", *BUDGET_STAGES), default="evaluate",
+                          help="evaluate: the study's evaluation; sweep: a cell of the budget sweep (make sweep); "
+                          "pushes: a cell of the fixed pushes (make pushes); the last two have a receipt per budget")
+    evaluate.add_argument("--sweep", dest="stage", action="store_const", const="sweep", help="--stage sweep")
+    evaluate.add_argument("--selection-episodes", type=int, default=0, metavar="N",
+                          help="also evaluate every environment on N selection episodes (environment seeds "
+                          f"{SELECT_ENV_SEED:,} + i, which the test episodes never use): cells <environment>-s{SELECT_ENV_SEED}")
     add_config_flags(evaluate, EvalConfig, skip=("environment",))
     common(evaluate, job=True)
 
@@ -191,18 +198,23 @@ def main(argv: list[str] | None = None) -> int:
             if args.train_receipt is not None:
                 run_id = read_receipt(args.train_receipt)["run_id"]
             eval_values = {k: v for k, v in values.items()
-                           if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id", "sweep",
-                                        "policy_seeds")}
+                           if k not in ("profile", "agent", "seed", "environments", "train_receipt", "run_id", "stage",
+                                        "policy_seeds", "selection_episodes")}
             single_policy_seed = eval_values.pop("policy_seed")
             policy_seeds = args.policy_seeds or [single_policy_seed]
             configs = [build_config(EvalConfig, {**eval_values, "policy_seed": policy_seed},
                                     {"environment": env, "episodes": profile.eval_episodes})
                        for env in args.environments for policy_seed in policy_seeds]
+            if args.selection_episodes < 0:
+                raise ConfigError(f"--selection-episodes must be non-negative, got {args.selection_episodes}")
+            if args.selection_episodes:
+                configs += [dataclasses.replace(config, env_seed=SELECT_ENV_SEED, episodes=args.selection_episodes)
+                            for config in configs]
             require_clean_tree(profile, args.allow_dirty)
-            from study.jobs import evaluate_job, sweep_job
+            from study.jobs import budget_job, evaluate_job
 
-            (sweep_job if args.sweep else evaluate_job)(
-                profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed, run_id=run_id,
+            job = evaluate_job if args.stage == "evaluate" else functools.partial(budget_job, args.stage)
+            job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed, run_id=run_id,
                 progress=not args.no_progress, command=command)
             return 0
         if args.command == "import-chainerrl":

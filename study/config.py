@@ -195,6 +195,13 @@ class RunConfig:
         return f"{self.variant}/{name}" if self.variant else name
 
 
+TEST_ENV_SEED = 10_000
+"""first environment seed of the test episodes: episode i of every evaluation is seed 10,000 + i"""
+SELECT_ENV_SEED = 50_000
+"""first environment seed of the selection episodes, on which every choice (a snapshot, a worst push) is
+made; the test episodes never use them"""
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     """Evaluation of one trained agent in one environment."""
@@ -203,7 +210,7 @@ class EvalConfig:
     """one of EVAL_ENVIRONMENTS: nominal, mas-l1/l2 (the attack), random-l1/l2 (the authors' control: a random fraction of the budget), random-full-l1/l2 (the whole budget); or a fixed push, pushNN-l1/l2 (PUSH_ENVIRONMENTS)"""
     episodes: int = 100
     """test episodes per (agent, seed, environment) (the profile sets it)"""
-    env_seed: int = 10_000
+    env_seed: int = TEST_ENV_SEED
     """first environment seed; episode i uses env_seed + i for every agent (a paired design)"""
     deterministic: bool = False
     """act with the Gaussian mean instead of a sampled action (the authors sample)"""

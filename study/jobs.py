@@ -17,7 +17,7 @@ import pandas as pd
 
 from study import receipts, tracked_run, tracking, trained_agent
 from study.atomic import write_json_atomic
-from study.config import RunConfig, config_hash
+from study.config import EvalConfig, RunConfig, config_hash
 from study.selection import selection_metric
 from study.diagnostics import OUTCOMES
 from study.fingerprint import fingerprint
@@ -222,9 +222,11 @@ def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None
 
 
 def evaluation_cell(config) -> str:
-    """An evaluation config's key in its receipt and run name: the environment, and `-p<seed>` for
-    a policy seed other than 0 (analysis/released.py reads it back)."""
-    return config.environment + (f"-p{config.policy_seed}" if config.policy_seed else "")
+    """An evaluation config's key in its receipt and run name: the environment, `-p<seed>` for a
+    policy seed other than 0 (analysis/released.py reads it back) and `-s<seed>` for a first
+    environment seed other than the test episodes' (the selection episodes: `-s50000`)."""
+    return (config.environment + (f"-p{config.policy_seed}" if config.policy_seed else "")
+            + (f"-s{config.env_seed}" if config.env_seed != EvalConfig.env_seed else ""))
 
 
 def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
@@ -241,17 +243,19 @@ def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str |
                      receipt_fields={}, agent=agent, seed=seed, run_id=run_id, progress=progress, command=command)
 
 
-def sweep_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
-              seed: int | None = None, run_id: str | None = None, progress: bool = True,
-              command: str | None = None) -> list[dict]:
-    """A cell of the budget sweep: `evaluate_job` at the one attack budget of `configs`, in stage
-    'sweep' (the study's tables never count it); its runs' names end in `-b<budget>` and its
-    receipt is receipts/sweep/<run>/b<budget>.json, holding the budget."""
+def budget_job(stage: str, profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
+               seed: int | None = None, run_id: str | None = None, progress: bool = True,
+               command: str | None = None) -> list[dict]:
+    """A cell of a stage of receipts.BUDGET_STAGES: `evaluate_job` at the one attack budget of `configs`, in
+    that stage; its runs' names end in `-b<budget>` and its receipt is
+    receipts/<stage>/<run>/b<budget>.json, holding the budget."""
+    if stage not in receipts.BUDGET_STAGES:
+        raise tracking.StoreError(f"unknown evaluation stage {stage!r}; known: evaluate, {', '.join(receipts.BUDGET_STAGES)}")
     budgets = {config.attack.budget for config in configs}
     if len(budgets) != 1:
-        raise tracking.StoreError(f"one sweep cell evaluates one budget, got {sorted(budgets)}")
+        raise tracking.StoreError(f"one {stage} cell evaluates one budget, got {sorted(budgets)}")
     budget = budgets.pop()
-    return _evaluate(profile, configs, results_dir, stage="sweep", suffix=f"-b{budget:g}",
+    return _evaluate(profile, configs, results_dir, stage=stage, suffix=f"-b{budget:g}",
                      receipt_name=lambda name: receipts.sweep_cell(name, budget), receipt_fields={"budget": budget},
                      agent=agent, seed=seed, run_id=run_id, progress=progress, command=command)
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from study import ablation, released
-from study.config import AGENT_KINDS, get_profile, job_eval_episodes
+from study.config import AGENT_KINDS, PUSH_ENVIRONMENTS, get_profile, job_eval_episodes
 from study.receipts import receipt, snapshot_job, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
@@ -24,9 +24,15 @@ SWEEP_JOB_BUDGETS = tuple(b for b in SWEEP_BUDGETS if b not in ("0", "1"))
 """the budgets the sweep runs: at 0 (the nominal environment) and 1 (the study's budget) its points are
 the study's evaluation cells, of the same configs"""
 SWEEP_ENVIRONMENTS = ("mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
-TARGETS = ("train", "evaluate", "ablation", "sweep")
+PUSH_BUDGETS = ("1", "0.5", "0.25", "0.1")
+"""the fixed pushes' budgets (docs/method.md, section 13): the sweep's grid up to the study's budget,
+the study's budget first"""
+PUSH_SELECTION_EPISODES = 20
+"""selection episodes (seeds SELECT_ENV_SEED + i) per push, on which an agent's worst push is chosen"""
+TARGETS = ("train", "evaluate", "ablation", "sweep", "pushes")
 """what a plan can be of: the study's training jobs, the study (training and evaluation), the
-ablation, the budget sweep (its jobs and the study's evaluations, which need the training receipts)"""
+ablation, the budget sweep (its jobs and the study's evaluations, which need the training receipts),
+the fixed pushes (their jobs)"""
 
 
 @dataclass(frozen=True)
@@ -121,6 +127,22 @@ def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Jo
     return jobs
 
 
+def pushes_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:
+    """Every trained agent of the profile under all 32 fixed pushes at every budget of PUSH_BUDGETS,
+    on the test and the selection episodes (docs/method.md, section 13), as `make pushes` runs them."""
+    root = Path(results_dir) / profile
+    jobs = []
+    for budget in PUSH_BUDGETS:  # budget by budget, so that whatever is finished holds whole budgets
+        for train in study_jobs(profile, results_dir, stages=("train",)):
+            argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--stage", "pushes",
+                    *shlex.split(eval_flags), "--attack.budget", budget, "--environments", *PUSH_ENVIRONMENTS,
+                    "--selection-episodes", str(PUSH_SELECTION_EPISODES))
+            name = sweep_cell(train.name, budget)
+            jobs.append(Job(name, train.kind, "pushes", profile, Path(receipt(str(results_dir), profile, "pushes", name)),
+                            root / "logs" / "pushes" / f"{train.name}-b{budget}.log", argv, needs=train.receipt))
+    return jobs
+
+
 def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", train_flags: str = "",
          eval_flags: str = "") -> list[Job]:
     """The jobs of a make target (TARGETS): `evaluate` is the study's training and evaluation."""
@@ -133,6 +155,8 @@ def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", tr
     if target == "sweep":
         return study_jobs(profile, results_dir, eval_flags=eval_flags, stages=("evaluate",)) + sweep_jobs(
             profile, results_dir, eval_flags)
+    if target == "pushes":
+        return pushes_jobs(profile, results_dir, eval_flags)
     raise ValueError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
 
 
@@ -252,13 +276,14 @@ def make_rules(results: str, profile: str) -> str:
     (the Makefile defines it); the user's TRAIN_FLAGS / EVAL_FLAGS go where the plan puts them.
     """
     jobs = plan("evaluate", profile, Path(results), train_flags=TRAIN_FLAGS, eval_flags=EVAL_FLAGS)
-    sweep = sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS)
+    sweep = sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS) + pushes_jobs(profile, Path(results), EVAL_FLAGS)
     receipts_of = lambda stage, kind=None: " ".join(  # noqa: E731
         str(job.receipt) for job in jobs + sweep if job.stage == stage and kind in (None, job.kind))
     lines = [f"# Generated from study/plan.py by `python3 -m study.plan {results} {profile}`; do not edit.", "",
              f"TRAIN_RECEIPTS := {receipts_of('train')}",
              f"EVAL_RECEIPTS := {receipts_of('evaluate')}",
-             f"SWEEP_RECEIPTS := {receipts_of('sweep')}"]
+             f"SWEEP_RECEIPTS := {receipts_of('sweep')}",
+             f"PUSHES_RECEIPTS := {receipts_of('pushes')}"]
     lines += [f"TRAIN_RECEIPTS_{kind} := {receipts_of('train', kind)}" for kind in AGENT_KINDS]
     lines.append("")
     for job in jobs + sweep:

@@ -14,7 +14,10 @@ import json
 from pathlib import Path
 from typing import TypedDict
 
-STAGES = ("train", "evaluate", "sweep")
+BUDGET_STAGES = ("sweep", "pushes")
+"""evaluation stages of one budget per job: the budget sweep (MAS and random noise, `make sweep`) and
+the fixed pushes (`make pushes`); the study's tables count neither"""
+STAGES = ("train", "evaluate", *BUDGET_STAGES)
 
 
 class TrainReceipt(TypedDict, total=False):
@@ -47,10 +50,10 @@ class CellReceipt(TypedDict):
 
 
 class EvaluationReceipt(TypedDict, total=False):
-    """receipts/evaluate/<run name>.json (and .../best.json), receipts/sweep/<run name>/b<budget>.json:
+    """receipts/evaluate/<run name>.json (and .../best.json), receipts/<sweep|pushes>/<run name>/b<budget>.json:
     one trained agent evaluated in several environments (one run each)."""
 
-    stage: str  # "evaluate" or "sweep"
+    stage: str  # "evaluate", or one of BUDGET_STAGES
     profile: str
     training_run_id: str
     run_name: str

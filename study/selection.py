@@ -13,11 +13,9 @@ from dataclasses import dataclass, field
 
 import torch
 
-from study.config import EvalConfig, RunConfig
+from study.config import SELECT_ENV_SEED, EvalConfig, RunConfig
 from study.optim import detached_state
 
-SELECT_ENV_SEED = 50_000
-"""first environment seed of the selection episodes (the study's evaluation starts at 10,000)"""
 
 
 def selection_metric(environment: str) -> str:

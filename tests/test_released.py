@@ -14,7 +14,8 @@ from study.agent import ActorCritic
 from study.config import build_config, with_recipe
 from study.config import ConfigError, EvalConfig, RunConfig
 from study.evaluate import evaluate
-from study.selection import SELECT_ENV_SEED, selection_environment
+from study.config import SELECT_ENV_SEED
+from study.selection import selection_environment
 from study.train import train
 
 
