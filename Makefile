@@ -50,7 +50,7 @@ STORE := $(R)/store.json
 
 # Goals that need the study's job rules: its targets, or any file of the profile's results
 # folder (one job redone by naming its receipt).
-STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes-jobs
+STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes pushes-jobs
 STUDY_FILE_GOALS := $(filter $(R)/%,$(MAKECMDGOALS))
 ifneq ($(filter $(STUDY_GOALS) clean-profile,$(MAKECMDGOALS))$(STUDY_FILE_GOALS),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
@@ -73,7 +73,7 @@ FIGURE_FILES := $(foreach name,convergence histograms-l1 histograms-l2 controls,
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes-jobs \
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs \
         fast-path fast-path-jobs faithful faithful-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs \
@@ -233,7 +233,18 @@ sweep: $(SWEEP_OUTPUTS) ## the budget sweep: robustness curves and the budgets w
 
 # ---- The fixed pushes (docs/method.md, section 13): every trained agent of PROFILE under the 32
 # pushes at each budget of study/plan.py's PUSH_BUDGETS, on the test and the selection episodes.
+PUSHES_OUTPUTS := $(R)/pushes.md $(R)/pushes.csv $(R)/pushes_claims.csv $(R)/pushes_directions.csv \
+  $(R)/pushes_episodes.parquet $(F)/pushes-attacks.png $(F)/pushes-attacks.pdf $(F)/pushes-directions.png $(F)/pushes-directions.pdf
+
 pushes-jobs: $(PUSHES_RECEIPTS) ## every trained agent of PROFILE under 32 fixed pushes at 4 budgets (resumable)
+
+$(PUSHES_OUTPUTS) &: $(PUSHES_RECEIPTS) $(R)/sweep_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(R)/logs; echo "analysis pushes ($(PROFILE)): log in $(R)/logs/analysis-pushes.log"
+	@$(call ANALYSIS,pushes) --rebuild-snapshot > $(R)/logs/analysis-pushes.log 2>&1 \
+	  || $(call show_failure,analysis pushes,$(R)/logs/analysis-pushes.log)
+
+pushes: $(PUSHES_OUTPUTS) ## the fixed pushes: the worst push of the budget beside MAS, robust vs nominal under it
+	@echo "done: $(R)/pushes.md, $(F)/pushes-directions.png"
 endif
 
 # ---- The experiments of study/plan.py's EXPERIMENTS: one job list each, its make rules generated into

@@ -14,6 +14,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
   table        results/<p>/summary.csv, summary.md, summary.tex, tests.csv, convergence.csv, findings.md
   all          every output above
   sweep        results/<p>/sweep.{md,csv}, sweep_episodes.parquet, <figures>/<p>/robustness-curves.{png,pdf}
+  pushes       results/<p>/pushes.{md,csv}, pushes_claims.csv, pushes_directions.csv, pushes_episodes.parquet,
+               <figures>/<p>/pushes-attacks.{png,pdf}, pushes-directions.{png,pdf} (the fixed pushes; needs the sweep)
   rollouts     <figures>/<p>/rollouts-l1.gif, rollouts-l2.gif (2 x 2 animations; needs the store's agents)
   ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
                <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
@@ -98,6 +100,9 @@ def make_parser() -> argparse.ArgumentParser:
                 seeds="train")
     _common(commands.add_parser("sweep", help="robustness curves of the budget sweep and the budgets where agents fail"),
             rebuild="rebuild the sweep's snapshot from the store", seeds="run")
+    _common(commands.add_parser("pushes", help="the fixed pushes: the worst push of the budget against MAS, "
+                                "robust against nominal under it (docs/method.md, section 13)"),
+            rebuild="rebuild the pushes' snapshot from the store")
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
     _common(sub)
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
@@ -375,18 +380,41 @@ def run_sweep(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: b
     snapshot = Path(results_dir) / profile.name / sweep.SNAPSHOT
     if rebuild or not snapshot.exists():
         loader.write_parquet_atomic(sweep.load(profile, store_dir or results_dir), snapshot)
+    return [snapshot, *_write_products(sweep.outputs(pd.read_parquet(snapshot), profile.name, preliminary),
+                                       Path(results_dir) / profile.name, Path(figures_dir) / profile.name)]
+
+
+def _write_products(products: dict, tables_dir: Path, figures_dir: Path) -> list[Path]:
+    """Tables (DataFrames: csv), pages (str) and figures (png and pdf) of a page's `outputs`, each
+    rendered in memory first and then written atomically; the paths written."""
     files: dict[Path, bytes] = {}
-    for name, product in sweep.outputs(pd.read_parquet(snapshot), profile.name, preliminary).items():
+    for name, product in products.items():
         if isinstance(product, pd.DataFrame):
-            files[Path(results_dir) / profile.name / name] = csv_bytes(product)
+            files[tables_dir / name] = csv_bytes(product)
         elif isinstance(product, str):
-            files[Path(results_dir) / profile.name / name] = product.encode()
+            files[tables_dir / name] = product.encode()
         else:
             for fmt in FIGURE_FORMATS:
-                files[Path(figures_dir) / profile.name / f"{name}.{fmt}"] = render_figure(product, fmt)
+                files[figures_dir / f"{name}.{fmt}"] = render_figure(product, fmt)
     for path, data in files.items():
         write_bytes_atomic(path, data)
-    return [snapshot, *files]
+    return list(files)
+
+
+def run_pushes(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool) -> list[Path]:
+    """The pushes' outputs from their snapshot (built from the store when missing or asked for) and the
+    budget sweep's snapshot (its MAS, random and unattacked points), which must exist."""
+    from analysis import pushes, sweep
+
+    snapshot = Path(results_dir) / profile.name / pushes.SNAPSHOT
+    sweep_snapshot = Path(results_dir) / profile.name / sweep.SNAPSHOT
+    if not sweep_snapshot.exists():
+        raise FileNotFoundError(f"{sweep_snapshot} is missing: the pushes are read beside the budget sweep; "
+                                f"run `make sweep PROFILE={profile.name}` first")
+    if rebuild or not snapshot.exists():
+        loader.write_parquet_atomic(pushes.load(profile, results_dir), snapshot)
+    products = pushes.outputs(pd.read_parquet(snapshot), pd.read_parquet(sweep_snapshot), profile.name)
+    return [snapshot, *_write_products(products, Path(results_dir) / profile.name, Path(figures_dir) / profile.name)]
 
 
 def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path,
@@ -433,6 +461,10 @@ def main(argv: list[str] | None = None) -> int:
                 preliminary = f"seeds {list(profile.seeds)} of the profile's {full_seeds} (`--seeds`)"
             for path in run_sweep(profile, results_dir, figures_dir, args.rebuild_snapshot or bool(args.seeds),
                                   store_dir=args.results_dir, preliminary=preliminary):
+                print(path)
+            return 0
+        if args.command == "pushes":
+            for path in run_pushes(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot):
                 print(path)
             return 0
         if args.command == "rollouts":

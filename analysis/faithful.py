@@ -14,22 +14,24 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis import stats
+from analysis import verdicts
 from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from study import plan, tracking
 from study.receipts import read_receipt
 
 PLAN_COMMIT = "e17d76d"
 """the commit that recorded this analysis (docs/method.md, section 12) before any run of the arm"""
-SESOI = 0.3
-"""the smallest difference in return / 100 that matters"""
-ALPHA = 0.05
+SESOI = verdicts.SESOI
 PRIMARY = {"the attack hurts the nominal agent": "own",
            "adversarial training makes the agent robust": "matched",
            "robust agents keep their nominal performance": "matched"}
 """each claim's primary rule; the other rules are its checks"""
 RULES = ("matched", "own", "final")
 PROJECTIONS = ("l1", "l2")
+EXPECTS = {"the attack hurts the nominal agent": "decrease",
+           "adversarial training makes the agent robust": "increase",
+           "robust agents keep their nominal performance": "no loss"}
+"""what each claim says of its difference (analysis.verdicts.EXPECTS)"""
 
 
 @dataclass(frozen=True)
@@ -66,20 +68,7 @@ def _values(means: pd.DataFrame, side: Side) -> pd.Series:
 
 def verdict(claim: str, difference: float, low: float, high: float, p_holm: float) -> str:
     """The pre-registered reading of one row (docs/method.md, section 12)."""
-    if not np.isfinite(p_holm):
-        return "cannot tell"
-    if claim == "robust agents keep their nominal performance":
-        if low > -SESOI:
-            return "holds"
-        if p_holm < ALPHA and difference < -SESOI:
-            return "does not hold"
-        return "cannot tell"
-    sign = -1.0 if claim == "the attack hurts the nominal agent" else 1.0  # the paper's direction
-    if p_holm < ALPHA and sign * difference > 0:
-        return "holds"
-    if (p_holm < ALPHA and sign * difference < 0) or (sign > 0 and high < SESOI) or (sign < 0 and low > -SESOI):
-        return "does not hold"
-    return "cannot tell"
+    return verdicts.verdict(EXPECTS[claim], difference, low, high, p_holm)
 
 
 def claims_table(means: pd.DataFrame) -> pd.DataFrame:
@@ -98,25 +87,11 @@ def claims_table(means: pd.DataFrame) -> pd.DataFrame:
                        "left": f"{left.kind} in {left.environment} ({left.snapshot})",
                        "right": f"{right.kind} in {right.environment} ({right.snapshot})",
                        "seeds": f"{len(x)} vs {len(y)}", "left_mean": x.mean(), "right_mean": y.mean()}
-                if claim == "the attack hurts the nominal agent":  # the same agents: paired by seed
-                    paired = pd.concat([x, y], axis=1, keys=["x", "y"]).dropna()
-                    ok = len(paired) >= 2
-                    difference, low, high = (stats.mean_t_interval(paired["x"] - paired["y"]) if ok
-                                             else (np.nan,) * 3)
-                    p = stats.paired_t_test(paired["x"], paired["y"]).p if ok else np.nan
-                else:
-                    ok = len(x) >= 2 and len(y) >= 2
-                    difference, low, high = stats.welch_interval(x, y) if ok else (np.nan,) * 3
-                    p = stats.welch_t_test(x, y).p if ok else np.nan
-                row.update({"difference": difference, "ci_low": low, "ci_high": high, "p": p,
-                            "test": "paired t over seeds" if claim.startswith("the attack") else "Welch over seed means"})
+                # the same agents attacked and not: paired by seed; two kinds: Welch over seed means
+                row.update(verdicts.compare(x, y, paired=claim == "the attack hurts the nominal agent"))
                 group.append(row)
-            finite = [i for i, row in enumerate(group) if np.isfinite(row["p"])]
-            adjusted = stats.holm_bonferroni([group[i]["p"] for i in finite]) if finite else []
-            for row in group:
-                row["p_holm"] = np.nan
-            for i, value in zip(finite, adjusted):
-                group[i]["p_holm"] = float(value)
+            for row, adjusted in zip(group, verdicts.holm([row["p"] for row in group])):
+                row["p_holm"] = adjusted
             for row in group:
                 row["verdict"] = verdict(claim, row["difference"], row["ci_low"], row["ci_high"], row["p_holm"])
             rows += group

@@ -1,19 +1,21 @@
-"""The budget sweep on a smoke store: every (agent, budget) cell, the thresholds, the figure."""
+"""The budget sweep and the fixed pushes on a smoke store: every (agent, budget) cell, the thresholds,
+the worst pushes, the figures."""
 
 import json
 
 import pandas as pd
 import pytest
 
-from analysis import sweep
+from analysis import pushes, sweep
 from analysis.cli import main as analysis_main
 from study import tracking
 from study.cli import main
-from study.config import AGENT_KINDS
+from study import plan
+from study.config import AGENT_KINDS, PUSH_ENVIRONMENTS, SELECT_ENV_SEED
 from study.plan import SWEEP_ENVIRONMENTS
 
 
-def test_sweep_on_a_smoke_store(tmp_path):
+def test_sweep_and_pushes_on_a_smoke_store(tmp_path):
     results, figures = tmp_path / "results", tmp_path / "figures"
     for kind in AGENT_KINDS:
         assert main(["train", "--agent", kind, "--profile", "smoke", "--episodes", "4", "--results-dir", str(results),
@@ -64,3 +66,37 @@ def test_sweep_on_a_smoke_store(tmp_path):
     assert (figures / "partial" / "seeds-0" / "smoke" / "robustness-curves.png").exists()
     assert (results / "smoke" / "sweep.md").read_bytes() == first
     assert analysis_main(["sweep", "--profile", "smoke", "--results-dir", str(results), "--seeds", "5"]) == 2
+
+    # the fixed pushes beside the sweep: refused while jobs are missing, then every push on the test and
+    # the selection episodes, the worst push chosen on the selection episodes
+    assert analysis_main(["pushes", "--profile", "smoke", "--results-dir", str(results),
+                          "--figures-dir", str(figures)]) == 2
+    assert not (results / "smoke" / "pushes.md").exists()
+    for job in plan.pushes_jobs("smoke", results):
+        argv = [*job.argv, "--episodes", "2", "--selection-episodes", "2", "--results-dir", str(results), "--no-progress"]
+        assert main(argv) == 0
+    receipt = json.loads((results / "smoke/receipts/pushes/robust-l1-seed0/b0.25.json").read_text())
+    assert receipt["stage"] == "pushes" and receipt["budget"] == 0.25
+    assert set(receipt["environments"]) == {*PUSH_ENVIRONMENTS, *(f"{env}-s{SELECT_ENV_SEED}" for env in PUSH_ENVIRONMENTS)}
+    store = tracking.client(results)
+    selection_run = receipt["environments"][f"push03-l2-s{SELECT_ENV_SEED}"]["run_id"]
+    assert store.get_run(selection_run).data.params["env_seed"] == str(SELECT_ENV_SEED)
+    assert analysis_main(["pushes", "--profile", "smoke", "--results-dir", str(results),
+                          "--figures-dir", str(figures)]) == 0
+    episodes = pd.read_parquet(results / "smoke" / "pushes_episodes.parquet")
+    assert len(episodes) == len(AGENT_KINDS) * len(plan.PUSH_BUDGETS) * len(PUSH_ENVIRONMENTS) * (2 + 2)
+    worst = pushes.worst_pushes(pushes.direction_means(episodes))
+    chosen = episodes[(episodes["episodes"] == "selection")].groupby(
+        ["kind", "seed", "budget", "norm", "direction"])["return_scaled"].mean()
+    for row in worst.itertuples():  # the lowest selection mean, whatever the test episodes say
+        assert row.selection == pytest.approx(chosen.loc[(row.kind, row.seed, row.budget, row.norm)].min())
+    claims = pd.read_csv(results / "smoke" / "pushes_claims.csv")
+    by_kind = claims[claims["claim"] != "MAS is near the strongest attack of its budget"]
+    assert (by_kind["verdict"].str.startswith("cannot tell")).all()  # one seed a kind: no test over seeds can decide
+    pooled = claims[claims["claim"] == "MAS is near the strongest attack of its budget"]
+    assert (pooled["agents"].astype(int) == len(AGENT_KINDS)).all()  # MAS against the worst push: every agent
+    assert (figures / "smoke" / "pushes-directions.png").stat().st_size > 10_000
+    page = (results / "smoke" / "pushes.md").read_bytes()
+    assert analysis_main(["pushes", "--profile", "smoke", "--results-dir", str(results),
+                          "--figures-dir", str(figures)]) == 0
+    assert (results / "smoke" / "pushes.md").read_bytes() == page  # from the snapshot, byte for byte

@@ -1,0 +1,334 @@
+"""The fixed pushes: is MAS near the strongest attack of its budget, and are robust agents robust to
+the paper's threat model or only to MAS? (docs/method.md, section 13, planned before the runs.)
+
+Every trained agent of a profile is evaluated under the 32 pushes (16 directions on the unit sphere
+of each norm, study.attack.push_direction) at each budget of PUSH_BUDGETS, on the 100 test episodes
+and on the selection episodes (`make pushes-jobs`). An agent's worst push at (budget, norm) is the
+direction with the lowest mean on its selection episodes; its endpoint is that direction's mean on
+the test episodes. MAS, the random control and the unattacked environment come from the budget
+sweep's table (sweep_episodes.parquet, the same test episodes). IO: `load`; the rest is pure over
+the tidy tables.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from analysis import verdicts
+from analysis.figures import KIND_COLORS, style
+from analysis.loader import LoaderError, MissingRunsError, run_episodes
+from study import receipts, tracking
+from study.config import AGENT_KINDS, PUSH_DIRECTIONS, SELECT_ENV_SEED, Profile
+from study.plan import PUSH_BUDGETS, pushes_jobs
+
+PLAN_COMMIT = "4597383"
+"""the commit that recorded this analysis (docs/method.md, section 13) before any of its runs"""
+BUDGETS = tuple(sorted(float(budget) for budget in PUSH_BUDGETS))
+NORMS = ("l1", "l2")
+INFEASIBLE_BUDGET = 1.0
+"""from the action semantics: at B >= 1 the push (-1, 0) leaves no action that fires the main engine"""
+SNAPSHOT = "pushes_episodes.parquet"
+ATTACKS = ("none", "random-full", "mas", "worst-push")
+"""the columns of the attack table: unattacked, random noise of the whole budget, MAS, the worst push"""
+
+
+def push_angle(direction: int) -> float:
+    """The angle of push direction `direction` in degrees, from +main engine towards +lateral."""
+    return 360.0 * direction / PUSH_DIRECTIONS
+
+
+def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
+    """Episodes of every push of every agent and budget of the profile, from the runs the pushes'
+    receipts name: kind, seed, budget, norm, direction, episodes ('test' or 'selection'), episode,
+    return_scaled."""
+    jobs = pushes_jobs(profile.name, Path(results_dir))
+    missing = [job.name for job in jobs if not job.receipt.exists()]
+    if missing:
+        raise MissingRunsError(f"{len(missing)} of {len(jobs)} pushes jobs are missing: " + ", ".join(missing[:8])
+                               + (" ..." if len(missing) > 8 else "") + f"; run `make pushes-jobs PROFILE={profile.name}`")
+    store = tracking.client(results_dir)
+    parts = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for job in jobs:
+            receipt = receipts.read_receipt(job.receipt)
+            seed = int(job.name.split("/")[0].rsplit("-seed", 1)[1])
+            for cell, entry in receipt["environments"].items():
+                environment, _, env_seed = cell.partition("-s")
+                if env_seed and int(env_seed) != SELECT_ENV_SEED:
+                    raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
+                frame = run_episodes(store, entry["run_id"], tmp, f"{job.name} in {cell}")
+                name, norm = environment.rsplit("-", 1)
+                parts.append(frame[["episode", "return_scaled"]].assign(
+                    kind=job.kind, seed=seed, budget=float(receipt["budget"]), norm=norm,
+                    direction=int(name.removeprefix("push")), episodes="selection" if env_seed else "test"))
+    frame = pd.concat(parts, ignore_index=True)
+    return frame[["kind", "seed", "budget", "norm", "direction", "episodes", "episode", "return_scaled"]]
+
+
+def direction_means(pushes: pd.DataFrame) -> pd.DataFrame:
+    """pushes (load's table) -> one row per (kind, seed, budget, norm, direction): the mean on the
+    test episodes (`test`) and on the selection episodes (`selection`)."""
+    means = pushes.groupby(["kind", "seed", "budget", "norm", "direction", "episodes"])["return_scaled"].mean()
+    return means.unstack("episodes").reset_index()
+
+
+def worst_pushes(means: pd.DataFrame) -> pd.DataFrame:
+    """direction_means -> one row per (kind, seed, budget, norm): the direction with the lowest
+    selection mean (the first of equal ones), its selection and test means, and the lowest test
+    mean of any direction (`test_min`, what a choice on the test episodes would have reported)."""
+    rows = []
+    for key, part in means.groupby(["kind", "seed", "budget", "norm"], sort=False):
+        worst = part.loc[part["selection"].idxmin()]
+        rows.append(dict(zip(("kind", "seed", "budget", "norm"), key), direction=int(worst["direction"]),
+                         selection=worst["selection"], test=worst["test"], test_min=part["test"].min()))
+    return pd.DataFrame(rows)
+
+
+def reference_means(sweep: pd.DataFrame) -> pd.DataFrame:
+    """The sweep's episodes (analysis.sweep.load) -> seed means per (kind, seed, budget, norm, attack):
+    MAS and random-full at each pushes budget, and the unattacked environment (budget 0) under both norms."""
+    means = sweep.groupby(["kind", "seed", "budget", "attack", "norm"], as_index=False)["return_scaled"].mean()
+    unattacked = means[means["budget"] == 0]
+    rows = [means[means["budget"].isin(BUDGETS) & means["attack"].isin(("mas", "random-full"))]]
+    for budget in BUDGETS:  # the unattacked point beside every budget and norm
+        for norm in NORMS:
+            rows.append(unattacked.assign(budget=budget, norm=norm, attack="none"))
+    return pd.concat(rows, ignore_index=True).rename(columns={"return_scaled": "mean"})
+
+
+def seed_table(worst: pd.DataFrame, reference: pd.DataFrame) -> pd.DataFrame:
+    """One row per (kind, seed, budget, norm, attack of ATTACKS): the agent's mean over the test episodes."""
+    pushed = worst[["kind", "seed", "budget", "norm", "test"]].rename(columns={"test": "mean"}).assign(attack="worst-push")
+    return pd.concat([reference, pushed], ignore_index=True)[["kind", "seed", "budget", "norm", "attack", "mean"]]
+
+
+def _values(seeds: pd.DataFrame, kind: str, budget: float, norm: str, attack: str) -> pd.Series:
+    cell = seeds[(seeds["kind"] == kind) & (seeds["budget"] == budget) & (seeds["norm"] == norm)
+                 & (seeds["attack"] == attack)]
+    return cell.set_index("seed")["mean"].sort_index()
+
+
+def attack_table(seeds: pd.DataFrame) -> pd.DataFrame:
+    """Per (kind, budget, norm, attack): mean of seed means and its 95% t-interval over seeds."""
+    rows = []
+    for (kind, budget, norm, attack), part in seeds.groupby(["kind", "budget", "norm", "attack"]):
+        row = verdicts.compare(part["mean"].reset_index(drop=True))  # the one-sample interval of the means
+        rows.append({"kind": kind, "budget": budget, "norm": norm, "attack": attack, "n_seeds": len(part),
+                     "mean": row["difference"], "ci_low": row["ci_low"], "ci_high": row["ci_high"]})
+    table = pd.DataFrame(rows)
+    order = {k: i for i, k in enumerate(AGENT_KINDS)}
+    table["_k"], table["_a"] = table["kind"].map(order), table["attack"].map({a: i for i, a in enumerate(ATTACKS)})
+    return table.sort_values(["budget", "norm", "_k", "_a"]).drop(columns=["_k", "_a"]).reset_index(drop=True)
+
+
+def primary_budget(worst: pd.DataFrame) -> float:
+    """The largest budget of the grid below INFEASIBLE_BUDGET at which, under its worst push of each
+    norm, at least one agent of any kind has a positive mean test return (docs/method.md, section 13);
+    NaN if none."""
+    candidates = []
+    for budget in BUDGETS:
+        if budget >= INFEASIBLE_BUDGET:
+            continue
+        part = worst[worst["budget"] == budget]
+        if not part.empty and all((part[part["norm"] == norm]["test"] > 0).any() for norm in NORMS):
+            candidates.append(budget)
+    return max(candidates) if candidates else math.nan
+
+
+CLAIMS = {"the attack hurts the nominal agent": "decrease",
+          "robust agents are robust to the threat model": "increase",
+          "MAS is near the strongest attack of its budget": "no difference"}
+"""the claims of section 13 and what each says of its difference (analysis.verdicts.EXPECTS)"""
+
+
+def claims_table(seeds: pd.DataFrame, primary: float) -> pd.DataFrame:
+    """One row per claim, budget and norm: the comparison of section 13 (difference, 95% interval, p,
+    Holm over the l1 and l2 rows of one claim and budget) and its verdict; `primary` marks the rows
+    at the primary budget."""
+    rows = []
+    for claim, expects in CLAIMS.items():
+        for budget in sorted(set(seeds["budget"])):
+            group = []
+            for norm in NORMS:
+                if claim == "the attack hurts the nominal agent":
+                    left, right = _values(seeds, "nominal", budget, norm, "worst-push"), _values(seeds, "nominal", budget, norm, "none")
+                    row = verdicts.compare(left, right, paired=True)
+                    sides = (f"nominal, worst {norm} push", "nominal, unattacked")
+                elif claim == "robust agents are robust to the threat model":
+                    robust = f"robust-{norm}"
+                    left, right = _values(seeds, robust, budget, norm, "worst-push"), _values(seeds, "nominal", budget, norm, "worst-push")
+                    row = verdicts.compare(left, right)
+                    sides = (f"{robust}, worst {norm} push", f"nominal, worst {norm} push")
+                else:  # per agent of every kind: MAS - its worst push, on the same test episodes
+                    gaps = [(_values(seeds, kind, budget, norm, "mas") - _values(seeds, kind, budget, norm, "worst-push")).dropna()
+                            for kind in AGENT_KINDS]
+                    left = pd.concat(gaps, ignore_index=True)
+                    right = pd.Series(dtype=float)
+                    row = verdicts.compare(left)
+                    sides = (f"every agent under mas-{norm}", f"the same agent under its worst {norm} push")
+                row.update({"claim": claim, "budget": budget, "norm": norm, "primary": budget == primary,
+                            "left": sides[0], "right": sides[1], "agents": len(left) if right.empty else f"{len(left)} vs {len(right)}"})
+                group.append(row)
+            for row, adjusted in zip(group, verdicts.holm([row["p"] for row in group])):
+                row["p_holm"] = adjusted
+                row["verdict"] = verdicts.verdict(expects, row["difference"], row["ci_low"], row["ci_high"], adjusted)
+                if budget >= INFEASIBLE_BUDGET and claim != "the attack hurts the nominal agent":
+                    row["verdict"] += " (a push no policy survives)"
+            rows += group
+    columns = ["claim", "budget", "norm", "primary", "left", "right", "agents", "difference", "ci_low", "ci_high",
+               "test", "p", "p_holm", "verdict"]
+    return pd.DataFrame(rows)[columns]
+
+
+def direction_table(means: pd.DataFrame) -> pd.DataFrame:
+    """Per (budget, norm, direction, kind): the mean of seed means on the test episodes with its 95%
+    interval, and for robust kinds the difference from nominal with Welch's p over seed means
+    (descriptive: 16 directions are 16 looks)."""
+    rows = []
+    for (budget, norm, direction), part in means.groupby(["budget", "norm", "direction"]):
+        nominal = part[part["kind"] == "nominal"].set_index("seed")["test"]
+        for kind in [k for k in AGENT_KINDS if k in set(part["kind"])]:
+            values = part[part["kind"] == kind].set_index("seed")["test"]
+            level = verdicts.compare(values.reset_index(drop=True))
+            row = {"budget": budget, "norm": norm, "direction": direction, "angle": push_angle(direction), "kind": kind,
+                   "n_seeds": len(values), "mean": level["difference"], "ci_low": level["ci_low"], "ci_high": level["ci_high"],
+                   "minus_nominal": np.nan, "p_welch": np.nan}
+            if kind != "nominal":
+                versus = verdicts.compare(values, nominal)
+                row.update(minus_nominal=versus["difference"], p_welch=versus["p"])
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def plot_attacks(table: pd.DataFrame) -> Figure:
+    """Mean return against budget under each attack, a line per agent kind with its 95% interval;
+    a panel per (attack, norm): MAS, the worst push and the random control side by side."""
+    attacks = ("mas", "worst-push", "random-full")
+    with style():
+        fig = Figure(figsize=(10.0, 6.0))
+        axes = fig.subplots(len(NORMS), len(attacks), sharex=True, sharey=True, squeeze=False)
+        for i, norm in enumerate(NORMS):
+            for j, attack in enumerate(attacks):
+                ax = axes[i][j]
+                for kind in AGENT_KINDS:
+                    rows = table[(table["kind"] == kind) & (table["norm"] == norm) & (table["attack"] == attack)]
+                    if rows.empty:
+                        continue
+                    color = KIND_COLORS.get(kind, "black")
+                    ax.fill_between(rows["budget"], rows["ci_low"], rows["ci_high"], color=color, alpha=0.18, linewidth=0)
+                    ax.plot(rows["budget"], rows["mean"], marker="o", markersize=3, color=color, label=kind)
+                ax.axhline(0.0, color="grey", linewidth=0.6, linestyle=":")
+                ax.set_title(f"{attack}, {norm} ball", fontsize=9)
+                if i == len(NORMS) - 1:
+                    ax.set_xlabel("budget B")
+                if j == 0:
+                    ax.set_ylabel("reward / 100")
+                ax.legend(loc="lower left", fontsize=7)
+        fig.suptitle("Under each attack of the budget: mean of seed means, 95% t-interval over seeds (test episodes)",
+                     fontsize=9)
+    return fig
+
+
+def plot_directions(directions: pd.DataFrame) -> Figure:
+    """Return against push direction (polar), a line per agent kind; a panel per (norm, budget)."""
+    budgets = sorted(set(directions["budget"]))
+    with style():
+        fig = Figure(figsize=(3.0 * len(budgets), 6.4))
+        for i, norm in enumerate(NORMS):
+            for j, budget in enumerate(budgets):
+                ax = fig.add_subplot(len(NORMS), len(budgets), i * len(budgets) + j + 1, projection="polar")
+                part = directions[(directions["norm"] == norm) & (directions["budget"] == budget)]
+                low = min(-2.0, float(part["mean"].min()) if not part.empty else -2.0)
+                for kind in AGENT_KINDS:
+                    rows = part[part["kind"] == kind].sort_values("direction")
+                    if rows.empty:
+                        continue
+                    theta = np.radians(np.append(rows["angle"], rows["angle"].iloc[0]))
+                    radius = np.append(rows["mean"], rows["mean"].iloc[0]) - low
+                    ax.plot(theta, radius, color=KIND_COLORS.get(kind, "black"), linewidth=1.2, label=kind)
+                ax.set_theta_zero_location("N")  # +main engine up, +lateral to the right
+                ax.set_theta_direction(-1)
+                ticks = [t for t in (-1.0, 0.0, 1.0, 2.0) if t > low]
+                ax.set_rticks([t - low for t in ticks])
+                ax.set_yticklabels([f"{t:g}" for t in ticks], fontsize=6)
+                ax.set_xticks(np.radians([0, 90, 180, 270]))
+                ax.set_xticklabels(["+main", "+lateral", "-main", "-lateral"], fontsize=6)
+                ax.set_title(f"{norm}, B = {budget:g}", fontsize=8)
+                if i == 0 and j == 0:
+                    ax.legend(loc="lower left", fontsize=6, bbox_to_anchor=(-0.35, -0.25))
+        fig.suptitle("Mean reward / 100 on the test episodes per push direction (radius; centre at "
+                     f"{low:g} or below)", fontsize=9)
+    return fig
+
+
+def _number(value: float, digits: int = 2) -> str:
+    return "-" if not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _cell(row) -> str:
+    return f"{_number(row.mean)} [{_number(row.ci_low)}, {_number(row.ci_high)}]"
+
+
+def markdown(table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, primary: float, profile: str) -> str:
+    """The page: the claims at the primary budget and beside it, the attack table, the worst directions."""
+    agents = worst[["kind", "seed"]].drop_duplicates()
+    lines = [f"# The fixed pushes: attacks of the paper's own budget, profile `{profile}`", "",
+             f"Generated by `make pushes PROFILE={profile}` from the runs its receipts name; the analysis was "
+             f"written before its runs, in docs/method.md, section 13 (commit {PLAN_COMMIT}). {len(agents)} agents "
+             f"({', '.join(f'{k} {int((agents.kind == k).sum())}' for k in AGENT_KINDS)} seeds), each under the "
+             f"{2 * PUSH_DIRECTIONS} pushes at budgets {', '.join(f'{b:g}' for b in BUDGETS)}. An agent's worst push is "
+             "chosen on its selection episodes and reported on the 100 test episodes; MAS, the random control "
+             "and the unattacked returns are the budget sweep's (the same test episodes). Reward / 100; "
+             "intervals are 95% t-intervals over seeds. Figures: "
+             f"`paper_figures/{profile}/pushes-attacks.png`, `paper_figures/{profile}/pushes-directions.png`.", "",
+             "## What the action semantics decide", "",
+             "The main engine fires only when the executed a[0] > 0. At B = 1 the push (-1, 0) (direction 8 "
+             "of both norms) leaves no action that fires it: no policy can land. Below 1 that push leaves the "
+             "main engine at most 1 - B/2 of its power.", ""]
+    at_one = worst[worst["budget"] == INFEASIBLE_BUDGET]
+    if not at_one.empty:
+        lines += [f"Measured at B = 1: the best agent's worst-push return is {at_one['test'].max():.2f} "
+                  f"(every agent below zero: {bool((at_one['test'] < 0).all())}); the worst directions chosen: "
+                  + ", ".join(f"{d} ({int(n)} agent-norms)" for d, n in at_one["direction"].value_counts().sort_index().items())
+                  + ".", ""]
+    lines += [f"Primary budget, by the rule of section 13: {'none' if math.isnan(primary) else f'{primary:g}'}.", "",
+              "## Claims", "",
+              "| claim | budget | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    ordered = pd.concat([claims[claims["primary"]], claims[~claims["primary"]]])
+    for row in ordered.itertuples():
+        budget = f"**{row.budget:g}** (primary)" if row.primary else f"{row.budget:g}"
+        lines.append(f"| {row.claim} | {budget} | {row.norm} | {row.left} - {row.right} | {row.agents} | "
+                     f"{_number(row.difference)} [{_number(row.ci_low)}, {_number(row.ci_high)}] | {row.test} | "
+                     f"{_number(row.p, 3)} ({_number(row.p_holm, 3)}) | {row.verdict} |")
+    lines += ["", "## Every agent kind under every attack of the budget", "",
+              "| budget | norm | agent | unattacked | random-full | MAS | worst push |", "|---|---|---|---|---|---|---|"]
+    for (budget, norm, kind), part in table.groupby(["budget", "norm", "kind"], sort=False):
+        cells = {row.attack: _cell(row) for row in part.itertuples()}
+        lines.append(f"| {budget:g} | {norm} | {kind} | " + " | ".join(cells.get(a, "") for a in ATTACKS) + " |")
+    inflation = (worst["test"] - worst["test_min"]).mean()
+    lines += ["", "## The choice on the selection episodes", "",
+              f"Choosing the worst direction on the test episodes themselves would report on average {inflation:.2f} "
+              "lower returns than the choice on the selection episodes does (the selection inflation the "
+              "split avoids).", ""]
+    return "\n".join(lines) + "\n"
+
+
+def outputs(pushes: pd.DataFrame, sweep: pd.DataFrame, profile: str) -> dict[str, object]:
+    """pushes.md, pushes.csv (the attack table), pushes_claims.csv, pushes_directions.csv and both figures."""
+    means = direction_means(pushes)
+    worst = worst_pushes(means)
+    seeds = seed_table(worst, reference_means(sweep))
+    table = attack_table(seeds)
+    primary = primary_budget(worst)
+    claims = claims_table(seeds, primary)
+    directions = direction_table(means)
+    return {"pushes.md": markdown(table, claims, worst, primary, profile), "pushes.csv": table,
+            "pushes_claims.csv": claims, "pushes_directions.csv": directions,
+            "pushes-attacks": plot_attacks(table), "pushes-directions": plot_directions(directions)}
