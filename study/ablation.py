@@ -2,8 +2,8 @@
 
 Each arm is a recipe (study.config.RECIPES) plus flags, trained for some agent kinds and seeds
 and evaluated in the same environments, all in the `ablation` profile's own MLflow experiment.
-The arms are listed in the order make runs them: what decides the study first (today's agent
-beside the authors' bounded head, nominal and robust-l1, 3 seeds), the rest after.
+The arms are listed in the order make runs them: what decides the study first (recipe `ours`,
+the agent this study started with, beside the authors' bounded head, nominal and robust-l1, 3 seeds), the rest after.
 
 This module is the one list of arms. It uses only the standard library, so that make can turn it
 into rules before the virtual environment exists: study/plan.py's `ablation_jobs` lists its jobs,

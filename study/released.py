@@ -43,14 +43,16 @@ script), lr 3e-4 or 1e-4 (the same two), 1 x 2,048 or 16 x 128 samples per updat
 
 CALIBRATION_SEEDS = (0, 1)
 """seeds of the screen: every combination of SETTINGS on 16 environments x 128 steps (the same
-samples per update, 2.7 times faster to step here: 3,500 against 1,300 steps/s); the chosen one
+samples per update; its recorded runs, two sharing 2 cores, stepped at 822 to 2,153 steps/s against
+about 1,300 for 1 x 2,048: faster on the whole, not by a fixed factor); the chosen one
 then runs on FITTED_SEEDS, and on one environment x 2,048 steps (the authors' scripts) on
 ONE_ENV_SEEDS, to check that the layout does not change the fit"""
 ONE_ENV_SEEDS = (0, 1)
 FITTED: str | None = "raw-ent0-lr3e-4-16x128"
 """the calibration's choice, the recipe of the arms below: of the screen's eight settings it is
-nearest the released agent (gap 0.29; the next 0.47): advantages not standardised, no entropy
-bonus, lr 3e-4 (results/released/released.md, "Their recipe, calibrated")"""
+nearest the released agent of the 16 x 128 screen (its gap, 0.22 on 3 seeds, and every other
+setting's: results/released/released.md, "Their recipe, calibrated"): advantages not standardised,
+no entropy bonus, lr 3e-4"""
 FITTED_SEEDS = (0, 1, 2)
 """seeds of the chosen setting's nominal agents: as many as each robust arm has (they are the `fitted`
 arm's controls); 7 where compute allows"""
