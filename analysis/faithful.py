@@ -118,10 +118,9 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
             trained, evaluation = read_receipt(job.needs), read_receipt(job.receipt)
             if evaluation["training_run_id"] != trained["run_id"]:
                 raise LoaderError(f"{job.receipt} evaluates run {evaluation['training_run_id']}, not {trained['run_id']}")
-            seed = int(job.name.rsplit("-seed", 1)[1])
             for environment, entry in evaluation["environments"].items():
                 frame = finished_run_episodes(store, entry["run_id"], tmp)
-                parts.append(frame.assign(kind=job.kind, seed=seed, environment=environment,
+                parts.append(frame.assign(kind=job.kind, seed=job.seed, environment=environment,
                                           snapshot=evaluation.get("snapshot", "final"))
                              [["kind", "seed", "snapshot", "environment", "episode", "return_scaled"]])
     return pd.concat(parts, ignore_index=True)

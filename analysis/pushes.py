@@ -57,7 +57,6 @@ def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
     with tempfile.TemporaryDirectory() as tmp:
         for job in jobs:
             receipt = receipts.read_receipt(job.receipt)
-            seed = int(job.name.split("/")[0].rsplit("-seed", 1)[1])
             for cell, entry in receipt["environments"].items():
                 environment, _, env_seed = cell.partition("-s")
                 if env_seed and int(env_seed) != SELECT_ENV_SEED:
@@ -65,7 +64,7 @@ def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
                 frame = run_episodes(store, entry["run_id"], tmp, f"{job.name} in {cell}")
                 name, norm = environment.rsplit("-", 1)
                 parts.append(frame[["episode", "return_scaled"]].assign(
-                    kind=job.kind, seed=seed, budget=float(receipt["budget"]), norm=norm,
+                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=norm,
                     direction=int(name.removeprefix("push")), episodes="selection" if env_seed else "test"))
     frame = pd.concat(parts, ignore_index=True)
     return frame[["kind", "seed", "budget", "norm", "direction", "episodes", "episode", "return_scaled"]]

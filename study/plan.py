@@ -53,6 +53,8 @@ class Job:
     """the training receipt this job reads (it must exist before the job starts)"""
     episodes: int = 0
     """training episodes (0 for an evaluation): the longest jobs start first"""
+    seed: int | None = None
+    """the training seed of the agent the job trains or evaluates (None where a spec does not say)"""
 
 
 def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flags: str = "",
@@ -69,11 +71,11 @@ def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flag
                 if stage == "train":
                     argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", profile, *shlex.split(train_flags))
                     jobs.append(Job(name, kind, stage, profile, train_receipt, root / "logs" / f"train-{name}.log", argv,
-                                    episodes=spec.train_episodes))
+                                    episodes=spec.train_episodes, seed=seed))
                 else:
                     argv = ("evaluate", "--profile", profile, "--train-receipt", str(train_receipt), *shlex.split(eval_flags))
                     jobs.append(Job(name, kind, stage, profile, Path(receipt(str(results_dir), profile, "evaluate", name)),
-                                    root / "logs" / f"evaluate-{name}.log", argv, needs=train_receipt))
+                                    root / "logs" / f"evaluate-{name}.log", argv, needs=train_receipt, seed=seed))
     return jobs
 
 
@@ -123,7 +125,8 @@ def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Jo
                     *shlex.split(eval_flags), "--attack.budget", budget, "--environments", *SWEEP_ENVIRONMENTS)
             name = sweep_cell(train.name, budget)
             jobs.append(Job(name, train.kind, "sweep", profile, Path(receipt(str(results_dir), profile, "sweep", name)),
-                            root / "logs" / "sweep" / f"{train.name}-b{budget}.log", argv, needs=train.receipt))
+                            root / "logs" / "sweep" / f"{train.name}-b{budget}.log", argv, needs=train.receipt,
+                            seed=train.seed))
     return jobs
 
 
@@ -139,7 +142,8 @@ def pushes_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[J
                     "--selection-episodes", str(PUSH_SELECTION_EPISODES))
             name = sweep_cell(train.name, budget)
             jobs.append(Job(name, train.kind, "pushes", profile, Path(receipt(str(results_dir), profile, "pushes", name)),
-                            root / "logs" / "pushes" / f"{train.name}-b{budget}.log", argv, needs=train.receipt))
+                            root / "logs" / "pushes" / f"{train.name}-b{budget}.log", argv, needs=train.receipt,
+                            seed=train.seed))
     return jobs
 
 
@@ -190,11 +194,11 @@ def fast_path_jobs(results_dir: Path, size: str = "full") -> list[Job]:
                 argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAST_PATH, *recipe,
                         "--ppo.update-path", path, "--variant", path, *(("--max-updates", "1") if smoke else ()))
                 jobs.append(Job(name, kind, "train", FAST_PATH, train_receipt, root / "logs" / f"{name}.train.log",
-                                argv, episodes=profile.train_episodes))
+                                argv, episodes=profile.train_episodes, seed=seed))
                 argv = ("evaluate", "--profile", FAST_PATH, "--train-receipt", str(train_receipt), "--environments",
                         *FAST_PATH_ENVIRONMENTS, "--episodes", str(job_eval_episodes(FAST_PATH, size)))
                 jobs.append(Job(name, kind, "evaluate", FAST_PATH, Path(receipt(str(results_dir), FAST_PATH, "evaluate", name)),
-                                root / "logs" / f"{name}.evaluate.log", argv, needs=train_receipt))
+                                root / "logs" / f"{name}.evaluate.log", argv, needs=train_receipt, seed=seed))
     return jobs
 
 
@@ -233,13 +237,13 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
             train_receipt = Path(receipt(str(results_dir), FAITHFUL, "train", name))
             argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAITHFUL, *recipe, *selection)
             jobs.append(Job(name, kind, "train", FAITHFUL, train_receipt, root / "logs" / f"{name}.train.log", argv,
-                            episodes=profile.train_episodes))
+                            episodes=profile.train_episodes, seed=seed))
             for snapshot in faithful_snapshots(kind):
                 job = name if snapshot == "final" else snapshot_job(name, snapshot)
                 argv = ("evaluate", "--profile", FAITHFUL, "--train-receipt", str(train_receipt),
                         "--episodes", str(job_eval_episodes(FAITHFUL, size)), "--snapshot", snapshot)
                 jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
-                                root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt))
+                                root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt, seed=seed))
     return jobs
 
 
