@@ -100,9 +100,12 @@ def make_parser() -> argparse.ArgumentParser:
                 seeds="train")
     _common(commands.add_parser("sweep", help="robustness curves of the budget sweep and the budgets where agents fail"),
             rebuild="rebuild the sweep's snapshot from the store", seeds="run")
-    _common(commands.add_parser("pushes", help="the fixed pushes: the worst push of the budget against MAS, "
-                                "robust against nominal under it (docs/method.md, section 13)"),
-            rebuild="rebuild the pushes' snapshot from the store")
+    sub = commands.add_parser("pushes", help="the fixed pushes: the worst push of the budget against MAS, "
+                              "robust against nominal under it (docs/method.md, section 13)")
+    _common(sub, rebuild="rebuild the pushes' snapshot from the store")
+    sub.add_argument("--available", action="store_true",
+                     help=f"a preliminary look at the budgets whose jobs are all done, written under "
+                          f"<results>/{PUSHES_AVAILABLE}/ and <figures>/{PUSHES_AVAILABLE}/")
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
     _common(sub)
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
@@ -401,20 +404,29 @@ def _write_products(products: dict, tables_dir: Path, figures_dir: Path) -> list
     return list(files)
 
 
-def run_pushes(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool) -> list[Path]:
+PUSHES_AVAILABLE = Path("partial") / "pushes-available"
+"""where `analysis pushes --available` writes (under the results and the figures folders)"""
+
+
+def run_pushes(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool, available: bool = False) -> list[Path]:
     """The pushes' outputs from their snapshot (built from the store when missing or asked for) and the
-    budget sweep's snapshot (its MAS, random and unattacked points), which must exist."""
+    budget sweep's snapshot (its MAS, random and unattacked points), which must exist.
+
+    available: the budgets whose jobs are all done, always from the store, written apart under
+    PUSHES_AVAILABLE (a preliminary page, which says so)."""
     from analysis import pushes, sweep
 
-    snapshot = Path(results_dir) / profile.name / pushes.SNAPSHOT
+    tables_dir = Path(results_dir) / (PUSHES_AVAILABLE if available else "") / profile.name
+    figures_out = Path(figures_dir) / (PUSHES_AVAILABLE if available else "") / profile.name
+    snapshot = tables_dir / pushes.SNAPSHOT
     sweep_snapshot = Path(results_dir) / profile.name / sweep.SNAPSHOT
     if not sweep_snapshot.exists():
         raise FileNotFoundError(f"{sweep_snapshot} is missing: the pushes are read beside the budget sweep; "
                                 f"run `make sweep PROFILE={profile.name}` first")
-    if rebuild or not snapshot.exists():
-        loader.write_parquet_atomic(pushes.load(profile, results_dir), snapshot)
+    if available or rebuild or not snapshot.exists():
+        loader.write_parquet_atomic(pushes.load(profile, results_dir, available_only=available), snapshot)
     products = pushes.outputs(pd.read_parquet(snapshot), pd.read_parquet(sweep_snapshot), profile.name)
-    return [snapshot, *_write_products(products, Path(results_dir) / profile.name, Path(figures_dir) / profile.name)]
+    return [snapshot, *_write_products(products, tables_dir, figures_out)]
 
 
 def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path,
@@ -464,7 +476,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(path)
             return 0
         if args.command == "pushes":
-            for path in run_pushes(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot):
+            for path in run_pushes(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot,
+                                   args.available):
                 print(path)
             return 0
         if args.command == "rollouts":

@@ -55,6 +55,8 @@ class Job:
     """training episodes (0 for an evaluation): the longest jobs start first"""
     seed: int | None = None
     """the training seed of the agent the job trains or evaluates (None where a spec does not say)"""
+    budget: str | None = None
+    """the attack budget of a sweep or pushes job, as its argv spells it"""
 
 
 def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flags: str = "",
@@ -126,7 +128,7 @@ def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Jo
             name = sweep_cell(train.name, budget)
             jobs.append(Job(name, train.kind, "sweep", profile, Path(receipt(str(results_dir), profile, "sweep", name)),
                             root / "logs" / "sweep" / f"{train.name}-b{budget}.log", argv, needs=train.receipt,
-                            seed=train.seed))
+                            seed=train.seed, budget=budget))
     return jobs
 
 
@@ -143,7 +145,7 @@ def pushes_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[J
             name = sweep_cell(train.name, budget)
             jobs.append(Job(name, train.kind, "pushes", profile, Path(receipt(str(results_dir), profile, "pushes", name)),
                             root / "logs" / "pushes" / f"{train.name}-b{budget}.log", argv, needs=train.receipt,
-                            seed=train.seed))
+                            seed=train.seed, budget=budget))
     return jobs
 
 

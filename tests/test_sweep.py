@@ -72,9 +72,18 @@ def test_sweep_and_pushes_on_a_smoke_store(tmp_path):
     assert analysis_main(["pushes", "--profile", "smoke", "--results-dir", str(results),
                           "--figures-dir", str(figures)]) == 2
     assert not (results / "smoke" / "pushes.md").exists()
-    for job in plan.pushes_jobs("smoke", results):
+    jobs = plan.pushes_jobs("smoke", results)
+    for job in jobs:
         argv = [*job.argv, "--episodes", "2", "--selection-episodes", "2", "--results-dir", str(results), "--no-progress"]
         assert main(argv) == 0
+        if job is jobs[len(AGENT_KINDS)]:  # every job of the first budget done, one of the next
+            assert analysis_main(["pushes", "--profile", "smoke", "--results-dir", str(results),
+                                  "--figures-dir", str(figures)]) == 2
+            assert analysis_main(["pushes", "--profile", "smoke", "--results-dir", str(results),
+                                  "--figures-dir", str(figures), "--available"]) == 0
+            preliminary = (results / "partial" / "pushes-available" / "smoke" / "pushes.md").read_text()
+            assert preliminary.startswith(f"> Preliminary: budgets {plan.PUSH_BUDGETS[0]} of ")
+            assert not (results / "smoke" / "pushes.md").exists()
     receipt = json.loads((results / "smoke/receipts/pushes/robust-l1-seed0/b0.25.json").read_text())
     assert receipt["stage"] == "pushes" and receipt["budget"] == 0.25
     assert set(receipt["environments"]) == {*PUSH_ENVIRONMENTS, *(f"{env}-s{SELECT_ENV_SEED}" for env in PUSH_ENVIRONMENTS)}
