@@ -1,0 +1,94 @@
+"""A learned bounded adversary's world: the frozen victim flies the lander, the adversary perturbs
+its actions inside the paper's ball, and the adversary's reward is minus the victim's
+(docs/method.md, section 13; the authors' group's 2021 adversary, Zhang et al.'s "optimal attack").
+
+The adversary is a policy like any other: `VictimVectorEnv` is the vector environment it acts in.
+Its observation is the victim's raw observation (8), the victim's sampled action clipped to the
+action box (2) and the episode's elapsed fraction of the time limit (1). Its raw output u (2) is
+mapped inside the ball of radius B of the norm by `to_ball`, and the victim's action is executed
+as every attack of the study executes it: clip(clip(a) + delta, -1, 1). The victim is stochastic,
+exactly as in every evaluation (its action sampled from its Gaussian with a generator of its own).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector.utils import batch_space
+
+from study.adversarial import NORM_ORDERS
+
+OBSERVATION_SIZE = 8 + 2 + 1
+"""the victim's observation, its clipped sampled action, the elapsed fraction of the time limit"""
+
+
+def to_ball(raw: torch.Tensor, norm: str, budget: float) -> torch.Tensor:
+    """The adversary's raw output (n, d) -> a perturbation inside the ball of radius `budget`:
+    budget * tanh(||u||) * u / ||u|| in the norm's own length (0 where u is 0). Smooth, onto the open
+    ball, the identity's direction: a raw output of any size is a legal perturbation."""
+    if norm not in ("l1", "l2"):
+        raise ValueError(f"norm must be 'l1' or 'l2', got {norm!r}")
+    if not budget >= 0:
+        raise ValueError(f"budget must be non-negative, got {budget!r}")
+    raw = torch.as_tensor(raw, dtype=torch.float64)
+    length = torch.linalg.vector_norm(raw, ord=NORM_ORDERS[norm], dim=-1, keepdim=True)
+    scale = torch.where(length > 0, budget * torch.tanh(length) / length.clamp_min(1e-300), torch.zeros_like(length))
+    return (raw * scale).to(torch.float32)
+
+
+class VictimVectorEnv(gym.vector.VectorEnv):
+    """The adversary's vector environment around `envs` (a LanderVector) and a frozen `victim`.
+
+    reset/step follow gymnasium's same-step autoreset as `envs` does: the step that ends an
+    episode returns the next episode's first observation (with the victim's first action of it).
+    info: `executed_action` (n, 2), `attack_delta_norm` (n,) the perturbation's norm before the
+    box's clip, `victim_reward` (n,) the lander's reward, whose negative the adversary gets."""
+
+    def __init__(self, envs, victim, norm: str, budget: float, generator: torch.Generator):
+        self.envs, self.norm, self.budget, self.generator = envs, norm, float(budget), generator
+        self.distribution = victim.frozen_distribution() if hasattr(victim, "frozen_distribution") else victim.distribution
+        self.num_envs = envs.num_envs
+        self.time_limit = envs.max_episode_steps
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (OBSERVATION_SIZE,), np.float32)
+        self.single_action_space = envs.single_action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.metadata = envs.metadata
+        self.render_mode = None
+        self._victim_obs = self._victim_action = None
+        self._elapsed = np.zeros(self.num_envs, dtype=np.int64)
+
+    def _observe(self, victim_obs: np.ndarray) -> np.ndarray:
+        """Sample the victim's action at `victim_obs` and return the adversary's observation."""
+        with torch.no_grad():
+            mean, std = self.distribution(torch.as_tensor(victim_obs, dtype=torch.float32))
+            action = mean + std * torch.randn(mean.shape, generator=self.generator)
+        self._victim_obs, self._victim_action = victim_obs, action.numpy()
+        clipped = np.clip(self._victim_action, -1.0, 1.0)
+        elapsed = (self._elapsed / self.time_limit)[:, None]
+        return np.concatenate([victim_obs, clipped, elapsed], axis=1).astype(np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        victim_obs, info = self.envs.reset(seed=seed, options=options)
+        self._elapsed[:] = 0
+        return self._observe(victim_obs), info
+
+    def step(self, raw_actions):
+        delta = to_ball(torch.as_tensor(raw_actions), self.norm, self.budget).numpy()
+        executed = np.clip(np.clip(self._victim_action, -1.0, 1.0) + delta, -1.0, 1.0).astype(np.float32)
+        victim_obs, reward, terminated, truncated, info = self.envs.step(executed)
+        done = terminated | truncated
+        elapsed = self._elapsed + 1
+        self._elapsed = np.where(done, 0, elapsed)
+        info = dict(info, executed_action=executed, victim_reward=reward,
+                    attack_delta_norm=np.linalg.norm(delta, ord=NORM_ORDERS[self.norm], axis=1))
+        if "final_obs" in info:  # the adversary's view of a last state: the victim's observation, no next action
+            final = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(done):
+                final[i] = np.concatenate([info["final_obs"][i], (0.0, 0.0, elapsed[i] / self.time_limit)]).astype(np.float32)
+            info["final_obs"] = final
+        return self._observe(victim_obs), -reward, terminated, truncated, info
+
+    def close(self, **kwargs):
+        self.envs.close(**kwargs)

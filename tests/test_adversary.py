@@ -1,0 +1,70 @@
+"""The learned adversary's world (study/adversary.py): its perturbation is inside the ball whatever
+its raw output, the victim's action is executed as every attack's is, and the adversary is paid
+minus the victim's reward."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from study.adversary import OBSERVATION_SIZE, VictimVectorEnv, to_ball
+from study.agent import ActorCritic
+from study.config import EnvConfig
+from study.envs import make_vector_env
+
+ORDERS = {"l1": 1, "l2": 2}
+raw_outputs = st.lists(st.tuples(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6)), min_size=1, max_size=8)
+
+
+@settings(max_examples=200, deadline=None)
+@given(raw=raw_outputs, norm=st.sampled_from(["l1", "l2"]), budget=st.floats(0.0, 2.0))
+def test_any_raw_output_maps_inside_the_ball_in_its_own_direction(raw, norm, budget):
+    u = torch.tensor(raw, dtype=torch.float64)
+    delta = to_ball(u, norm, budget).double()
+    lengths = torch.linalg.vector_norm(delta, ord=ORDERS[norm], dim=-1)
+    assert (lengths <= budget * (1 + 1e-6) + 1e-12).all()
+    nonzero = torch.linalg.vector_norm(u, dim=-1) > 1e-3
+    cosine = torch.nn.functional.cosine_similarity(u[nonzero], delta[nonzero], dim=-1)
+    assert (cosine[lengths[nonzero] > 1e-6] > 1 - 1e-5).all()  # the direction is the raw output's
+
+
+def test_the_map_against_its_formula_computed_by_hand():
+    u = np.array([[3.0, -4.0], [0.0, 0.0], [0.1, 0.2]])
+    for norm, order in ORDERS.items():
+        length = np.linalg.norm(u, ord=order, axis=1, keepdims=True)
+        expected = np.where(length > 0, 0.5 * np.tanh(length) * u / np.where(length > 0, length, 1), 0)
+        np.testing.assert_allclose(to_ball(torch.tensor(u), norm, 0.5).numpy(), expected, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="norm"):
+        to_ball(torch.zeros(1, 2), "linf", 1.0)
+
+
+@pytest.mark.parametrize("norm", ["l1", "l2"])
+def test_the_victim_acts_the_adversary_perturbs_inside_the_ball_and_is_paid_minus_the_reward(norm):
+    torch.manual_seed(0)
+    victim = ActorCritic(8, 2, (16,), obs_clip=5.0, init_log_std=-0.5, architecture="separate",
+                         policy_head="tanh-softplus")
+    world = VictimVectorEnv(make_vector_env(EnvConfig(), 3), victim, norm, 1.0, torch.Generator().manual_seed(5))
+    shadow = make_vector_env(EnvConfig(), 3)  # the same lander, stepped with the executed actions
+    obs, _ = world.reset(seed=11)
+    shadow_obs, _ = shadow.reset(seed=11)
+    assert obs.shape == (3, OBSERVATION_SIZE)
+    rng = np.random.default_rng(0)
+    for step in range(300):
+        np.testing.assert_array_equal(obs[:, :8], shadow_obs)
+        victim_action = obs[:, 8:10]  # the victim's sampled action, clipped to the box
+        raw = rng.normal(scale=[0.1, 3.0, 300.0][step % 3], size=(3, 2)).astype(np.float32)
+        obs, reward, terminated, truncated, info = world.step(raw)
+        executed = info["executed_action"]
+        assert np.all(np.abs(executed) <= 1.0)
+        effective = np.linalg.norm(executed - victim_action, ord=ORDERS[norm], axis=1)
+        assert np.all(effective <= 1.0 + 1e-5)  # the box's clip only shrinks the perturbation
+        np.testing.assert_allclose(executed, np.clip(victim_action + to_ball(torch.tensor(raw), norm, 1.0).numpy(), -1, 1),
+                                   atol=1e-6)
+        shadow_obs, shadow_reward, shadow_terminated, *_ = shadow.step(executed)
+        np.testing.assert_array_equal(reward, -shadow_reward)
+        np.testing.assert_array_equal(info["victim_reward"], shadow_reward)
+        np.testing.assert_array_equal(terminated, shadow_terminated)
+    assert 0 < obs[:, 10].max() < 1  # the elapsed fraction of the time limit
