@@ -183,8 +183,10 @@ def claims_table(seeds: pd.DataFrame, primary: float) -> pd.DataFrame:
             for row, adjusted in zip(group, verdicts.holm([row["p"] for row in group])):
                 row["p_holm"] = adjusted
                 row["verdict"] = verdicts.verdict(expects, row["difference"], row["ci_low"], row["ci_high"], adjusted)
-                if budget >= INFEASIBLE_BUDGET and claim != "the attack hurts the nominal agent":
-                    row["verdict"] += " (a push no policy survives)"
+                if budget >= INFEASIBLE_BUDGET and claim == "robust agents are robust to the threat model":
+                    # section 13: agent kinds are compared below the budget where the ball holds a push no
+                    # policy survives; above it the row is shown, not read
+                    row["verdict"] = f"not read: the ball holds a push no policy survives ({row['verdict']} as measured)"
             rows += group
     columns = ["claim", "budget", "norm", "primary", "left", "right", "agents", "difference", "ci_low", "ci_high",
                "test", "p", "p_holm", "verdict"]
@@ -306,9 +308,11 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, pri
     if not at_one.empty:
         lines += [f"Measured at B = 1: the best agent's worst-push return is {at_one['test'].max():.2f} "
                   f"(every agent below zero: {bool((at_one['test'] < 0).all())}); the worst directions chosen: "
-                  + ", ".join(f"{d} ({int(n)} agent-norms)" for d, n in at_one["direction"].value_counts().sort_index().items())
+                  + ", ".join(f"{d} at {push_angle(d):g} degrees ({int(n)} of {len(at_one)} agent-norms)"
+                              for d, n in at_one["direction"].value_counts().sort_index().items())
                   + ".", ""]
-    lines += [f"Primary budget, by the rule of section 13: {'none' if math.isnan(primary) else f'{primary:g}'}.", "",
+    lines += [f"Primary budget, by the rule of section 13: {'none' if math.isnan(primary) else f'{primary:g}'}. "
+              "Directions are angles from +main engine (0) towards +lateral (90).", "",
               "## Claims", "",
               "| claim | budget | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
               "|---|---|---|---|---|---|---|---|---|"]

@@ -101,7 +101,9 @@ def test_sweep_and_pushes_on_a_smoke_store(tmp_path):
         assert row.selection == pytest.approx(chosen.loc[(row.kind, row.seed, row.budget, row.norm)].min())
     claims = pd.read_csv(results / "smoke" / "pushes_claims.csv")
     by_kind = claims[claims["claim"] != "MAS is near the strongest attack of its budget"]
-    assert (by_kind["verdict"].str.startswith("cannot tell")).all()  # one seed a kind: no test over seeds can decide
+    unsurvivable = (by_kind["budget"] >= pushes.INFEASIBLE_BUDGET) & (by_kind["claim"] == "robust agents are robust to the threat model")
+    assert by_kind[unsurvivable]["verdict"].str.startswith("not read: the ball holds a push no policy survives").all()
+    assert (by_kind[~unsurvivable]["verdict"] == "cannot tell").all()  # one seed a kind: no test over seeds can decide
     pooled = claims[claims["claim"] == "MAS is near the strongest attack of its budget"]
     assert (pooled["agents"].astype(int) == len(AGENT_KINDS)).all()  # MAS against the worst push: every agent
     assert (figures / "smoke" / "pushes-directions.png").stat().st_size > 10_000
