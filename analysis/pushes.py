@@ -33,6 +33,10 @@ BUDGETS = tuple(sorted(float(budget) for budget in PUSH_BUDGETS))
 NORMS = ("l1", "l2")
 INFEASIBLE_BUDGET = 1.0
 """from the action semantics: at B >= 1 the push (-1, 0) leaves no action that fires the main engine"""
+SIDE_ENGINE_THRESHOLD = 0.5
+"""gymnasium's LunarLanderContinuous fires a side engine only where the executed |a[1]| > 0.5 (and the
+main engine only where a[0] > 0): a lateral push of at least 0.5 leaves no action that fires the
+other side's engine"""
 SNAPSHOT = "pushes_episodes.parquet"
 ATTACKS = ("none", "random-full", "mas", "worst-push")
 """the columns of the attack table: unattacked, random noise of the whole budget, MAS, the worst push"""
@@ -245,13 +249,13 @@ def plot_attacks(table: pd.DataFrame) -> Figure:
 def plot_directions(directions: pd.DataFrame) -> Figure:
     """Return against push direction (polar), a line per agent kind; a panel per (norm, budget)."""
     budgets = sorted(set(directions["budget"]))
+    low = min(-2.0, float(np.floor(directions["mean"].min())))  # the centre of every panel, so that radii compare
     with style():
         fig = Figure(figsize=(3.0 * len(budgets), 6.4))
         for i, norm in enumerate(NORMS):
             for j, budget in enumerate(budgets):
                 ax = fig.add_subplot(len(NORMS), len(budgets), i * len(budgets) + j + 1, projection="polar")
                 part = directions[(directions["norm"] == norm) & (directions["budget"] == budget)]
-                low = min(-2.0, float(part["mean"].min()) if not part.empty else -2.0)
                 for kind in AGENT_KINDS:
                     rows = part[part["kind"] == kind].sort_values("direction")
                     if rows.empty:
@@ -267,10 +271,10 @@ def plot_directions(directions: pd.DataFrame) -> Figure:
                 ax.set_xticks(np.radians([0, 90, 180, 270]))
                 ax.set_xticklabels(["+main", "+lateral", "-main", "-lateral"], fontsize=6)
                 ax.set_title(f"{norm}, B = {budget:g}", fontsize=8)
-                if i == 0 and j == 0:
-                    ax.legend(loc="lower left", fontsize=6, bbox_to_anchor=(-0.35, -0.25))
-        fig.suptitle("Mean reward / 100 on the test episodes per push direction (radius; centre at "
-                     f"{low:g} or below)", fontsize=9)
+        handles, labels = fig.axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7)
+        fig.suptitle("Mean reward / 100 on the test episodes per push direction (radius; the centre is "
+                     f"{low:.1f})", fontsize=9)
     return fig
 
 
@@ -303,7 +307,11 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, pri
              "## What the action semantics decide", "",
              "The main engine fires only when the executed a[0] > 0. At B = 1 the push (-1, 0) (direction "
              f"{PUSH_DIRECTIONS // 2} of both norms) leaves no action that fires it: no policy can land. Below 1 that push leaves the "
-             "main engine at most 1 - B/2 of its power.", ""]
+             "main engine at most 1 - B/2 of its power. A side engine fires only where the executed |a[1]| > "
+             f"{SIDE_ENGINE_THRESHOLD:g}: from B = {SIDE_ENGINE_THRESHOLD:g} on, the lateral axis pushes (directions "
+             f"{PUSH_DIRECTIONS // 4} and {3 * PUSH_DIRECTIONS // 4}, in both balls) leave no action that fires the "
+             "opposite side engine; whether a policy can land with one side engine is not settled by the "
+             "semantics, and none of these agents does.", ""]
     at_one = worst[worst["budget"] == INFEASIBLE_BUDGET]
     if not at_one.empty:
         lines += [f"Measured at B = 1: the best agent's worst-push return is {at_one['test'].max():.2f} "
