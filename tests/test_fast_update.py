@@ -70,13 +70,18 @@ def test_the_fast_minibatch_gradient_is_the_references_to_rounding(seed, archite
     for name, source in batch._asdict().items():
         update.epoch[name][...] = source.numpy()
     policy_loss, value_loss, _, _ = update._minibatch_step(slice(0, n), clip, config)
+    # a sum of n float32 terms is off by up to about n * 2^-24 of its terms' size, whatever the order:
+    # the largest entry of the whole gradient stands for that size, so that a parameter whose
+    # gradient cancels to almost nothing (a value bias: the mean of n residuals) is not judged
+    # relative to the little that is left
+    accumulation = n * 2.0 ** -24 * max(float(exact.grad.abs().max()) for exact in exact_agent.parameters())
     for (name, p), q, exact in zip(agent.named_parameters(), fast_agent.parameters(), exact_agent.parameters()):
         scale = float(exact.grad.abs().max()) + 1e-6
-        reference_error = float((p.grad.double() - exact.grad).abs().max()) / scale
-        fast_error = float((q.grad.double() - exact.grad).abs().max()) / scale
+        reference_error = float((p.grad.double() - exact.grad).abs().max())
+        fast_error = float((q.grad.double() - exact.grad).abs().max())
         # as close to the float64 gradient as the reference is (a policy gradient's sums cancel:
         # both float32 paths are off by up to about 1e-4 of its largest entry)
-        assert fast_error <= 4 * reference_error + 3e-5, (name, fast_error, reference_error)
+        assert fast_error <= 4 * reference_error + 3e-5 * scale + accumulation, (name, fast_error, reference_error, scale)
     # ratios up to e^6 (spread 2) carry the log-ratio's rounding into the loss
     assert policy_loss == pytest.approx(float(expected[0]), rel=2e-4, abs=1e-5)
     assert value_loss == pytest.approx(float(expected[1]), rel=1e-5, abs=1e-6)
