@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from analysis import verdicts
+from analysis import stats, verdicts
 from analysis.figures import KIND_COLORS, style
 from analysis.loader import LoaderError, MissingRunsError, run_episodes
 from study import receipts, tracking
@@ -127,9 +127,9 @@ def attack_table(seeds: pd.DataFrame) -> pd.DataFrame:
     """Per (kind, budget, norm, attack): mean of seed means and its 95% t-interval over seeds."""
     rows = []
     for (kind, budget, norm, attack), part in seeds.groupby(["kind", "budget", "norm", "attack"]):
-        row = verdicts.compare(part["mean"].reset_index(drop=True))  # the one-sample interval of the means
+        mean, low, high = stats.mean_t_interval(part["mean"]) if len(part) >= 2 else (part["mean"].mean(), np.nan, np.nan)
         rows.append({"kind": kind, "budget": budget, "norm": norm, "attack": attack, "n_seeds": len(part),
-                     "mean": row["difference"], "ci_low": row["ci_low"], "ci_high": row["ci_high"]})
+                     "mean": mean, "ci_low": low, "ci_high": high})
     table = pd.DataFrame(rows)
     order = {k: i for i, k in enumerate(AGENT_KINDS)}
     table["_k"], table["_a"] = table["kind"].map(order), table["attack"].map({a: i for i, a in enumerate(ATTACKS)})
