@@ -74,6 +74,8 @@ class AdversarialVectorEnv(gym.vector.VectorWrapper):
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         self._obs = obs
+        if hasattr(self.attack, "observe"):  # an attack that sees the state (study.adversary.LearnedAttack)
+            self.attack.observe(obs, reset=True)
         return obs, info
 
     def step(self, actions):
@@ -89,6 +91,8 @@ class AdversarialVectorEnv(gym.vector.VectorWrapper):
         executed = result.action.numpy()
         obs, reward, terminated, truncated, info = self.env.step(executed, **step_kwargs)
         self._obs = obs
+        if hasattr(self.attack, "observe"):
+            self.attack.observe(obs, reset=False)
         info["executed_action"] = executed
         info["attack_delta_norm"] = torch.linalg.vector_norm(result.delta, ord=self.norm_order, dim=-1).numpy()
         info["attack_iterations"] = result.iterations.numpy()

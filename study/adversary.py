@@ -23,6 +23,15 @@ OBSERVATION_SIZE = 8 + 2 + 1
 """the victim's observation, its clipped sampled action, the elapsed fraction of the time limit"""
 
 
+def adversary_observation(victim_obs: np.ndarray, victim_action: np.ndarray, elapsed: np.ndarray,
+                          time_limit: int) -> np.ndarray:
+    """What the adversary sees, (n, OBSERVATION_SIZE): the victim's raw observation (n, 8), its
+    sampled action clipped to the action box (n, 2) and the elapsed fraction of the time limit (n,)
+    (with it the time limit is part of the state, so the adversary's truncation is a true end)."""
+    clipped = np.clip(victim_action, -1.0, 1.0)
+    return np.concatenate([victim_obs, clipped, (elapsed / time_limit)[:, None]], axis=1).astype(np.float32)
+
+
 def to_ball(raw: torch.Tensor, norm: str, budget: float) -> torch.Tensor:
     """The adversary's raw output (n, d) -> a perturbation inside the ball of radius `budget`:
     budget * tanh(||u||) * u / ||u|| in the norm's own length (0 where u is 0). Smooth, onto the open
@@ -65,9 +74,7 @@ class VictimVectorEnv(gym.vector.VectorEnv):
             mean, std = self.distribution(torch.as_tensor(victim_obs, dtype=torch.float32))
             action = mean + std * torch.randn(mean.shape, generator=self.generator)
         self._victim_obs, self._victim_action = victim_obs, action.numpy()
-        clipped = np.clip(self._victim_action, -1.0, 1.0)
-        elapsed = (self._elapsed / self.time_limit)[:, None]
-        return np.concatenate([victim_obs, clipped, elapsed], axis=1).astype(np.float32)
+        return adversary_observation(victim_obs, self._victim_action, self._elapsed, self.time_limit)
 
     def reset(self, *, seed=None, options=None):
         victim_obs, info = self.envs.reset(seed=seed, options=options)
@@ -92,3 +99,29 @@ class VictimVectorEnv(gym.vector.VectorEnv):
 
     def close(self, **kwargs):
         self.envs.close(**kwargs)
+
+
+class LearnedAttack:
+    """A trained adversary as an attack of the evaluation (study.adversarial.AdversarialVectorEnv):
+    (victim's sampled action, mean, std) -> the action executed under the adversary's perturbation.
+
+    It acts with its Gaussian's mean (the strongest reading of a trained policy, and no random draw
+    of its own), sees what it saw in training (`adversary_observation`) and keeps each environment's
+    elapsed steps, which the wrapper's `observe` hook resets with the environments."""
+
+    def __init__(self, adversary, norm: str, budget: float, time_limit: int):
+        self.distribution = adversary.frozen_distribution()
+        self.norm, self.budget, self.time_limit = norm, float(budget), time_limit
+        self._obs = self._elapsed = None
+
+    def observe(self, obs: np.ndarray, reset: bool) -> None:
+        """The victim's observations after a reset (all environments) or a step."""
+        self._obs = obs
+        self._elapsed = np.zeros(len(obs), dtype=np.int64) if reset else self._elapsed + 1
+
+    def __call__(self, action: torch.Tensor, mean: torch.Tensor, std: torch.Tensor):
+        from study.attack import fixed_push_attack  # executed as every attack's: clip(clip(a) + delta)
+
+        observation = adversary_observation(self._obs, action.numpy(), self._elapsed, self.time_limit)
+        raw, _ = self.distribution(torch.from_numpy(observation))
+        return fixed_push_attack(action, delta=to_ball(raw, self.norm, self.budget))

@@ -12,7 +12,7 @@ import functools
 import sys
 from pathlib import Path
 
-from study.config import (AGENT_KINDS, EVAL_ENVIRONMENTS, KNOWN_ENVIRONMENTS, PROFILES, PUSH_ENVIRONMENTS, SELECT_ENV_SEED,
+from study.config import (ADVERSARY_RECIPE, AGENT_KINDS, EVAL_ENVIRONMENTS, AdversaryConfig, KNOWN_ENVIRONMENTS, PROFILES, PUSH_ENVIRONMENTS, SELECT_ENV_SEED,
                           ConfigError, EvalConfig, RunConfig,
                           build_config, field_docs, get_profile, with_recipe)
 from study.oneline import OneLineParser
@@ -20,7 +20,7 @@ from study.receipts import BUDGET_STAGES, ReceiptError, read_receipt
 from study.tracked_run import command_line
 from study.tracking import DEFAULT_RESULTS, StoreError
 
-SIZE_FIELDS = {"episodes"}  # set by the profile unless given
+SIZE_FIELDS = {"episodes", "env_steps"}  # set by the profile unless given
 FLAG_CHOICES = {"profile": tuple(PROFILES)}
 """config flags whose help lists their choices from the definitions (study.config.PROFILES)"""
 
@@ -111,6 +111,15 @@ def make_parser() -> argparse.ArgumentParser:
                        help="start from the nominal run this training receipt names (sets --init-from)")
     common(train, job=True)
 
+    adversary = commands.add_parser("train-adversary", help="train a learned bounded adversary against one trained "
+                                    "agent and evaluate the agent under it (docs/method.md, section 13)")
+    add_config_flags(adversary, AdversaryConfig)
+    adversary.add_argument("--victim-receipt", type=Path, help="attack the training run this receipt names (sets --victim-run-id)")
+    adversary.add_argument("--selection-episodes", type=int, default=20, metavar="N",
+                           help="selection episodes of the evaluation under the adversary (default: 20; the test "
+                           "episodes are the profile's)")
+    common(adversary, job=True)
+
     evaluate = commands.add_parser("evaluate", help="evaluate finished training runs in every environment")
     evaluate.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
     evaluate.add_argument("--agent", choices=AGENT_KINDS, help="only this agent kind")
@@ -169,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     command = command_line(argv)
     values = {key: value for key, value in vars(args).items()
-              if key not in ("command", "results_dir", "no_progress", "init_from_receipt", "source", "allow_dirty")}
+              if key not in ("command", "results_dir", "no_progress", "init_from_receipt", "source", "allow_dirty",
+                             "victim_receipt")}
     try:
         if args.command == "init-store":
             from study.tracking import ensure_experiment
@@ -189,6 +199,22 @@ def main(argv: list[str] | None = None) -> int:
             from study.jobs import train_job
 
             train_job(config, args.results_dir, progress=not args.no_progress, command=command)
+            return 0
+        if args.command == "train-adversary":
+            profile = get_profile(values.get("profile") or "paper")
+            if args.victim_receipt is not None:
+                values["victim_run_id"] = read_receipt(args.victim_receipt)["run_id"]
+            selection_episodes = values.pop("selection_episodes")
+            if selection_episodes <= 0:
+                raise ConfigError(f"--selection-episodes must be positive, got {selection_episodes}")
+            config = build_config(AdversaryConfig, {**ADVERSARY_RECIPE, **values}, {"env_steps": profile.adversary_steps})
+            if not config.victim_run_id:
+                raise ConfigError("name the victim: --victim-run-id or --victim-receipt")
+            require_clean_tree(profile, args.allow_dirty)
+            from study.adversary_job import adversary_job
+
+            adversary_job(config, args.results_dir, eval_episodes=profile.eval_episodes,
+                          selection_episodes=selection_episodes, progress=not args.no_progress, command=command)
             return 0
         if args.command == "evaluate":
             profile = get_profile(args.profile)

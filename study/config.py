@@ -29,8 +29,15 @@ PUSH_ENVIRONMENTS = tuple(f"push{index:02d}-{norm}" for norm in ("l1", "l2") for
 """the fixed pushes: the same perturbation at every step of an episode, direction `index` of the grid on
 the unit sphere of the norm, of size attack.budget, executed as clip(clip(a) + delta): the
 strongest attacks of the paper's threat model that need no model of the lander"""
-KNOWN_ENVIRONMENTS = EVAL_ENVIRONMENTS + PUSH_ENVIRONMENTS
-"""every environment an evaluation can run in: the study's seven and the fixed pushes"""
+ADVERSARY_NORMS = ("l1", "l2")
+"""the balls a learned adversary perturbs inside (AdversaryConfig.norm)"""
+ADVERSARY_SEEDS = 10
+"""adversary seeds a victim can have at one (norm, budget): AdversaryConfig.seed is below it"""
+LEARNED_ENVIRONMENTS = tuple(f"learned{seed}-{norm}" for norm in ADVERSARY_NORMS for seed in range(ADVERSARY_SEEDS))
+"""the learned adversaries: `learnedK-lp` perturbs by the adversary of seed K trained against this very agent
+in the lp ball of radius attack.budget (study/adversary_training.py), acting with its mean"""
+KNOWN_ENVIRONMENTS = EVAL_ENVIRONMENTS + PUSH_ENVIRONMENTS + LEARNED_ENVIRONMENTS
+"""every environment an evaluation can run in: the study's seven, the fixed pushes and the learned adversaries"""
 
 TRAIN_ADVERSARIES = ("mas", "random-full")
 """What perturbs a robust agent's actions in training: the MAS attack (the paper), or random noise
@@ -195,6 +202,48 @@ class RunConfig:
         return f"{self.variant}/{name}" if self.variant else name
 
 
+@dataclass(frozen=True)
+class AdversaryConfig:
+    """A learned bounded adversary: PPO against one frozen victim (study/adversary_training.py,
+    docs/method.md, section 13). Its agent is recipe `ours` (an unbounded Gaussian mean: its output
+    is mapped into the ball by study.adversary.to_ball) on the fast update path (ADVERSARY_RECIPE)."""
+
+    victim_run_id: str = ""
+    """run id of the FINISHED training run whose agent (final weights) the adversary attacks"""
+    norm: str = "l1"
+    """the ball the perturbation stays in: l1 or l2"""
+    budget: float = 0.5
+    """radius B of the ball"""
+    seed: int = 0
+    """seed of the adversary (python, numpy, torch, its environments; the victim's sampling is seed + 1,000,003)"""
+    profile: str = "paper"
+    """named size profile (study.config.PROFILES)"""
+    env_steps: int = 1_000_000
+    """environment steps of the adversary's training (the profile sets it)"""
+    torch_threads: int = 1
+    """torch intra-op threads"""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    def __post_init__(self) -> None:
+        _require_choice("norm", self.norm, ADVERSARY_NORMS)
+        _require_non_negative("budget", self.budget)
+        _require_positive("env_steps", self.env_steps)
+        if not 0 <= self.seed < ADVERSARY_SEEDS:
+            raise ConfigError(f"seed must be in 0 .. {ADVERSARY_SEEDS - 1} (study.config.ADVERSARY_SEEDS), got {self.seed!r}")
+        get_profile(self.profile)
+
+    @property
+    def environment(self) -> str:
+        """the evaluation environment this adversary makes for its victim (LEARNED_ENVIRONMENTS)"""
+        return f"learned{self.seed}-{self.norm}"
+
+    @property
+    def run_name(self) -> str:
+        """adversary-<norm>-b<budget>-a<seed>, nested in MLflow under its victim's run"""
+        return f"adversary-{self.norm}-b{self.budget:g}-a{self.seed}"
+
+
 TEST_ENV_SEED = 10_000
 """first environment seed of the test episodes: episode i of every evaluation is seed 10,000 + i"""
 SELECT_ENV_SEED = 50_000
@@ -237,12 +286,14 @@ class Profile:
     committed: bool
     """its runs and outputs are committed: its jobs refuse to start from a tree with uncommitted
     changes (their code would be in no commit) unless told `--allow-dirty`"""
+    adversary_steps: int = 1_000_000
+    """environment steps of a learned adversary's training (AdversaryConfig.env_steps)"""
 
 
 PROFILES = {
     "paper": Profile("paper", 15_000, tuple(range(7)), 100, committed=True),
     "quick": Profile("quick", 3_000, (0, 1), 50, committed=False),
-    "smoke": Profile("smoke", 40, (0,), 4, committed=False),
+    "smoke": Profile("smoke", 40, (0,), 4, committed=False, adversary_steps=3 * 4096),
     # The authors' released agent and the agents made from it or with their recipe (study/released.py).
     "released": Profile("released", 15_000, (0,), 100, committed=True),
     # The ablation's arms set their own episodes and seeds (study/ablation.py); these are its defaults.
@@ -311,6 +362,10 @@ RECIPES: dict[str, dict[str, object]] = {
 every value it sets, so it does not depend on the field defaults; flags given beside a recipe
 override it."""
 
+ADVERSARY_RECIPE = {**OURS, "ppo.update_path": "fast"}
+"""the learned adversary's agent settings (AdversaryConfig): recipe `ours`, whose Gaussian mean is
+unbounded (the map into the ball bounds it), on the fast update path (docs/method.md, section 11)"""
+
 LEGACY_RECIPE_NAMES = {"default": "ours"}
 """recipe names that configs written before the switch to the authors' agent carry"""
 
@@ -361,7 +416,8 @@ def _validate_eval_config(config: EvalConfig) -> None:
     """Raise ConfigError naming the first value out of range."""
     if config.environment not in KNOWN_ENVIRONMENTS:
         raise ConfigError(f"unknown environment {config.environment!r}; known: {', '.join(EVAL_ENVIRONMENTS)}, "
-                          f"and the fixed pushes {PUSH_ENVIRONMENTS[0]} ... {PUSH_ENVIRONMENTS[-1]}")
+                          f"the fixed pushes {PUSH_ENVIRONMENTS[0]} ... {PUSH_ENVIRONMENTS[-1]} and the learned "
+                          f"adversaries {LEARNED_ENVIRONMENTS[0]} ... {LEARNED_ENVIRONMENTS[-1]}")
     _require_positive("episodes", config.episodes)
     _require_positive("num_envs", config.num_envs)
     _require_non_negative("env_seed", config.env_seed)

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from study.adversarial import NORM_ORDERS, AdversarialVectorEnv, make_attack
+from study.adversary import LearnedAttack
 from study.agent import ActorCritic
 from study.config import EvalConfig, EnvConfig
 from study.diagnostics import EpisodeDiagnostics
@@ -41,8 +42,11 @@ def environment_attack(environment: str) -> tuple[str, str] | None:
     return method, norm
 
 
-def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig()) -> list[EvalEpisode]:
+def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(),
+             adversary: ActorCritic | None = None) -> list[EvalEpisode]:
     """Run `config.episodes` episodes, in waves of `config.num_envs` environments reset with their seeds.
+
+    adversary: the trained adversary of a `learnedK-lp` environment (study.trained_agent.load_adversary).
 
     Within a wave every environment plays exactly one episode, so episode i always starts from
     seed env_seed + i. An environment whose episode is over is no longer stepped, but the policy
@@ -61,7 +65,13 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
         attack_config = config.attack
         if method == "random-full":  # the size-matched control: the whole budget, every step
             method, attack_config = "random", dataclasses.replace(config.attack, random_fraction="full")
-        envs = AdversarialVectorEnv(envs, agent, make_attack(method, norm, attack_config, attack_generator), norm)
+        if method.startswith("learned"):
+            if adversary is None:
+                raise ValueError(f"environment {config.environment}: pass the adversary trained against this agent")
+            attack = LearnedAttack(adversary, norm, config.attack.budget, envs.max_episode_steps)
+        else:
+            attack = make_attack(method, norm, attack_config, attack_generator)
+        envs = AdversarialVectorEnv(envs, agent, attack, norm)
         norm_order = NORM_ORDERS[norm]
     diagnostics = EpisodeDiagnostics(n_envs, norm_order)
     distribution = agent.frozen_distribution() if isinstance(agent, ActorCritic) else agent.distribution

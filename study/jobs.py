@@ -17,7 +17,7 @@ import pandas as pd
 
 from study import receipts, tracked_run, tracking, trained_agent
 from study.atomic import write_json_atomic
-from study.config import EvalConfig, RunConfig, config_hash
+from study.config import LEARNED_ENVIRONMENTS, EvalConfig, RunConfig, config_hash
 from study.selection import selection_metric
 from study.diagnostics import OUTCOMES
 from study.fingerprint import fingerprint
@@ -304,13 +304,19 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
                 "study.training_config_hash": train_tags.get(tracked_run.TAG_HASH, ""),
                 tracked_run.TAG_SNAPSHOT: snapshot,
             })
+            adversary = None
+            if config.environment in LEARNED_ENVIRONMENTS:  # the adversary trained against this very agent
+                adversary_run = trained_agent.find_adversary(profile, training_run.info.run_id, config.environment,
+                                                             config.attack.budget, results_dir)
+                adversary = trained_agent.load_adversary(adversary_run.info.run_id, results_dir)
+                tags[tracked_run.TAG_ADVERSARY_RUN] = adversary_run.info.run_id
             start = time.perf_counter()
             earlier = tracking.finished_runs(profile, stage, results_dir, training_run_id=training_run.info.run_id,
                                              environment=config.environment, config_hash=tags[tracked_run.TAG_HASH])
             with tracked_run.TrackedRun(store, experiment_id, f"eval-{name}-{cell}{suffix}", tags) as run:
                 tracked_run.supersede(store, earlier, run.run_id)  # left by an earlier attempt of this job
                 tracked_run.log_config(run, config)
-                episodes = evaluate(policy, config, train_config.env)
+                episodes = evaluate(policy, config, train_config.env, adversary)
                 run.log_metrics(*episode_metrics(episodes))
                 mean_return = float(np.mean([e.env_return for e in episodes]))
                 run.log_metrics([{"mean_return": mean_return}], [len(episodes)])

@@ -17,7 +17,10 @@ from typing import TypedDict
 BUDGET_STAGES = ("sweep", "pushes")
 """evaluation stages of one budget per job: the budget sweep (MAS and random noise, `make sweep`) and
 the fixed pushes (`make pushes`); the study's tables count neither"""
-STAGES = ("train", "evaluate", *BUDGET_STAGES)
+ADVERSARY_STAGES = ("adversary", "learned")
+"""a learned adversary's training (receipts/adversary/<victim>/b<B>-<norm>-a<seed>.json) and its victim's
+evaluation under it (receipts/learned/<the same name>.json, the job's target)"""
+STAGES = ("train", "evaluate", *BUDGET_STAGES, *ADVERSARY_STAGES)
 
 
 class TrainReceipt(TypedDict, total=False):

@@ -32,6 +32,7 @@ TAG_VARIANT = "study.variant"  # the ablation arm ('' in the study itself)
 TAG_TRAINING_ATTACK = "study.training_attack"  # on evaluation runs: 'none', 'mas-l1', 'random-full-l2', ...
 TAG_TRAINING_BUDGET = "study.training_budget"
 TAG_EVAL_BUDGET = "study.eval_budget"
+TAG_ADVERSARY_RUN = "study.adversary_run_id"  # on an evaluation under a learned adversary: the adversary's run
 TAG_SUPERSEDED_BY = "study.superseded_by"  # on a run its job's rerun replaced (and marked KILLED)
 TAG_SOURCE = "study.source"  # on an imported agent: where its weights came from ('chainerrl:<folder>')
 TAG_WEIGHTS_WITHHELD = "study.weights_withheld"  # why `make export` leaves this run's model/ out ('' or absent: it exports them)

@@ -75,3 +75,35 @@ def load_optimizer_state(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> di
         except Exception:
             return None
         return torch.load(path, weights_only=True)
+
+
+def find_adversary(profile: str, victim_run_id: str, environment: str, budget: float,
+                   results_dir: Path = DEFAULT_RESULTS):
+    """The newest FINISHED adversary run (stage `adversary`) that makes `environment` (`learnedK-lp`) at
+    `budget` for the victim `victim_run_id`; StoreError if none has been trained."""
+    from study.tracking import finished_runs
+
+    runs = finished_runs(profile, "adversary", results_dir, training_run_id=victim_run_id, environment=environment,
+                         eval_budget=str(float(budget)))
+    if not runs:
+        raise StoreError(f"no FINISHED adversary {environment} at budget {budget:g} against run {victim_run_id} "
+                         f"in profile {profile!r}; train it first (python -m study train-adversary)")
+    return runs[0]
+
+
+def load_adversary(run_id: str, results_dir: Path = DEFAULT_RESULTS):
+    """The trained adversary of an adversary run (its config.json and model/weights.pt; no unpickling)."""
+    import torch
+
+    from study.adversary import OBSERVATION_SIZE
+    from study.agent import ActorCritic
+    from study.config import AdversaryConfig
+
+    with tempfile.TemporaryDirectory() as tmp:
+        config = from_dict(AdversaryConfig, json.loads(Path(client(results_dir).download_artifacts(
+            run_id, "config.json", tmp)).read_text()))
+        adversary = ActorCritic.from_config(config, obs_size=OBSERVATION_SIZE)
+        adversary.load_state_dict(torch.load(client(results_dir).download_artifacts(run_id, "model/weights.pt", tmp),
+                                             weights_only=True))
+    adversary.eval()
+    return adversary

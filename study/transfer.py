@@ -37,9 +37,11 @@ from study.atomic import write_json_atomic
 from study.tracked_run import TAG_HISTORY, TAG_ORIGINAL
 from study.tracking import StoreError
 
-RUN_ID_TAGS = (tracked_run.TAG_TRAINING_RUN, tracked_run.TAG_PARENT)
+RUN_ID_TAGS = (tracked_run.TAG_TRAINING_RUN, tracked_run.TAG_PARENT, tracked_run.TAG_ADVERSARY_RUN)
 """tags whose value is the id of another run of the study"""
-RUN_ID_RECEIPT_KEYS = ("run_id", "training_run_id")
+IMPORT_ORDER = {"train": 0, "adversary": 1}
+"""stages imported (and receipts written) first: every other run and receipt may name theirs"""
+RUN_ID_RECEIPT_KEYS = ("run_id", "training_run_id", "victim_run_id", "adversary_run_id")
 KEPT_MLFLOW_TAGS = ("mlflow.runName", tracked_run.TAG_PARENT)
 BROWSED_POINTS = 500
 """the most points of one training curve that a default import keeps"""
@@ -160,8 +162,8 @@ def import_runs(profile: str, source: Path, results_dir: Path, full_history: boo
     store = tracking.client(results_dir)
     mapping = {original: local for local, original in _original_ids(store, profile, results_dir).items()}
     infos = [json.loads((folder / "run.json").read_text()) for folder in folders]
-    # training runs first, so that evaluations can name their imported training run
-    order = sorted(range(len(infos)), key=lambda i: infos[i]["tags"].get(tracked_run.TAG_STAGE) != "train")
+    # training runs first, then adversaries, so that a run can name the imported run it was made from
+    order = sorted(range(len(infos)), key=lambda i: IMPORT_ORDER.get(infos[i]["tags"].get(tracked_run.TAG_STAGE), 2))
     for i in order:
         info, folder = infos[i], folders[i]
         if info["run_id"] in mapping:
@@ -202,8 +204,8 @@ def _map_receipt(receipt: dict, mapping: dict[str, str]) -> dict:
 
 
 def _write_receipts(source: Path, target: Path, mapping: dict[str, str]) -> None:
-    """Training receipts first: make remakes a receipt older than the training receipt it depends on."""
-    for path in sorted(source.rglob("*.json"), key=lambda p: (p.relative_to(source).parts[0] != "train", p)):
+    """Training receipts first, then adversaries': make remakes a receipt older than one it depends on."""
+    for path in sorted(source.rglob("*.json"), key=lambda p: (IMPORT_ORDER.get(p.relative_to(source).parts[0], 2), p)):
         destination = target / path.relative_to(source)
         if not destination.exists():
             write_json_atomic(destination, _map_receipt(receipts.read_receipt(path), mapping))

@@ -68,3 +68,65 @@ def test_the_victim_acts_the_adversary_perturbs_inside_the_ball_and_is_paid_minu
         np.testing.assert_array_equal(info["victim_reward"], shadow_reward)
         np.testing.assert_array_equal(terminated, shadow_terminated)
     assert 0 < obs[:, 10].max() < 1  # the elapsed fraction of the time limit
+
+
+class HeuristicVictim:
+    """gymnasium's LunarLander heuristic (gymnasium.envs.box2d.lunar_lander.heuristic) as a Gaussian
+    policy of small std: a victim that lands without training, vectorised in torch."""
+
+    std = torch.full((2,), 0.1)
+
+    def distribution(self, obs: torch.Tensor):
+        s = torch.as_tensor(obs, dtype=torch.float32)
+        angle_target = (s[:, 0] * 0.5 + s[:, 2]).clamp(-0.4, 0.4)
+        angle_todo = (angle_target - s[:, 4]) * 0.5 - s[:, 5]
+        hover_todo = (0.55 * s[:, 0].abs() - s[:, 1]) * 0.5 - s[:, 3] * 0.5
+        contact = (s[:, 6] > 0) | (s[:, 7] > 0)
+        angle_todo = torch.where(contact, 0.0, angle_todo)
+        hover_todo = torch.where(contact, -s[:, 3] * 0.5, hover_todo)
+        return torch.stack([hover_todo * 20 - 1, -angle_todo * 20], 1).clamp(-1, 1), self.std
+
+
+def test_the_heuristic_victim_is_gymnasiums_heuristic():
+    from gymnasium.envs.box2d.lunar_lander import heuristic
+
+    envs = make_vector_env(EnvConfig(), 4)
+    obs, _ = envs.reset(seed=3)
+    for _ in range(200):
+        mean, _ = HeuristicVictim().distribution(torch.from_numpy(obs))
+        expected = np.stack([heuristic(env, o) for env, o in zip(envs.envs, obs)])
+        np.testing.assert_allclose(mean.numpy(), expected, atol=1e-5)
+        obs, *_ = envs.step(mean.numpy())
+
+
+def _returns_under(adversary, norm: str, budget: float, episodes: int = 16) -> float:
+    from study.config import EvalConfig, AttackConfig, SELECT_ENV_SEED
+    from study.evaluate import evaluate
+
+    environment = "nominal" if adversary is None else f"learned0-{norm}"
+    config = EvalConfig(environment=environment, episodes=episodes, env_seed=SELECT_ENV_SEED,
+                        attack=AttackConfig(budget=budget))
+    found = evaluate(HeuristicVictim(), config, adversary=adversary)
+    if adversary is not None:  # the evaluation's perturbation stays in the ball too
+        assert max(e.attack_delta_norm for e in found) <= budget * (1 + 1e-6)
+    return float(np.mean([e.env_return for e in found]))
+
+
+def test_a_trained_adversary_lowers_its_victims_return_an_untrained_one_does_not():
+    """The honest learning test: 64 updates (262,144 steps, seeded) at B = 1 in the l1 ball against a
+    victim that lands; evaluated on selection episodes the training never saw."""
+    from study.adversary import OBSERVATION_SIZE
+    from study.adversary_training import train_adversary
+    from study.config import ADVERSARY_RECIPE, AdversaryConfig, build_config
+
+    config = build_config(AdversaryConfig, {**ADVERSARY_RECIPE, "budget": 1.0, "norm": "l1", "seed": 3,
+                                            "env_steps": 64 * 4096, "profile": "smoke"})
+    result = train_adversary(config, HeuristicVictim())
+    assert result.env_steps == 64 * 4096 and len(result.updates) == 63  # the last rollout is not learned from
+    untrained = ActorCritic.from_config(config, obs_size=OBSERVATION_SIZE)
+    unattacked = _returns_under(None, "l1", 1.0)
+    under_untrained = _returns_under(untrained, "l1", 1.0)
+    under_trained = _returns_under(result.adversary, "l1", 1.0)
+    assert unattacked > 150  # the victim lands
+    assert abs(under_untrained - unattacked) < 50  # an untrained adversary's mean output is ~0: little harm
+    assert under_trained < unattacked - 150, (unattacked, under_untrained, under_trained)

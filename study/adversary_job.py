@@ -1,0 +1,129 @@
+"""The learned adversary's job: train it against a frozen victim in its MLflow run (stage `adversary`),
+then evaluate the victim under it on the test and the selection episodes (stage `learned`).
+
+The adversary's run nests under its victim's training run (mlflow.parentRunId), carries the victim's
+kind and seed, the environment it makes (`learnedK-lp`) and its budget as tags, its curves (the
+victim's return per episode, the update statistics), config and weights; its receipt is
+receipts/adversary/<victim>/b<B>-<norm>-a<seed>.json. The evaluation's receipt, the same name under
+receipts/learned/, is the job's last act and make's target: a job killed in training leaves a run that
+is never FINISHED and no receipt; one killed in its evaluation goes on from the trained adversary.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from study import receipts, tracked_run, tracking, trained_agent
+from study.atomic import write_json_atomic
+from study.config import SELECT_ENV_SEED, AdversaryConfig, AttackConfig, EvalConfig, config_hash
+from study.jobs import RECENT, Progress, _evaluate, log_table
+from study.optim import detached_state
+
+STAGE = "adversary"
+"""the adversary's training runs; their evaluations are stage `learned` (study.receipts.BUDGET_STAGES)"""
+
+
+def adversary_job_name(victim_run_name: str, config: AdversaryConfig) -> str:
+    """The job's receipt name under receipts/adversary/: `nominal-seed0/b0.5-l1-a0`."""
+    return f"{victim_run_name}/b{config.budget:g}-{config.norm}-a{config.seed}"
+
+
+def victim_run(config: AdversaryConfig, results_dir: Path):
+    """The victim's training run: FINISHED, stage train, in the profile's experiment (StoreError else)."""
+    run = tracking.get_run(config.victim_run_id, results_dir)
+    if run.info.experiment_id != tracking.require_experiment(config.profile, results_dir):
+        raise tracking.StoreError(f"run {config.victim_run_id} is not in the experiment of profile {config.profile!r}")
+    if run.data.tags.get(tracked_run.TAG_STAGE) != "train" or run.info.status != "FINISHED":
+        raise tracking.StoreError(f"run {config.victim_run_id} is not a FINISHED training run")
+    return run
+
+
+def adversary_job(config: AdversaryConfig, results_dir: Path, *, eval_episodes: int, selection_episodes: int,
+                  progress: bool = True, command: str | None = None) -> dict:
+    """Train the adversary of `config` (or take the one its receipt names, if that run is FINISHED with
+    this config), evaluate its victim under it, and return the evaluation's receipt (the job's target)."""
+    victim = victim_run(config, results_dir)
+    job = adversary_job_name(victim.info.run_name, config)
+    trained = receipts.receipt_path(results_dir, config.profile, STAGE, job)
+    adversary = _finished_adversary(trained, config, results_dir) or train_job(config, victim, results_dir, progress, command)
+    attack = AttackConfig(budget=config.budget)
+    cells = [EvalConfig(environment=config.environment, episodes=eval_episodes, attack=attack),
+             EvalConfig(environment=config.environment, episodes=selection_episodes, env_seed=SELECT_ENV_SEED,
+                        attack=attack)]
+    evaluation, = _evaluate(config.profile, cells, results_dir, stage="learned", suffix=f"-b{config.budget:g}",
+                            receipt_name=lambda name: job, agent=None, seed=None, run_id=victim.info.run_id,
+                            receipt_fields={"budget": config.budget, "adversary_run_id": adversary["run_id"]},
+                            progress=progress, command=command)
+    return evaluation
+
+
+def _finished_adversary(path: Path, config: AdversaryConfig, results_dir: Path) -> dict | None:
+    """The adversary receipt at `path` if its run is FINISHED and of this very config (a job killed in its
+    evaluation goes on from there), else None."""
+    if not path.exists():
+        return None
+    try:
+        receipt = receipts.read_receipt(path)
+        run = tracking.get_run(receipt["run_id"], results_dir)
+    except (receipts.ReceiptError, tracking.StoreError):
+        return None
+    fresh = run.info.status == "FINISHED" and receipt.get("config_hash") == config_hash(config)
+    return receipt if fresh and not run.data.tags.get(tracked_run.TAG_SUPERSEDED_BY) else None
+
+
+def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool, command: str | None) -> dict:
+    """Train the adversary inside its tracked run; write and return its receipt."""
+    from study.adversary_training import train_adversary
+
+    victim_tags, victim_name = victim.data.tags, victim.info.run_name
+    experiment_id = tracking.ensure_experiment(config.profile, results_dir)
+    store = tracking.client(results_dir)
+    tags = tracked_run.run_tags(config, STAGE, command or tracked_run.command_line(), **{
+        tracked_run.TAG_AGENT: victim_tags[tracked_run.TAG_AGENT], tracked_run.TAG_SEED: victim_tags[tracked_run.TAG_SEED],
+        tracked_run.TAG_TRAINING_RUN: victim.info.run_id, tracked_run.TAG_PARENT: victim.info.run_id,
+        tracked_run.TAG_ENVIRONMENT: config.environment, tracked_run.TAG_EVAL_BUDGET: str(float(config.budget)),
+        "study.adversary_seed": str(config.seed),
+    })
+    earlier = tracking.finished_runs(config.profile, STAGE, results_dir, training_run_id=victim.info.run_id,
+                                     environment=config.environment, eval_budget=str(float(config.budget)))
+    name = f"{victim_name}/{config.run_name}"
+    with tracked_run.TrackedRun(store, experiment_id, name, tags) as run:
+        tracked_run.supersede(store, earlier, run.run_id)  # left by an earlier attempt of this job
+        tracked_run.log_config(run, config)
+        bar = Progress(None, name, progress)
+
+        def on_episodes(new, env_steps):
+            run.log_metrics([{"victim_return": e.victim_return, "episode_length": e.length,
+                              "attack_delta_norm": e.attack_delta_norm} for e in new], [e.episode for e in new])
+            bar.update([e.victim_return for e in new], env_steps)
+
+        result = train_adversary(config, trained_agent.load_agent(victim.info.run_id, results_dir), on_episodes)
+        bar.close()
+        run.log_metrics([{f"update_{k}": v for k, v in u.items() if k != "update"} for u in result.updates],
+                        [u["update"] for u in result.updates])
+        recent = [e.victim_return for e in result.episodes[-RECENT:]]
+        final_mean = float(np.mean(recent)) if recent else float("nan")
+        run.log_metrics([{"final_victim_return": final_mean, "env_steps": result.env_steps,
+                          "train_seconds": result.seconds, "steps_per_second": result.env_steps / result.seconds}],
+                        [len(result.episodes)])
+        log_table(run, pd.DataFrame([dataclasses.asdict(e) for e in result.episodes]), "episodes.parquet")
+        log_table(run, pd.DataFrame(result.updates), "updates.parquet")
+        tracked_run.save_weights(run, detached_state(result.adversary))
+
+    receipt = {
+        "run_id": run.run_id, "run_name": name, "stage": STAGE, "profile": config.profile,
+        "victim_run_id": victim.info.run_id, "victim": victim_name, "environment": config.environment,
+        "norm": config.norm, "budget": config.budget, "seed": config.seed, "git_commit": tracked_run.git_commit(),
+        "config_hash": config_hash(config), "env_steps": result.env_steps, "episodes": len(result.episodes),
+        "seconds": round(result.seconds, 1), "final_victim_return": round(final_mean, 3) if recent else None,
+    }
+    write_json_atomic(receipts.receipt_path(results_dir, config.profile, STAGE,
+                                            adversary_job_name(victim_name, config)), receipt)
+    print(f"{name}: {result.env_steps:,} steps in {result.seconds:.0f} s "
+          f"({result.env_steps / result.seconds:,.0f} steps/s), last-{RECENT} victim return {final_mean:.1f}",
+          flush=True)
+    return receipt
