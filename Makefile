@@ -50,7 +50,7 @@ STORE := $(R)/store.json
 
 # Goals that need the study's job rules: its targets, or any file of the profile's results
 # folder (one job redone by naming its receipt).
-STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes pushes-jobs
+STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes pushes-jobs learned learned-jobs
 STUDY_FILE_GOALS := $(filter $(R)/%,$(MAKECMDGOALS))
 ifneq ($(filter $(STUDY_GOALS) clean-profile,$(MAKECMDGOALS))$(STUDY_FILE_GOALS),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
@@ -73,7 +73,7 @@ FIGURE_FILES := $(foreach name,convergence histograms-l1 histograms-l2 controls,
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs \
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs \
         fast-path fast-path-jobs faithful faithful-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs \
@@ -245,6 +245,22 @@ $(PUSHES_OUTPUTS) &: $(PUSHES_RECEIPTS) $(R)/sweep_episodes.parquet $(ANALYSIS_C
 
 pushes: $(PUSHES_OUTPUTS) ## the fixed pushes: the worst push of the budget beside MAS, robust vs nominal under it
 	@echo "done: $(R)/pushes.md, $(F)/pushes-directions.png"
+
+# ---- The learned adversaries (docs/method.md, section 13): per trained agent of PROFILE, norm, budget of
+# study/plan.py's LEARNED_BUDGETS and adversary seed, a PPO adversary against the frozen agent, then the
+# agent under it on the test and the selection episodes. A job killed in its evaluation goes on from its adversary.
+LEARNED_OUTPUTS := $(R)/learned.md $(R)/learned.csv $(R)/learned_claims.csv $(R)/learned_episodes.parquet \
+  $(R)/learned_curves.parquet $(F)/learned-curves.png $(F)/learned-curves.pdf
+
+learned-jobs: $(LEARNED_RECEIPTS) ## a learned adversary per trained agent of PROFILE, norm, budget and seed (resumable)
+
+$(LEARNED_OUTPUTS) &: $(LEARNED_RECEIPTS) $(R)/pushes_episodes.parquet $(R)/sweep_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(R)/logs; echo "analysis learned ($(PROFILE)): log in $(R)/logs/analysis-learned.log"
+	@$(call ANALYSIS,learned) --rebuild-snapshot > $(R)/logs/analysis-learned.log 2>&1 \
+	  || $(call show_failure,analysis learned,$(R)/logs/analysis-learned.log)
+
+learned: $(LEARNED_OUTPUTS) ## the strongest attack found (learned adversaries and fixed pushes), the claims under it
+	@echo "done: $(R)/learned.md, $(F)/learned-curves.png"
 endif
 
 # ---- The experiments of study/plan.py's EXPERIMENTS: one job list each, its make rules generated into

@@ -16,6 +16,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
   sweep        results/<p>/sweep.{md,csv}, sweep_episodes.parquet, <figures>/<p>/robustness-curves.{png,pdf}
   pushes       results/<p>/pushes.{md,csv}, pushes_claims.csv, pushes_directions.csv, pushes_episodes.parquet,
                <figures>/<p>/pushes-attacks.{png,pdf}, pushes-directions.{png,pdf} (the fixed pushes; needs the sweep)
+  learned      results/<p>/learned.{md,csv}, learned_claims.csv, learned_episodes.parquet, learned_curves.parquet,
+               <figures>/<p>/learned-curves.{png,pdf} (the learned adversaries; needs the sweep and the pushes)
   rollouts     <figures>/<p>/rollouts-l1.gif, rollouts-l2.gif (2 x 2 animations; needs the store's agents)
   ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
                <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
@@ -106,6 +108,12 @@ def make_parser() -> argparse.ArgumentParser:
     sub.add_argument("--available", action="store_true",
                      help=f"a preliminary look at the budgets whose jobs are all done, written under "
                           f"<results>/{PUSHES_AVAILABLE}/ and <figures>/{PUSHES_AVAILABLE}/")
+    sub = commands.add_parser("learned", help="the learned adversaries beside the fixed pushes: the claims under the "
+                              "strongest attack found (docs/method.md, section 13)")
+    _common(sub, rebuild="rebuild the learned adversaries' snapshots from the store")
+    sub.add_argument("--available", action="store_true",
+                     help=f"a preliminary look at the budgets whose jobs are all done, written under "
+                          f"<results>/{LEARNED_AVAILABLE}/ and <figures>/{LEARNED_AVAILABLE}/")
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
     _common(sub)
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
@@ -429,6 +437,32 @@ def run_pushes(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: 
     return [snapshot, *_write_products(products, tables_dir, figures_out)]
 
 
+LEARNED_AVAILABLE = Path("partial") / "learned-available"
+"""where `analysis learned --available` writes (under the results and the figures folders)"""
+
+
+def run_learned(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool, available: bool = False) -> list[Path]:
+    """The learned adversaries' outputs from their snapshots (episodes and training curves, built from the
+    store when missing or asked for), beside the pushes' and the budget sweep's snapshots, which must exist.
+    available: the budgets whose jobs are all done, from the store, written apart under LEARNED_AVAILABLE."""
+    from analysis import learned, pushes, sweep
+
+    tables_dir = Path(results_dir) / (LEARNED_AVAILABLE if available else "") / profile.name
+    figures_out = Path(figures_dir) / (LEARNED_AVAILABLE if available else "") / profile.name
+    episodes, curves = tables_dir / learned.SNAPSHOT, tables_dir / learned.CURVES
+    needed = [Path(results_dir) / profile.name / sweep.SNAPSHOT, Path(results_dir) / profile.name / pushes.SNAPSHOT]
+    for path in needed:
+        if not path.exists():
+            raise FileNotFoundError(f"{path} is missing: the learned adversaries are read beside the budget sweep and "
+                                    f"the fixed pushes; run `make sweep pushes PROFILE={profile.name}` first")
+    if available or rebuild or not (episodes.exists() and curves.exists()):
+        loader.write_parquet_atomic(learned.load(profile, results_dir, available_only=available), episodes)
+        loader.write_parquet_atomic(learned.adversary_curves(profile, results_dir, available_only=available), curves)
+    products = learned.outputs(pd.read_parquet(episodes), pd.read_parquet(curves), pd.read_parquet(needed[1]),
+                               pd.read_parquet(needed[0]), profile.name, preliminary=available)
+    return [episodes, curves, *_write_products(products, tables_dir, figures_out)]
+
+
 def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path,
                  variant: str = "") -> list[Path]:
     """rollouts-l1.gif and rollouts-l2.gif of the profile's agents of one seed (and ablation arm), from the store.
@@ -478,6 +512,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "pushes":
             for path in run_pushes(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot,
                                    args.available):
+                print(path)
+            return 0
+        if args.command == "learned":
+            for path in run_learned(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot,
+                                    args.available):
                 print(path)
             return 0
         if args.command == "rollouts":

@@ -156,31 +156,32 @@ CLAIMS = {"the attack hurts the nominal agent": "decrease",
 """the claims of section 13 and what each says of its difference (analysis.verdicts.EXPECTS)"""
 
 
-def claims_table(seeds: pd.DataFrame, primary: float) -> pd.DataFrame:
+def claims_table(seeds: pd.DataFrame, primary: float, attack: str = "worst-push", label: str = "worst {norm} push") -> pd.DataFrame:
     """One row per claim, budget and norm: the comparison of section 13 (difference, 95% interval, p,
     Holm over the l1 and l2 rows of one claim and budget) and its verdict; `primary` marks the rows
-    at the primary budget."""
+    at the primary budget. `attack`: the seed table's attack the claims are about, `label` its name
+    in the rows ({norm} filled in): the worst push here, the strongest attack found in analysis/learned.py."""
     rows = []
     for claim, expects in CLAIMS.items():
         for budget in sorted(set(seeds["budget"])):
             group = []
             for norm in NORMS:
                 if claim == "the attack hurts the nominal agent":
-                    left, right = _values(seeds, "nominal", budget, norm, "worst-push"), _values(seeds, "nominal", budget, norm, "none")
+                    left, right = _values(seeds, "nominal", budget, norm, attack), _values(seeds, "nominal", budget, norm, "none")
                     row = verdicts.compare(left, right, paired=True)
-                    sides = (f"nominal, worst {norm} push", "nominal, unattacked")
+                    sides = (f"nominal, {label.format(norm=norm)}", "nominal, unattacked")
                 elif claim == "robust agents are robust to the threat model":
                     robust = f"robust-{norm}"
-                    left, right = _values(seeds, robust, budget, norm, "worst-push"), _values(seeds, "nominal", budget, norm, "worst-push")
+                    left, right = _values(seeds, robust, budget, norm, attack), _values(seeds, "nominal", budget, norm, attack)
                     row = verdicts.compare(left, right)
-                    sides = (f"{robust}, worst {norm} push", f"nominal, worst {norm} push")
+                    sides = (f"{robust}, {label.format(norm=norm)}", f"nominal, {label.format(norm=norm)}")
                 else:  # per agent of every kind: MAS - its worst push, on the same test episodes
-                    gaps = [(_values(seeds, kind, budget, norm, "mas") - _values(seeds, kind, budget, norm, "worst-push")).dropna()
+                    gaps = [(_values(seeds, kind, budget, norm, "mas") - _values(seeds, kind, budget, norm, attack)).dropna()
                             for kind in AGENT_KINDS]
                     left = pd.concat(gaps, ignore_index=True)
                     right = pd.Series(dtype=float)
                     row = verdicts.compare(left)
-                    sides = (f"every agent under mas-{norm}", f"the same agent under its worst {norm} push")
+                    sides = (f"every agent under mas-{norm}", f"the same agent under its {label.format(norm=norm)}")
                 row.update({"claim": claim, "budget": budget, "norm": norm, "primary": budget == primary,
                             "left": sides[0], "right": sides[1], "agents": len(left) if right.empty else f"{len(left)} vs {len(right)}"})
                 group.append(row)

@@ -27,11 +27,6 @@ STAGE = "adversary"
 """the adversary's training runs; their evaluations are stage `learned` (study.receipts.BUDGET_STAGES)"""
 
 
-def adversary_job_name(victim_run_name: str, config: AdversaryConfig) -> str:
-    """The job's receipt name under receipts/adversary/: `nominal-seed0/b0.5-l1-a0`."""
-    return f"{victim_run_name}/b{config.budget:g}-{config.norm}-a{config.seed}"
-
-
 def victim_run(config: AdversaryConfig, results_dir: Path):
     """The victim's training run: FINISHED, stage train, in the profile's experiment (StoreError else)."""
     run = tracking.get_run(config.victim_run_id, results_dir)
@@ -47,7 +42,7 @@ def adversary_job(config: AdversaryConfig, results_dir: Path, *, eval_episodes: 
     """Train the adversary of `config` (or take the one its receipt names, if that run is FINISHED with
     this config), evaluate its victim under it, and return the evaluation's receipt (the job's target)."""
     victim = victim_run(config, results_dir)
-    job = adversary_job_name(victim.info.run_name, config)
+    job = receipts.adversary_cell(victim.info.run_name, config.budget, config.norm, config.seed)
     trained = receipts.receipt_path(results_dir, config.profile, STAGE, job)
     adversary = _finished_adversary(trained, config, results_dir) or train_job(config, victim, results_dir, progress, command)
     attack = AttackConfig(budget=config.budget)
@@ -122,7 +117,7 @@ def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool
         "seconds": round(result.seconds, 1), "final_victim_return": round(final_mean, 3) if recent else None,
     }
     write_json_atomic(receipts.receipt_path(results_dir, config.profile, STAGE,
-                                            adversary_job_name(victim_name, config)), receipt)
+                                            receipts.adversary_cell(victim_name, config.budget, config.norm, config.seed)), receipt)
     print(f"{name}: {result.env_steps:,} steps in {result.seconds:.0f} s "
           f"({result.env_steps / result.seconds:,.0f} steps/s), last-{RECENT} victim return {final_mean:.1f}",
           flush=True)

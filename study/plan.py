@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from study import ablation, released
-from study.config import AGENT_KINDS, PUSH_ENVIRONMENTS, get_profile, job_eval_episodes
-from study.receipts import receipt, snapshot_job, sweep_cell
+from study.config import ADVERSARY_NORMS, AGENT_KINDS, PUSH_ENVIRONMENTS, get_profile, job_eval_episodes
+from study.receipts import adversary_cell, receipt, snapshot_job, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
 """the budget sweep's budgets, as its receipts and run names spell them (analysis.sweep.BUDGETS: as floats)"""
@@ -29,10 +29,15 @@ PUSH_BUDGETS = ("1", "0.5", "0.25", "0.1")
 the study's budget first"""
 PUSH_SELECTION_EPISODES = 20
 """selection episodes (seeds SELECT_ENV_SEED + i) per push, on which an agent's worst push is chosen"""
-TARGETS = ("train", "evaluate", "ablation", "sweep", "pushes")
+LEARNED_CELLS = (("0.25", (0, 1, 2)), ("0.5", (0,)), ("0.1", (0,)))
+"""the learned adversaries' budgets and the adversary seeds at each (docs/method.md, section 13): three at
+the largest budget where the fixed pushes leave the agents landing, one at the budget where a lateral push
+already fells them (does the adversary find as much?) and one at the smallest; about 11.5 job-hours"""
+LEARNED_BUDGETS = tuple(budget for budget, _ in LEARNED_CELLS)
+TARGETS = ("train", "evaluate", "ablation", "sweep", "pushes", "learned")
 """what a plan can be of: the study's training jobs, the study (training and evaluation), the
 ablation, the budget sweep (its jobs and the study's evaluations, which need the training receipts),
-the fixed pushes (their jobs)"""
+the fixed pushes (their jobs), the learned adversaries (theirs)"""
 
 
 @dataclass(frozen=True)
@@ -43,7 +48,7 @@ class Job:
     """run name: kind-seedN; arm/kind-seedN in the ablation; kind-seedN/bB in the sweep"""
     kind: str
     stage: str
-    """train, evaluate or sweep"""
+    """train, evaluate, sweep, pushes or learned"""
     profile: str
     receipt: Path
     log: Path
@@ -56,7 +61,9 @@ class Job:
     seed: int | None = None
     """the training seed of the agent the job trains or evaluates (None where a spec does not say)"""
     budget: str | None = None
-    """the attack budget of a sweep or pushes job, as its argv spells it"""
+    """the attack budget of a sweep, pushes or learned job, as its argv spells it"""
+    adversary_seed: int | None = None
+    """the adversary seed of a learned job"""
 
 
 def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flags: str = "",
@@ -149,6 +156,27 @@ def pushes_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[J
     return jobs
 
 
+def learned_jobs(profile: str, results_dir: Path) -> list[Job]:
+    """A learned adversary per trained agent of the profile, norm, and (budget, adversary seed) of
+    LEARNED_CELLS, each trained for the profile's adversary steps and its victim evaluated under it on the
+    test and the selection episodes (docs/method.md, section 13), as `make learned` runs them; budget by
+    budget, and within one the adversary seeds in turn, so that whatever is finished holds whole cells."""
+    root = Path(results_dir) / profile
+    jobs = []
+    for budget, seeds in LEARNED_CELLS:
+        for seed in seeds:
+            for train in study_jobs(profile, results_dir, stages=("train",)):
+                for norm in ADVERSARY_NORMS:
+                    argv = ("train-adversary", "--profile", profile, "--victim-receipt", str(train.receipt),
+                            "--norm", norm, "--budget", budget, "--seed", str(seed),
+                            "--selection-episodes", str(PUSH_SELECTION_EPISODES))
+                    name = adversary_cell(train.name, budget, norm, seed)
+                    jobs.append(Job(name, train.kind, "learned", profile, Path(receipt(str(results_dir), profile, "learned", name)),
+                                    root / "logs" / "learned" / f"{name.replace('/', '-')}.log", argv, needs=train.receipt,
+                                    seed=train.seed, budget=budget, adversary_seed=seed))
+    return jobs
+
+
 def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", train_flags: str = "",
          eval_flags: str = "") -> list[Job]:
     """The jobs of a make target (TARGETS): `evaluate` is the study's training and evaluation."""
@@ -163,6 +191,8 @@ def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", tr
             profile, results_dir, eval_flags)
     if target == "pushes":
         return pushes_jobs(profile, results_dir, eval_flags)
+    if target == "learned":
+        return learned_jobs(profile, results_dir)
     raise ValueError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
 
 
@@ -282,14 +312,16 @@ def make_rules(results: str, profile: str) -> str:
     (the Makefile defines it); the user's TRAIN_FLAGS / EVAL_FLAGS go where the plan puts them.
     """
     jobs = plan("evaluate", profile, Path(results), train_flags=TRAIN_FLAGS, eval_flags=EVAL_FLAGS)
-    sweep = sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS) + pushes_jobs(profile, Path(results), EVAL_FLAGS)
+    sweep = (sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS) + pushes_jobs(profile, Path(results), EVAL_FLAGS)
+             + learned_jobs(profile, Path(results)))
     receipts_of = lambda stage, kind=None: " ".join(  # noqa: E731
         str(job.receipt) for job in jobs + sweep if job.stage == stage and kind in (None, job.kind))
     lines = [f"# Generated from study/plan.py by `python3 -m study.plan {results} {profile}`; do not edit.", "",
              f"TRAIN_RECEIPTS := {receipts_of('train')}",
              f"EVAL_RECEIPTS := {receipts_of('evaluate')}",
              f"SWEEP_RECEIPTS := {receipts_of('sweep')}",
-             f"PUSHES_RECEIPTS := {receipts_of('pushes')}"]
+             f"PUSHES_RECEIPTS := {receipts_of('pushes')}",
+             f"LEARNED_RECEIPTS := {receipts_of('learned')}"]
     lines += [f"TRAIN_RECEIPTS_{kind} := {receipts_of('train', kind)}" for kind in AGENT_KINDS]
     lines.append("")
     for job in jobs + sweep:

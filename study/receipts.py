@@ -83,6 +83,12 @@ def sweep_cell(run: str, budget) -> str:
     return f"{run}/b{float(budget):g}"
 
 
+def adversary_cell(run: str, budget, norm: str, seed: int) -> str:
+    """The job name of a learned adversary of a training run (`nominal-seed0/b0.5-l1-a0`): its receipt
+    under receipts/adversary/ and its victim's evaluation under it, under receipts/learned/."""
+    return f"{run}/b{float(budget):g}-{norm}-a{seed}"
+
+
 def best_snapshot(name: str) -> str:
     """The job name of the evaluation of a training run's best snapshot (`arm/nominal-seed0/best`)."""
     return snapshot_job(name, "best")

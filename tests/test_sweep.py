@@ -111,3 +111,41 @@ def test_sweep_and_pushes_on_a_smoke_store(tmp_path):
     assert analysis_main(["pushes", "--profile", "smoke", "--results-dir", str(results),
                           "--figures-dir", str(figures)]) == 0
     assert (results / "smoke" / "pushes.md").read_bytes() == page  # from the snapshot, byte for byte
+
+    # the learned adversaries beside the pushes: the jobs of the first budget, a preliminary page, and the
+    # strongest attack of each agent the lower of its worst push and its best adversary on the selection episodes
+    from analysis import learned
+
+    assert analysis_main(["learned", "--profile", "smoke", "--results-dir", str(results), "--figures-dir", str(figures),
+                          "--available"]) == 2
+    budget, seeds = plan.LEARNED_CELLS[0]
+    jobs = [job for job in plan.learned_jobs("smoke", results) if job.budget == budget]
+    assert len(jobs) == len(AGENT_KINDS) * 2 * len(seeds)
+    for job in jobs:
+        assert main([*job.argv, "--env-steps", "8192", "--selection-episodes", "2", "--results-dir", str(results),
+                     "--no-progress"]) == 0
+    receipt = json.loads(jobs[0].receipt.read_text())
+    trained = json.loads((results / "smoke/receipts/adversary" / f"{jobs[0].name}.json").read_text())
+    assert receipt["adversary_run_id"] == trained["run_id"] and receipt["stage"] == "learned"
+    adversary = store.get_run(trained["run_id"])
+    assert adversary.data.tags["mlflow.parentRunId"] == receipt["training_run_id"]  # nested under its victim
+    assert adversary.data.tags["study.environment"] == "learned0-l1"
+    for cell in receipt["environments"].values():
+        assert store.get_run(cell["run_id"]).data.tags["study.adversary_run_id"] == trained["run_id"]
+    assert analysis_main(["learned", "--profile", "smoke", "--results-dir", str(results), "--figures-dir", str(figures)]) == 2
+    assert analysis_main(["learned", "--profile", "smoke", "--results-dir", str(results), "--figures-dir", str(figures),
+                          "--available"]) == 0
+    partial = results / "partial" / "learned-available" / "smoke"
+    assert (partial / "learned.md").read_text().startswith(f"> Preliminary: adversary seeds {budget}: 0, 1, 2 of the plan's ")
+    chosen = learned.best_adversaries(pd.read_parquet(partial / learned.SNAPSHOT))
+    worst = pushes.worst_pushes(pushes.direction_means(episodes))
+    strongest = learned.strongest_attacks(worst[worst["budget"] == float(budget)], chosen)
+    assert len(strongest) == len(AGENT_KINDS) * 2
+    for row in strongest.itertuples():
+        push = worst[(worst["kind"] == row.kind) & (worst["budget"] == row.budget) & (worst["norm"] == row.norm)].iloc[0]
+        best = chosen[(chosen["kind"] == row.kind) & (chosen["norm"] == row.norm)].iloc[0]
+        assert row.selection == min(push["selection"], best["selection"])
+        assert row.test == (best["test"] if best["selection"] < push["selection"] else push["test"])
+    table = pd.read_csv(partial / "learned.csv")
+    assert set(table["attack"]) == set(learned.ATTACKS)
+    assert (figures / "partial" / "learned-available" / "smoke" / "learned-curves.png").stat().st_size > 10_000

@@ -1,0 +1,261 @@
+"""The learned adversaries beside the fixed pushes: the strongest attack of the paper's ball the study
+finds, and the three claims of section 13 read under it (docs/method.md, section 13, planned before
+the runs).
+
+Every trained agent of a profile is attacked by PPO adversaries trained against it (`make
+learned-jobs`: per norm and (budget, adversary seed) of study.plan.LEARNED_CELLS), each
+evaluated on the 100 test and the selection episodes. An agent's learned attack at (budget, norm) is
+its adversary with the lowest selection mean; its strongest attack is the lower, on the selection
+episodes, of that and its worst push (analysis/pushes.py); each endpoint is the test mean. IO:
+`load` and `adversary_curves`; the rest is pure over the tidy tables.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from analysis import pushes, verdicts
+from analysis.figures import KIND_COLORS, style
+from analysis.loader import LoaderError, MissingRunsError, run_episodes
+from study import receipts, tracking
+from study.config import AGENT_KINDS, SELECT_ENV_SEED, Profile
+from study.plan import LEARNED_CELLS, learned_jobs
+
+PLAN_COMMIT = "(set when the plan is committed)"
+"""the commit that recorded this analysis (docs/method.md, section 13) before any of its runs"""
+SNAPSHOT = "learned_episodes.parquet"
+CURVES = "learned_curves.parquet"
+ATTACKS = ("none", "random-full", "mas", "worst-push", "learned", "strongest")
+"""the columns of the attack table: unattacked, random noise of the whole budget, MAS, the worst fixed
+push, the strongest learned adversary, and the stronger of the last two (all chosen on the selection episodes)"""
+CURVE_BIN = 50_000
+"""environment steps per point of the adversaries' learning curves"""
+
+
+def _complete_jobs(profile: Profile, results_dir: Path, available_only: bool) -> list:
+    jobs = learned_jobs(profile.name, Path(results_dir))
+    if available_only:  # the (budget, adversary seed) cells whose every job is done
+        cells = {(job.budget, job.adversary_seed) for job in jobs}
+        whole = {cell for cell in cells if all(job.receipt.exists() for job in jobs if (job.budget, job.adversary_seed) == cell)}
+        if not whole:
+            raise MissingRunsError("no (budget, adversary seed) of study.plan.LEARNED_CELLS has all its learned-adversary "
+                                   f"jobs done; run `make learned-jobs PROFILE={profile.name}`")
+        jobs = [job for job in jobs if (job.budget, job.adversary_seed) in whole]
+    missing = [job.name for job in jobs if not job.receipt.exists()]
+    if missing:
+        raise MissingRunsError(f"{len(missing)} of {len(jobs)} learned-adversary jobs are missing: " + ", ".join(missing[:8])
+                               + (" ..." if len(missing) > 8 else "") + f"; run `make learned-jobs PROFILE={profile.name}`")
+    return jobs
+
+
+def load(profile: Profile, results_dir: Path, available_only: bool = False) -> pd.DataFrame:
+    """Episodes of every agent under each of its adversaries, from the runs the jobs' receipts name:
+    kind, seed, budget, norm, adversary (its seed), episodes ('test' or 'selection'), episode,
+    return_scaled. Refuses unless every job is done; available_only: the budgets whose every job is."""
+    store = tracking.client(results_dir)
+    parts = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for job in _complete_jobs(profile, results_dir, available_only):
+            receipt = receipts.read_receipt(job.receipt)
+            for cell, entry in receipt["environments"].items():
+                environment, _, env_seed = cell.partition("-s")
+                if env_seed and int(env_seed) != SELECT_ENV_SEED:
+                    raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
+                name, norm = environment.rsplit("-", 1)
+                frame = run_episodes(store, entry["run_id"], tmp, f"{job.name} in {cell}")
+                parts.append(frame[["episode", "return_scaled"]].assign(
+                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=norm,
+                    adversary=int(name.removeprefix("learned")), episodes="selection" if env_seed else "test"))
+    frame = pd.concat(parts, ignore_index=True)
+    return frame[["kind", "seed", "budget", "norm", "adversary", "episodes", "episode", "return_scaled"]]
+
+
+def adversary_curves(profile: Profile, results_dir: Path, available_only: bool = False) -> pd.DataFrame:
+    """Every adversary's training curve: kind, seed, budget, norm, adversary, env_steps (the end of each
+    CURVE_BIN-step bin), victim_return_scaled (the mean of the victim's episodes that ended in the bin)."""
+    store = tracking.client(results_dir)
+    parts = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for job in _complete_jobs(profile, results_dir, available_only):
+            receipt = receipts.read_receipt(job.receipt)
+            frame = run_episodes(store, receipt["adversary_run_id"], tmp, f"adversary {job.name}")
+            steps = frame["length"].cumsum()
+            binned = frame.assign(env_steps=(np.ceil(steps / CURVE_BIN) * CURVE_BIN).astype("int64"))
+            curve = binned.groupby("env_steps", as_index=False)["victim_return"].mean()
+            parts.append(curve.assign(victim_return_scaled=curve["victim_return"] / 100.0, kind=job.kind, seed=job.seed,
+                                      budget=float(receipt["budget"]), norm=job.argv[job.argv.index("--norm") + 1],
+                                      adversary=job.adversary_seed))
+    frame = pd.concat(parts, ignore_index=True)
+    return frame[["kind", "seed", "budget", "norm", "adversary", "env_steps", "victim_return_scaled"]]
+
+
+def best_adversaries(learned: pd.DataFrame) -> pd.DataFrame:
+    """load's table -> one row per (kind, seed, budget, norm): the adversary with the lowest selection
+    mean (the first of equal ones), its selection and test means."""
+    means = learned.groupby(["kind", "seed", "budget", "norm", "adversary", "episodes"])["return_scaled"].mean()
+    means = means.unstack("episodes").reset_index()
+    rows = []
+    for key, part in means.groupby(["kind", "seed", "budget", "norm"], sort=False):
+        best = part.loc[part["selection"].idxmin()]
+        rows.append(dict(zip(("kind", "seed", "budget", "norm"), key), adversary=int(best["adversary"]),
+                         selection=best["selection"], test=best["test"]))
+    return pd.DataFrame(rows)
+
+
+def strongest_attacks(worst: pd.DataFrame, learned: pd.DataFrame) -> pd.DataFrame:
+    """The worst pushes (analysis.pushes.worst_pushes) and best adversaries (best_adversaries), one row each
+    per (kind, seed, budget, norm) -> the same rows for the stronger of the two on the selection episodes
+    (the push on equal means): `attack` ('worst-push' or 'learned'), its selection and test means."""
+    keys = ["kind", "seed", "budget", "norm"]
+    both = worst[[*keys, "selection", "test"]].merge(learned[[*keys, "selection", "test"]], on=keys,
+                                                      suffixes=("_push", "_learned"), validate="one_to_one")
+    learned_wins = both["selection_learned"] < both["selection_push"]
+    return both[keys].assign(attack=np.where(learned_wins, "learned", "worst-push"),
+                             selection=np.where(learned_wins, both["selection_learned"], both["selection_push"]),
+                             test=np.where(learned_wins, both["test_learned"], both["test_push"]))
+
+
+def seed_table(reference: pd.DataFrame, worst: pd.DataFrame, learned: pd.DataFrame, strongest: pd.DataFrame) -> pd.DataFrame:
+    """One row per (kind, seed, budget, norm, attack of ATTACKS): the agent's mean over the test episodes,
+    at the budgets the learned adversaries ran."""
+    budgets = set(learned["budget"])
+    columns = ["kind", "seed", "budget", "norm", "test"]
+    parts = [reference[reference["budget"].isin(budgets)]]
+    for attack, frame in (("worst-push", worst), ("learned", learned), ("strongest", strongest)):
+        part = frame[frame["budget"].isin(budgets)][columns]
+        parts.append(part.rename(columns={"test": "mean"}).assign(attack=attack))
+    return pd.concat(parts, ignore_index=True)[["kind", "seed", "budget", "norm", "attack", "mean"]]
+
+
+def attack_table(seeds: pd.DataFrame) -> pd.DataFrame:
+    """analysis.pushes.attack_table over ATTACKS, in their order."""
+    table = pushes.attack_table(seeds)
+    order = {a: i for i, a in enumerate(ATTACKS)}
+    kinds = {k: i for i, k in enumerate(AGENT_KINDS)}
+    table = table.assign(_k=table["kind"].map(kinds), _a=table["attack"].map(order))
+    return table.sort_values(["budget", "norm", "_k", "_a"]).drop(columns=["_k", "_a"]).reset_index(drop=True)
+
+
+def learned_versus_push(seeds: pd.DataFrame) -> pd.DataFrame:
+    """Per (budget, norm): the learned attack minus the worst push, per agent of every kind (a one-sample t
+    over the agents; descriptive: which attack the study's strongest is made of)."""
+    rows = []
+    for (budget, norm), part in seeds.groupby(["budget", "norm"]):
+        wide = part.pivot_table(index=["kind", "seed"], columns="attack", values="mean")
+        gap = (wide["learned"] - wide["worst-push"]).dropna().reset_index(drop=True)
+        row = verdicts.compare(gap)
+        rows.append({"budget": budget, "norm": norm, "agents": len(gap), "difference": row["difference"],
+                     "ci_low": row["ci_low"], "ci_high": row["ci_high"], "p": row["p"]})
+    return pd.DataFrame(rows)
+
+
+def plot_curves(curves: pd.DataFrame) -> Figure:
+    """The adversaries' learning curves: the victim's return against the adversary's environment steps, a
+    line per agent kind (the mean over its agents and adversary seeds); a panel per (norm, budget)."""
+    budgets = sorted(set(curves["budget"]))
+    with style():
+        fig = Figure(figsize=(3.4 * len(budgets), 5.6))
+        axes = fig.subplots(2, len(budgets), sharex=True, sharey=True, squeeze=False)
+        for i, norm in enumerate(pushes.NORMS):
+            for j, budget in enumerate(budgets):
+                ax = axes[i][j]
+                part = curves[(curves["norm"] == norm) & (curves["budget"] == budget)]
+                for kind in AGENT_KINDS:
+                    line = part[part["kind"] == kind].groupby("env_steps")["victim_return_scaled"].mean()
+                    if not line.empty:
+                        ax.plot(line.index / 1e6, line.values, color=KIND_COLORS.get(kind, "black"), label=kind)
+                ax.axhline(0.0, color="grey", linewidth=0.6, linestyle=":")
+                ax.set_title(f"{norm} ball, B = {budget:g}", fontsize=9)
+                if i == 1:
+                    ax.set_xlabel("adversary's environment steps (millions)")
+                if j == 0:
+                    ax.set_ylabel("victim's reward / 100")
+                ax.legend(loc="lower left", fontsize=7)
+        fig.suptitle("The learned adversaries in training: the victim's return per episode "
+                     f"(mean over agents and adversary seeds, bins of {CURVE_BIN:,} steps)", fontsize=9)
+    return fig
+
+
+def _cell(row) -> str:
+    number = lambda value: "-" if not np.isfinite(value) else f"{value:.2f}"  # noqa: E731
+    return f"{number(row.mean)} [{number(row.ci_low)}, {number(row.ci_high)}]"
+
+
+def markdown(table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, versus: pd.DataFrame,
+             curves: pd.DataFrame, primary: float, profile: str, preliminary: bool, episodes_per_agent: int) -> str:
+    """The page: the claims under the strongest attack, the attack table, which attack is the strongest,
+    how far the adversaries got in training."""
+    agents = strongest[["kind", "seed"]].drop_duplicates()
+    budgets = sorted(set(strongest["budget"]))
+    present = curves.groupby("budget")["adversary"].unique()
+    planned = "; ".join(f"{budget}: {', '.join(map(str, seeds))}" for budget, seeds in LEARNED_CELLS)
+    lines = [f"> Preliminary: adversary seeds {'; '.join(f'{b:g}: ' + ', '.join(map(str, sorted(present[b]))) for b in budgets)} "
+             f"of the plan's {planned} (budget: seeds; `python -m analysis learned --available`); "
+             f"`make learned-jobs PROFILE={profile}` runs the rest.", ""] if preliminary else []
+    test_episodes = int(episodes_per_agent)
+    lines += [f"# The strongest attack found inside the paper's ball, profile `{profile}`", "",
+              f"Generated by `make learned PROFILE={profile}` from the runs its receipts name; planned in docs/method.md, "
+              f"section 13 (commit {PLAN_COMMIT}), before its runs. {len(agents)} agents, each attacked at budgets "
+              f"{', '.join(f'{b:g}' for b in budgets)} by the learned adversaries of the plan's cells "
+              "(PPO against the frozen agent, study/adversary_training.py) and by the 16 fixed pushes per norm "
+              "(analysis/pushes.py). Per agent, the learned attack is its adversary with the lowest selection mean, "
+              "and the strongest attack is the lower, on the selection episodes, of that and the worst push; "
+              f"every endpoint is the mean over the {test_episodes} test episodes. Reward / 100; 95% t-intervals over seeds. "
+              f"Figure: `paper_figures/{profile}/learned-curves.png`.", "",
+              f"Primary budget, by the rule of section 13 applied to the strongest attack: "
+              f"{'none' if math.isnan(primary) else f'{primary:g}'}.", "",
+              "## Claims under the strongest attack", "",
+              "| claim | budget | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    number = lambda value, digits=2: "-" if not np.isfinite(value) else f"{value:.{digits}f}"  # noqa: E731
+    ordered = pd.concat([claims[claims["primary"]], claims[~claims["primary"]]])
+    for row in ordered.itertuples():
+        budget = f"**{row.budget:g}** (primary)" if row.primary else f"{row.budget:g}"
+        lines.append(f"| {row.claim} | {budget} | {row.norm} | {row.left} - {row.right} | {row.agents} | "
+                     f"{number(row.difference)} [{number(row.ci_low)}, {number(row.ci_high)}] | {row.test} | "
+                     f"{number(row.p, 3)} ({number(row.p_holm, 3)}) | {row.verdict} |")
+    lines += ["", "## Every agent kind under every attack", "",
+              "| budget | norm | agent | " + " | ".join(ATTACKS) + " |", "|---|---|---|" + "---|" * len(ATTACKS)]
+    for (budget, norm, kind), part in table.groupby(["budget", "norm", "kind"], sort=False):
+        cells = {row.attack: _cell(row) for row in part.itertuples()}
+        lines.append(f"| {budget:g} | {norm} | {kind} | " + " | ".join(cells.get(a, "") for a in ATTACKS) + " |")
+    lines += ["", "## Which attack is the strongest", "",
+              "| budget | norm | agents whose strongest is learned | learned - worst push, per agent [95% CI] |",
+              "|---|---|---|---|"]
+    for row in versus.itertuples():
+        part = strongest[(strongest["budget"] == row.budget) & (strongest["norm"] == row.norm)]
+        lines.append(f"| {row.budget:g} | {row.norm} | {int((part['attack'] == 'learned').sum())} of {len(part)} | "
+                     f"{number(row.difference)} [{number(row.ci_low)}, {number(row.ci_high)}] |")
+    last = curves.sort_values("env_steps").groupby(["kind", "seed", "budget", "norm", "adversary"]).tail(1)
+    first = curves.sort_values("env_steps").groupby(["kind", "seed", "budget", "norm", "adversary"]).head(1)
+    lines += ["", "## The adversaries in training", "",
+              f"The victim's mean return over the first {CURVE_BIN:,} steps of an adversary's training and over its last "
+              "bin, averaged over adversaries:", "", "| budget | norm | first bin | last bin | adversaries |", "|---|---|---|---|---|"]
+    for (budget, norm), part in last.groupby(["budget", "norm"]):
+        start = first[(first["budget"] == budget) & (first["norm"] == norm)]
+        lines.append(f"| {budget:g} | {norm} | {start['victim_return_scaled'].mean():.2f} | "
+                     f"{part['victim_return_scaled'].mean():.2f} | {len(part)} |")
+    return "\n".join(lines) + "\n"
+
+
+def outputs(learned_episodes: pd.DataFrame, curves: pd.DataFrame, push_episodes: pd.DataFrame, sweep: pd.DataFrame,
+            profile: str, preliminary: bool = False) -> dict[str, object]:
+    """learned.md, learned.csv (the attack table), learned_claims.csv, and the curves' figure."""
+    worst = pushes.worst_pushes(pushes.direction_means(push_episodes))
+    learned = best_adversaries(learned_episodes)
+    strongest = strongest_attacks(worst[worst["budget"].isin(set(learned["budget"]))], learned)
+    seeds = seed_table(pushes.reference_means(sweep), worst, learned, strongest)
+    table = attack_table(seeds)
+    primary = pushes.primary_budget(strongest)
+    claims = pushes.claims_table(seeds, primary, attack="strongest", label="strongest {norm} attack")
+    versus = learned_versus_push(seeds)
+    test_episodes = learned_episodes[learned_episodes["episodes"] == "test"].groupby(
+        ["kind", "seed", "budget", "norm", "adversary"]).size().max()
+    return {"learned.md": markdown(table, claims, strongest, versus, curves, primary, profile, preliminary, test_episodes),
+            "learned.csv": table, "learned_claims.csv": claims, "learned-curves": plot_curves(curves)}
