@@ -27,7 +27,7 @@ from study import receipts, tracking
 from study.config import AGENT_KINDS, SELECT_ENV_SEED, Profile
 from study.plan import LEARNED_CELLS, learned_jobs
 
-PLAN_COMMIT = "(set when the plan is committed)"
+PLAN_COMMIT = "0da5963"
 """the commit that recorded this analysis (docs/method.md, section 13) before any of its runs"""
 SNAPSHOT = "learned_episodes.parquet"
 CURVES = "learned_curves.parquet"
