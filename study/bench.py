@@ -7,7 +7,8 @@ agent (recipe authors-head, the defaults) and for the authors' whole agent (reci
 whose update dominates its time; both also with autograd's backward instead of the hand-written gradient (`--ppo.gradients autograd`, the same
 bits), whose speed-up they show, and with the fast update path (`--ppo.update-path fast`, other last
 bits: study/fast_update.py), nominal and robust-l1 for the authors' agent, nominal and robust-l2 for
-the study's. Measurements are interleaved in several short rounds (raw,
+the study's; and the learned adversary's training (study/adversary_training.py) with the shares of its
+time in the environments and in its victim's forward passes. Measurements are interleaved in several short rounds (raw,
 nominal, robust-l1, robust-l2, nominal with autograd, authors, authors with autograd, raw, ...)
 so that a drift of the machine's speed hits every figure alike; each ratio is taken within a
 round and reported as its median and range over the rounds. Results are written to
@@ -89,6 +90,55 @@ def training_steps_per_s(config: RunConfig, steps: int) -> tuple[float, float]:
     return (last_steps - first_steps) / seconds, (last_steps - first_steps) / (seconds - (last_env - first_env))
 
 
+class _TimedVictim:
+    """A frozen victim whose forward passes are timed (the learned adversary's rollout makes one a step)."""
+
+    seconds = 0.0
+
+    def __init__(self, agent):
+        self._distribution = agent.frozen_distribution()
+
+    def distribution(self, obs):
+        start = time.perf_counter()
+        try:
+            return self._distribution(obs)
+        finally:
+            _TimedVictim.seconds += time.perf_counter() - start
+
+
+def adversary_steps_per_s(steps: int) -> dict[str, float]:
+    """The learned adversary's training (study/adversary_training.py, its recipe) against a fresh victim of the
+    study's recipe over its first `steps` environment steps: steps per second, and the shares of its time
+    spent stepping the environments and in the victim's forward passes (the rest: its own rollout and update)."""
+    import study.adversary_training
+    from study.adversary_training import train_adversary
+    from study.agent import ActorCritic
+    from study.config import ADVERSARY_RECIPE, AdversaryConfig, build_config
+
+    marks: list[tuple[int, float, float, float]] = []
+
+    def on_episodes(_, env_steps):
+        marks.append((env_steps, time.perf_counter(), _TimedLanderVector.seconds, _TimedVictim.seconds))
+        if env_steps >= steps:
+            raise _Enough
+
+    torch.manual_seed(0)
+    victim = _TimedVictim(ActorCritic.from_config(RunConfig()))
+    config = build_config(AdversaryConfig, {**ADVERSARY_RECIPE, "env_steps": 10**9})
+    study.adversary_training.make_vector_env = lambda env_config: _TimedLanderVector(
+        env_config.env_id, env_config.num_envs, lander_step=env_config.lander_step)
+    try:
+        train_adversary(config, victim, on_episodes)
+    except _Enough:
+        pass
+    finally:
+        study.adversary_training.make_vector_env = make_vector_env
+    (first_steps, first_time, first_env, first_victim), (last_steps, last_time, last_env, last_victim) = marks[0], marks[-1]
+    seconds = last_time - first_time
+    return {"whole": (last_steps - first_steps) / seconds, "env_share": (last_env - first_env) / seconds,
+            "victim_share": (last_victim - first_victim) / seconds}
+
+
 def _recipe(name: str, agent: str, **flags) -> RunConfig:
     from study.config import build_config, with_recipe
 
@@ -123,7 +173,10 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         configs["nominal"].env, lander_step="gymnasium"))
     measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium_step", "raw_gymnasium", *configs)}
     outside_env = {key: [] for key in configs}  # steps per second of training's own time
+    adversary: dict[str, list[float]] = {"whole": [], "env_share": [], "victim_share": []}
     for _ in range(rounds):
+        for key, value in adversary_steps_per_s(steps).items():
+            adversary[key].append(value)
         measured["raw"].append(raw_env_steps_per_s(configs["nominal"], steps))
         measured["raw_gymnasium_step"].append(raw_env_steps_per_s(gymnasium_step, steps))
         measured["raw_gymnasium"].append(raw_env_steps_per_s(configs["nominal"], steps, gymnasium=True))
@@ -174,6 +227,12 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         # the same path on the study's own recipe (minibatch 1,024: its update was never the bottleneck)
         "train_nominal_fast_vs_raw_env": _spread(ratio("nominal_fast", "raw")),
         "train_robust_l2_fast_vs_nominal_fast_cost": _spread(ratio("nominal_fast", "robust_l2_fast")),
+        # the learned adversary (study/adversary_training.py) against a victim of the study's recipe: its
+        # steps per second and where its time goes (the rest is its own rollout and PPO update)
+        "train_adversary_steps_per_s": _spread(adversary["whole"], 0),
+        "train_adversary_vs_nominal_fast": _spread([a / n for a, n in zip(adversary["whole"], measured["nominal_fast"])]),
+        "train_adversary_env_share": _spread(adversary["env_share"]),
+        "train_adversary_victim_forward_share": _spread(adversary["victim_share"]),
     }
     path = Path(results_dir) / "bench.json"
     write_json_atomic(path, {**numbers, "num_envs": configs["nominal"].env.num_envs, "steps_per_measurement": steps,

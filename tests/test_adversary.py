@@ -130,3 +130,59 @@ def test_a_trained_adversary_lowers_its_victims_return_an_untrained_one_does_not
     assert unattacked > 150  # the victim lands
     assert abs(under_untrained - unattacked) < 50  # an untrained adversary's mean output is ~0: little harm
     assert under_trained < unattacked - 150, (unattacked, under_untrained, under_trained)
+
+
+def test_a_killed_adversary_job_leaves_no_receipt_and_no_run_the_analysis_reads(tmp_path):
+    """SIGKILL in the adversary's training: no receipt, its run never FINISHED; the job again (as make
+    would run it) trains a new adversary and names only it; killed in its evaluation, the job goes on
+    from the adversary it trained."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from helpers import clean_env
+    from study import tracking
+    from study.cli import main
+
+    results = tmp_path / "results"
+    assert main(["train", "--agent", "nominal", "--profile", "smoke", "--episodes", "4", "--results-dir", str(results),
+                 "--no-progress"]) == 0
+    victim = results / "smoke/receipts/train/nominal-seed0.json"
+    argv = ["train-adversary", "--profile", "smoke", "--victim-receipt", str(victim), "--budget", "0.5",
+            "--selection-episodes", "2", "--results-dir", str(results), "--no-progress"]
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen([sys.executable, "-m", "study", *argv, "--env-steps", str(10**8)], cwd=root,
+                            env=clean_env(), start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    store = tracking.client(results)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # until the adversary has logged curves
+            runs = store.search_runs([tracking.require_experiment("smoke", results)], "tags.`study.stage` = 'adversary'")
+            if runs and store.get_metric_history(runs[0].info.run_id, "victim_return"):
+                break
+            time.sleep(0.5)
+        else:
+            raise AssertionError("the adversary logged nothing in 120 s")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    job = "nominal-seed0/b0.5-l1-a0"
+    assert not (results / f"smoke/receipts/learned/{job}.json").exists()
+    assert not (results / f"smoke/receipts/adversary/{job}.json").exists()
+    killed = runs[0].info.run_id
+    assert store.get_run(killed).info.status == "RUNNING"
+    assert main(argv) == 0
+    receipt = json.loads((results / f"smoke/receipts/learned/{job}.json").read_text())
+    trained = json.loads((results / f"smoke/receipts/adversary/{job}.json").read_text())
+    assert receipt["adversary_run_id"] == trained["run_id"] != killed
+    assert [run.info.run_id for run in tracking.finished_runs("smoke", "adversary", results)] == [trained["run_id"]]
+    # killed in its evaluation (its learned receipt gone): the job again evaluates the same adversary
+    (results / f"smoke/receipts/learned/{job}.json").unlink()
+    assert main(argv) == 0
+    again = json.loads((results / f"smoke/receipts/learned/{job}.json").read_text())
+    assert again["adversary_run_id"] == trained["run_id"]
+    assert len(tracking.finished_runs("smoke", "learned", results)) == 2  # the first evaluation's runs superseded
