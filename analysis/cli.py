@@ -120,6 +120,9 @@ def make_parser() -> argparse.ArgumentParser:
     sub.add_argument("--env-seed", type=int, default=EvalConfig.env_seed,
                      help=f"environment seed of every panel (default: {EvalConfig.env_seed}, the evaluation's first)")
     sub.add_argument("--variant", default="", help="an ablation arm (with --profile ablation), e.g. authors-head")
+    sub.add_argument("--learned-budget", type=float, metavar="B",
+                     help="instead of MAS, each agent under its own learned adversary (seed 0) of budget B: "
+                          "rollouts-learned-<norm>-b<B>.gif (make learned-jobs first)")
     for name, helped in (("released", "the authors' released agent: its table, the calibration, the robust arms"),
                          ("ablation", "the ablation's tables, diagnostics and training curves"),
                          ("fast-path", "does the fast update path learn as the reference does (docs/method.md, section 11)"),
@@ -464,8 +467,9 @@ def run_learned(profile: Profile, results_dir: Path, figures_dir: Path, rebuild:
 
 
 def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path,
-                 variant: str = "") -> list[Path]:
-    """rollouts-l1.gif and rollouts-l2.gif of the profile's agents of one seed (and ablation arm), from the store.
+                 variant: str = "", learned_budget: float | None = None) -> list[Path]:
+    """rollouts-l1.gif and rollouts-l2.gif of the profile's agents of one seed (and ablation arm), from the store;
+    with `learned_budget`, rollouts-learned-<norm>-b<B>.gif: each agent under its own learned adversary of seed 0.
 
     A norm whose robust agent was not trained (an ablation arm without robust-l2) is left out, with a note.
     """
@@ -487,8 +491,20 @@ def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir:
         if norm not in norms:
             print(f"note: no robust-{norm} agent of seed {seed}: rollouts-{norm}.gif not made", file=sys.stderr)
     out_dir = Path(figures_dir) / profile.name / (variant or "")
-    files = {out_dir / f"rollouts-{norm}.gif": rollout_gif(agents["nominal"], agents[f"robust-{norm}"], norm,
-                                                          env_seed=env_seed) for norm in norms}
+    if learned_budget is not None:  # each agent under the adversary trained against it
+        training_runs = {kind: receipts.read_receipt(Path(receipts.receipt(str(results_dir), profile.name, "train",
+                                                                           f"{kind}-seed{seed}")))["run_id"] for kind in agents}
+        files = {}
+        for norm in norms:
+            adversaries = tuple(trained_agent.load_adversary(trained_agent.find_adversary(
+                profile.name, training_runs[kind], f"learned0-{norm}", learned_budget, results_dir).info.run_id, results_dir)
+                for kind in ("nominal", f"robust-{norm}"))
+            files[out_dir / f"rollouts-learned-{norm}-b{learned_budget:g}.gif"] = rollout_gif(
+                agents["nominal"], agents[f"robust-{norm}"], norm, env_seed=env_seed, adversaries=adversaries,
+                budget=learned_budget)
+    else:
+        files = {out_dir / f"rollouts-{norm}.gif": rollout_gif(agents["nominal"], agents[f"robust-{norm}"], norm,
+                                                              env_seed=env_seed) for norm in norms}
     for path, data in files.items():
         write_bytes_atomic(path, data)
     return list(files)
@@ -521,7 +537,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "rollouts":
             for path in run_rollouts(get_profile(args.profile), args.seed, args.env_seed, args.results_dir,
-                                     args.figures_dir, args.variant):
+                                     args.figures_dir, args.variant, args.learned_budget):
                 print(path)
             return 0
         experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,

@@ -17,6 +17,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from study.adversarial import make_attack
+from study.adversary import LearnedAttack
 from study.config import AttackConfig, EnvConfig, EvalConfig
 
 TILE = (240, 160)
@@ -30,22 +31,33 @@ FRAME_MS = 80
 
 def rollout_frames(agent, environment: str, *, env_id: str = EnvConfig.env_id, env_seed: int = EvalConfig.env_seed,
                    policy_seed: int = 0, max_steps: int = MAX_STEPS, every: int = EVERY,
-                   attack: AttackConfig = AttackConfig()) -> tuple[list[np.ndarray], float]:
-    """One episode of `agent` in `environment` ('nominal' or 'mas-l1', ...): (frames, return).
+                   attack: AttackConfig = AttackConfig(), learned=None) -> tuple[list[np.ndarray], float]:
+    """One episode of `agent` in `environment` ('nominal', 'mas-l1', ... or 'learnedK-lp' with the trained
+    adversary `learned`): (frames, return).
 
-    Actions are sampled as in the evaluation; the MAS attack is the evaluation's. Frames are the
-    environment's rgb_array images at steps 0, every, 2 every, ... and the last step.
+    Actions are sampled as in the evaluation; the attacks are the evaluation's, at attack.budget. Frames
+    are the environment's rgb_array images at steps 0, every, 2 every, ... and the last step.
     """
     env = gym.make(env_id, render_mode="rgb_array")
     generator = torch.Generator().manual_seed(policy_seed)
-    adversary = None if environment == "nominal" else make_attack("mas", environment.split("-")[-1], attack)
+    norm = environment.split("-")[-1]
+    if environment == "nominal":
+        adversary = None
+    elif environment.startswith("learned"):
+        adversary = LearnedAttack(learned, norm, attack.budget, env.spec.max_episode_steps)
+    else:
+        adversary = make_attack("mas", norm, attack)
     obs, _ = env.reset(seed=env_seed)
+    if hasattr(adversary, "observe"):
+        adversary.observe(obs[None], reset=True)
     frames, total = [env.render()], 0.0
     for step in range(1, max_steps + 1):
         mean, std = agent.distribution(torch.as_tensor(obs[None], dtype=torch.float32))
         action = mean + std * torch.randn(mean.shape, generator=generator)
         executed = action if adversary is None else adversary(action, mean, std).action
         obs, reward, terminated, truncated, _ = env.step(executed[0].numpy())
+        if hasattr(adversary, "observe"):
+            adversary.observe(obs[None], reset=False)
         total += float(reward)
         done = terminated or truncated
         if step % every == 0 or done:
@@ -85,11 +97,15 @@ def gif_bytes(frames: list[Image.Image], frame_ms: int = FRAME_MS) -> bytes:
 
 
 def rollout_gif(nominal_agent, robust_agent, norm: str, *, env_seed: int = EvalConfig.env_seed, env_id: str = EnvConfig.env_id,
-                max_steps: int = MAX_STEPS) -> bytes:
-    """The 2 x 2 animation of one norm: rows nominal / robust agent, columns nominal / attacked env."""
+                max_steps: int = MAX_STEPS, adversaries: tuple | None = None, budget: float = AttackConfig.budget) -> bytes:
+    """The 2 x 2 animation of one norm: rows nominal / robust agent, columns nominal / attacked env: MAS,
+    or with `adversaries` (each agent's own trained adversary, in the same order) the learned one, at `budget`."""
     panels = []
-    for name, agent in (("nominal", nominal_agent), (f"robust-{norm}", robust_agent)):
-        for environment in ("nominal", f"mas-{norm}"):
-            frames, total = rollout_frames(agent, environment, env_id=env_id, env_seed=env_seed, max_steps=max_steps)
-            panels.append((frames, f"{name} agent, {environment} env: {total / 100:.2f}"))
+    attacked = f"mas-{norm}" if adversaries is None else f"learned0-{norm}"
+    for (name, agent), learned in zip((("nominal", nominal_agent), (f"robust-{norm}", robust_agent)), adversaries or (None, None)):
+        for environment in ("nominal", attacked):
+            frames, total = rollout_frames(agent, environment, env_id=env_id, env_seed=env_seed, max_steps=max_steps,
+                                           attack=AttackConfig(budget=budget), learned=learned)
+            label = environment if environment == "nominal" or adversaries is None else f"its adversary ({norm}, B {budget:g})"
+            panels.append((frames, f"{name} agent, {label}: {total / 100:.2f}"))
     return gif_bytes(grid_frames(panels))

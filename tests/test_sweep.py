@@ -149,3 +149,8 @@ def test_sweep_and_pushes_on_a_smoke_store(tmp_path):
     table = pd.read_csv(partial / "learned.csv")
     assert set(table["attack"]) == set(learned.ATTACKS)
     assert (figures / "partial" / "learned-available" / "smoke" / "learned-curves.png").stat().st_size > 10_000
+    # rollouts of the agents under their own adversaries
+    assert analysis_main(["rollouts", "--profile", "smoke", "--results-dir", str(results), "--figures-dir", str(figures),
+                          "--learned-budget", budget]) == 0
+    gif = figures / "smoke" / f"rollouts-learned-l2-b{budget}.gif"
+    assert gif.read_bytes()[:6] == b"GIF89a"
