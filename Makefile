@@ -376,9 +376,9 @@ import: | $(NEED_PY) ## load results/PROFILE/exported-runs/ into the store (a fr
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
 	$(PY) -m study import --profile $(PROFILE) --results-dir $(RESULTS)$(if $(FULL_HISTORY), --full-history)
 
-status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE, time spent and an estimate of the time left
+status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE (PART=sweep, pushes, learned: those jobs), time spent and left
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
-	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS)
+	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS)$(if $(PART), --part $(PART))
 
 # The runs stay in MLflow: retraining then adds a second FINISHED run of the same config, which
 # the analysis refuses as a duplicate until one of them is deleted (in the UI). Only what git does

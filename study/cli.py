@@ -17,6 +17,7 @@ from study.config import (ADVERSARY_RECIPE, AGENT_KINDS, EVAL_ENVIRONMENTS, Adve
                           build_config, field_docs, get_profile, with_recipe)
 from study.oneline import OneLineParser
 from study.receipts import BUDGET_STAGES, ReceiptError, read_receipt
+from study.status import PARTS
 from study.tracked_run import command_line
 from study.tracking import DEFAULT_RESULTS, StoreError
 
@@ -163,6 +164,9 @@ def make_parser() -> argparse.ArgumentParser:
     status = commands.add_parser("status", help="jobs done, running and missing, time spent and left")
     status.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
     status.add_argument("--line", action="store_true", help="one line: jobs done and the time left")
+    status.add_argument("--part", choices=tuple(PARTS), default="study",
+                        help="which jobs of a study profile: the study itself (default), the budget sweep, the fixed "
+                             "pushes or the learned adversaries")
     common(status)
 
     bench = commands.add_parser("bench", help="environment and training throughput, to results/bench.json")
@@ -275,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.profile != "ablation":
                 get_profile(args.profile)
-            print(report(args.profile, args.results_dir, one_line=args.line))
+            print(report(args.profile, args.results_dir, one_line=args.line, part=args.part))
             return 0
         if args.command == "bench":
             from study.bench import run_bench

@@ -17,14 +17,22 @@ import time
 from pathlib import Path
 
 from study import plan
+from study.config import ConfigError
 from study.plan import Job
 from study.receipts import receipts_root
 
 RUNNING_WINDOW = 120.0  # seconds since a log last changed for its job to count as running
-STAGES = ("train", "evaluate")
+PARTS = {"study": lambda profile, results_dir: plan.study_jobs(profile, results_dir),
+         "sweep": plan.sweep_jobs, "pushes": plan.pushes_jobs, "learned": plan.learned_jobs}
+"""the parts of a study profile `status --part` reports on: the study itself (training and evaluation), the
+budget sweep, the fixed pushes, the learned adversaries (study/plan.py's job lists)"""
 
 
-def jobs(profile: str, results_dir: Path) -> list[Job]:
+def jobs(profile: str, results_dir: Path, part: str = "study") -> list[Job]:
+    if part != "study":
+        if profile in ("ablation", "released", *plan.EXPERIMENTS):
+            raise ConfigError(f"--part {part}: the parts are of a study profile, not of {profile!r}")
+        return PARTS[part](profile, results_dir)
     if profile == "ablation":
         return plan.ablation_jobs(results_dir)
     if profile == "released":
@@ -52,8 +60,15 @@ def _state(job: Job, now: float) -> str:
 
 
 def _duration(job: Job, receipt: Path | None = None) -> float | None:
+    """The seconds a job's receipt records; a learned-adversary job's are its evaluation's plus its
+    adversary's training (receipts/adversary/ beside receipts/learned/)."""
+    receipt = receipt or job.receipt
     try:
-        return float(json.loads((receipt or job.receipt).read_text())["seconds"])
+        seconds = float(json.loads(receipt.read_text())["seconds"])
+        if job.stage == "learned":
+            trained = Path(str(receipt).replace("/receipts/learned/", "/receipts/adversary/"))
+            seconds += float(json.loads(trained.read_text())["seconds"])
+        return seconds
     except (OSError, ValueError, KeyError):
         return None
 
@@ -95,11 +110,12 @@ def committed_jobs(profile: str, results_dir: Path) -> int:
 
 
 def report(profile: str, results_dir: Path, cores: int | None = None, now: float | None = None,
-           one_line: bool = False) -> str:
-    """The status text of a profile (or the ablation); one_line: its first and last lines, joined."""
+           one_line: bool = False, part: str = "study") -> str:
+    """The status text of a profile (or the ablation), or of one part of PARTS of a study profile; one_line:
+    its first and last lines, joined."""
     now = time.time() if now is None else now
     cores = cores or len(os.sched_getaffinity(0))
-    all_jobs = jobs(profile, results_dir)
+    all_jobs = jobs(profile, results_dir, part)
     states = {job: _state(job, now) for job in all_jobs}
     durations = {job: _duration(job) for job in all_jobs if states[job] == "done"}
     # a fresh clone has no receipts of its own: the committed runs' receipts say how long each job took
@@ -107,13 +123,14 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
     importable = sum(value is not None for value in committed.values())
     scaled = {job: _scaled_committed_duration(job, results_dir) for job, value in committed.items() if value is None}
     by_committed = by_scaled = False
-    lines = [f"{profile}: {sum(s == 'done' for s in states.values())} of {len(all_jobs)} jobs done"
+    lines = [f"{profile}{'' if part == 'study' else f' {part}'}: {sum(s == 'done' for s in states.values())} of "
+             f"{len(all_jobs)} jobs done"
              + (f"; {importable} not done here are committed (results/{profile}/exported-runs): `make import "
                 f"PROFILE={profile}` loads their runs, no training" if importable else "")]
     left = 0.0
     unknown: list[str] = []  # stages with jobs to do and none finished to time them by
     proxied: list[str] = []  # kinds with jobs to do and none finished: timed by their stage's other kinds
-    for stage in STAGES:
+    for stage in dict.fromkeys(job.stage for job in all_jobs):  # in the order of the job list
         stage_jobs = [job for job in all_jobs if job.stage == stage]
         counts = {state: sum(states[job] == state for job in stage_jobs) for state in ("done", "running", "missing")}
         spent = sum(d for job, d in durations.items() if job.stage == stage and d is not None)

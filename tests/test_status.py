@@ -108,3 +108,22 @@ def test_the_released_agents_jobs_and_an_arms_robust_job_timed_by_its_other_robu
     # no robust-l2 job of the paper-length arm finished: its robust-l1 jobs (7,000 s) time its 3
     # trainings, not the robust-l2 jobs of the short arms (60 s); 6 evaluations of 60 s
     assert len(left_out) == 9 and "time left: about 178 min on 2 cores" in text
+
+
+def test_a_part_of_the_study_and_a_learned_job_timed_by_its_adversary_and_its_evaluation(tmp_path, capsys):
+    from study import plan
+
+    jobs = plan.learned_jobs("smoke", tmp_path)
+    done = jobs[0]
+    done.receipt.parent.mkdir(parents=True)
+    done.receipt.write_text(json.dumps({"training_run_id": "x", "seconds": 20.0}))
+    trained = tmp_path / "smoke" / "receipts" / "adversary" / f"{done.name}.json"
+    trained.parent.mkdir(parents=True)
+    trained.write_text(json.dumps({"run_id": "a", "seconds": 100.0}))
+    text = report("smoke", tmp_path, cores=2, part="learned")
+    assert text.splitlines()[0] == f"smoke learned: 1 of {len(jobs)} jobs done"
+    assert "learned   done   1" in text and "time spent     2.0 min" in text  # 100 s training + 20 s evaluation
+    assert f"time left: roughly {(len(jobs) - 1) * 120 / 2 / 60:.0f} min on 2 cores" in text
+    assert report("smoke", tmp_path, cores=2).splitlines()[0] == "smoke: 0 of 6 jobs done"  # the study's own jobs
+    assert main(["status", "--profile", "ablation", "--part", "pushes", "--results-dir", str(tmp_path)]) == 2
+    assert "parts are of a study profile" in capsys.readouterr().err
