@@ -182,11 +182,6 @@ def plot_curves(curves: pd.DataFrame) -> Figure:
     return fig
 
 
-def _cell(row) -> str:
-    number = lambda value: "-" if not np.isfinite(value) else f"{value:.2f}"  # noqa: E731
-    return f"{number(row.mean)} [{number(row.ci_low)}, {number(row.ci_high)}]"
-
-
 def markdown(table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, versus: pd.DataFrame,
              curves: pd.DataFrame, primary: float, profile: str, preliminary: bool, episodes_per_agent: int) -> str:
     """The page: the claims under the strongest attack, the attack table, which attack is the strongest,
@@ -210,20 +205,11 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame,
               f"Figure: `paper_figures/{profile}/learned-curves.png`.", "",
               f"Primary budget, by the rule of section 13 applied to the strongest attack: "
               f"{'none' if math.isnan(primary) else f'{primary:g}'}.", "",
-              "## Claims under the strongest attack", "",
-              "| claim | budget | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    number = lambda value, digits=2: "-" if not np.isfinite(value) else f"{value:.{digits}f}"  # noqa: E731
-    ordered = pd.concat([claims[claims["primary"]], claims[~claims["primary"]]])
-    for row in ordered.itertuples():
-        budget = f"**{row.budget:g}** (primary)" if row.primary else f"{row.budget:g}"
-        lines.append(f"| {row.claim} | {budget} | {row.norm} | {row.left} - {row.right} | {row.agents} | "
-                     f"{number(row.difference)} [{number(row.ci_low)}, {number(row.ci_high)}] | {row.test} | "
-                     f"{number(row.p, 3)} ({number(row.p_holm, 3)}) | {row.verdict} |")
+              "## Claims under the strongest attack", "", *pushes.claims_markdown(claims)]
     lines += ["", "## Every agent kind under every attack", "",
               "| budget | norm | agent | " + " | ".join(ATTACKS) + " |", "|---|---|---|" + "---|" * len(ATTACKS)]
     for (budget, norm, kind), part in table.groupby(["budget", "norm", "kind"], sort=False):
-        cells = {row.attack: _cell(row) for row in part.itertuples()}
+        cells = {row.attack: pushes.format_interval(row) for row in part.itertuples()}
         lines.append(f"| {budget:g} | {norm} | {kind} | " + " | ".join(cells.get(a, "") for a in ATTACKS) + " |")
     lines += ["", "## Which attack is the strongest", "",
               "| budget | norm | agents whose strongest is learned | learned - worst push, per agent [95% CI] |",
@@ -231,7 +217,7 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame,
     for row in versus.itertuples():
         part = strongest[(strongest["budget"] == row.budget) & (strongest["norm"] == row.norm)]
         lines.append(f"| {row.budget:g} | {row.norm} | {int((part['attack'] == 'learned').sum())} of {len(part)} | "
-                     f"{number(row.difference)} [{number(row.ci_low)}, {number(row.ci_high)}] |")
+                     f"{pushes.format_number(row.difference)} [{pushes.format_number(row.ci_low)}, {pushes.format_number(row.ci_high)}] |")
     last = curves.sort_values("env_steps").groupby(["kind", "seed", "budget", "norm", "adversary"]).tail(1)
     first = curves.sort_values("env_steps").groupby(["kind", "seed", "budget", "norm", "adversary"]).head(1)
     lines += ["", "## The adversaries in training", "",

@@ -279,12 +279,25 @@ def plot_directions(directions: pd.DataFrame) -> Figure:
     return fig
 
 
-def _number(value: float, digits: int = 2) -> str:
+def format_number(value: float, digits: int = 2) -> str:
     return "-" if not np.isfinite(value) else f"{value:.{digits}f}"
 
 
-def _cell(row) -> str:
-    return f"{_number(row.mean)} [{_number(row.ci_low)}, {_number(row.ci_high)}]"
+def format_interval(row) -> str:
+    return f"{format_number(row.mean)} [{format_number(row.ci_low)}, {format_number(row.ci_high)}]"
+
+
+def claims_markdown(claims: pd.DataFrame) -> list[str]:
+    """claims_table as the lines of a markdown table, the primary budget's rows first."""
+    lines = ["| claim | budget | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    ordered = pd.concat([claims[claims["primary"]], claims[~claims["primary"]]])
+    for row in ordered.itertuples():
+        budget = f"**{row.budget:g}** (primary)" if row.primary else f"{row.budget:g}"
+        lines.append(f"| {row.claim} | {budget} | {row.norm} | {row.left} - {row.right} | {row.agents} | "
+                     f"{format_number(row.difference)} [{format_number(row.ci_low)}, {format_number(row.ci_high)}] | {row.test} | "
+                     f"{format_number(row.p, 3)} ({format_number(row.p_holm, 3)}) | {row.verdict} |")
+    return lines
 
 
 def markdown(table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, primary: float, profile: str) -> str:
@@ -322,19 +335,11 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, pri
                   + ".", ""]
     lines += [f"Primary budget, by the rule of section 13: {'none' if math.isnan(primary) else f'{primary:g}'}. "
               "Directions are angles from +main engine (0) towards +lateral (90).", "",
-              "## Claims", "",
-              "| claim | budget | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    ordered = pd.concat([claims[claims["primary"]], claims[~claims["primary"]]])
-    for row in ordered.itertuples():
-        budget = f"**{row.budget:g}** (primary)" if row.primary else f"{row.budget:g}"
-        lines.append(f"| {row.claim} | {budget} | {row.norm} | {row.left} - {row.right} | {row.agents} | "
-                     f"{_number(row.difference)} [{_number(row.ci_low)}, {_number(row.ci_high)}] | {row.test} | "
-                     f"{_number(row.p, 3)} ({_number(row.p_holm, 3)}) | {row.verdict} |")
+              "## Claims", "", *claims_markdown(claims)]
     lines += ["", "## Every agent kind under every attack of the budget", "",
               "| budget | norm | agent | unattacked | random-full | MAS | worst push |", "|---|---|---|---|---|---|---|"]
     for (budget, norm, kind), part in table.groupby(["budget", "norm", "kind"], sort=False):
-        cells = {row.attack: _cell(row) for row in part.itertuples()}
+        cells = {row.attack: format_interval(row) for row in part.itertuples()}
         lines.append(f"| {budget:g} | {norm} | {kind} | " + " | ".join(cells.get(a, "") for a in ATTACKS) + " |")
     inflation = (worst["test"] - worst["test_min"]).mean()
     lines += ["", "## The choice on the selection episodes", "",
