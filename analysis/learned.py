@@ -78,7 +78,7 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
 
 def adversary_curves(profile: Profile, results_dir: Path, available_only: bool = False) -> pd.DataFrame:
     """Every adversary's training curve: kind, seed, budget, norm, adversary, env_steps (the end of each
-    CURVE_BIN-step bin), victim_return_scaled (the mean of the victim's episodes that ended in the bin)."""
+    whole CURVE_BIN-step bin), victim_return_scaled (the mean of the victim's episodes that ended in the bin)."""
     store = tracking.client(results_dir)
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -87,7 +87,8 @@ def adversary_curves(profile: Profile, results_dir: Path, available_only: bool =
             frame = run_episodes(store, receipt["adversary_run_id"], tmp, f"adversary {job.name}")
             steps = frame["length"].cumsum()
             binned = frame.assign(env_steps=(np.ceil(steps / CURVE_BIN) * CURVE_BIN).astype("int64"))
-            curve = binned.groupby("env_steps", as_index=False)["victim_return"].mean()
+            whole = binned[binned["env_steps"] <= steps.iloc[-1] // CURVE_BIN * CURVE_BIN]  # a last, partial bin is noise
+            curve = (whole if not whole.empty else binned).groupby("env_steps", as_index=False)["victim_return"].mean()
             parts.append(curve.assign(victim_return_scaled=curve["victim_return"] / 100.0, kind=job.kind, seed=job.seed,
                                       budget=float(receipt["budget"]), norm=job.argv[job.argv.index("--norm") + 1],
                                       adversary=job.adversary_seed))
@@ -160,7 +161,7 @@ def plot_curves(curves: pd.DataFrame) -> Figure:
     line per agent kind (the mean over its agents and adversary seeds); a panel per (norm, budget)."""
     budgets = sorted(set(curves["budget"]))
     with style():
-        fig = Figure(figsize=(3.4 * len(budgets), 5.6))
+        fig = Figure(figsize=(max(7.0, 3.4 * len(budgets)), 5.6))
         axes = fig.subplots(2, len(budgets), sharex=True, sharey=True, squeeze=False)
         for i, norm in enumerate(pushes.NORMS):
             for j, budget in enumerate(budgets):
@@ -177,8 +178,8 @@ def plot_curves(curves: pd.DataFrame) -> Figure:
                 if j == 0:
                     ax.set_ylabel("victim's reward / 100")
                 ax.legend(loc="lower left", fontsize=7)
-        fig.suptitle("The learned adversaries in training: the victim's return per episode "
-                     f"(mean over agents and adversary seeds, bins of {CURVE_BIN:,} steps)", fontsize=9)
+        fig.suptitle("The adversaries in training: their victims' return (mean over agents and adversary seeds,\n"
+                     f"bins of {CURVE_BIN:,} steps)", fontsize=9)
     return fig
 
 
