@@ -102,18 +102,17 @@ def make_parser() -> argparse.ArgumentParser:
                 seeds="train")
     _common(commands.add_parser("sweep", help="robustness curves of the budget sweep and the budgets where agents fail"),
             rebuild="rebuild the sweep's snapshot from the store", seeds="run")
-    sub = commands.add_parser("pushes", help="the fixed pushes: the worst push of the budget against MAS, "
-                              "robust against nominal under it (docs/method.md, section 13)")
-    _common(sub, rebuild="rebuild the pushes' snapshot from the store")
-    sub.add_argument("--available", action="store_true",
-                     help=f"a preliminary look at the budgets whose jobs are all done, written under "
-                          f"<results>/{PUSHES_AVAILABLE}/ and <figures>/{PUSHES_AVAILABLE}/")
-    sub = commands.add_parser("learned", help="the learned adversaries beside the fixed pushes: the claims under the "
-                              "strongest attack found (docs/method.md, section 13)")
-    _common(sub, rebuild="rebuild the learned adversaries' snapshots from the store")
-    sub.add_argument("--available", action="store_true",
-                     help=f"a preliminary look at the budgets whose jobs are all done, written under "
-                          f"<results>/{LEARNED_AVAILABLE}/ and <figures>/{LEARNED_AVAILABLE}/")
+    preliminary_pages = (  # name, help, what its snapshot is, what --available reads, where it writes
+        ("pushes", "the fixed pushes: the worst push of the budget against MAS, robust against nominal under it "
+         "(docs/method.md, section 13)", "the pushes' snapshot", "the budgets whose jobs are all done", PUSHES_AVAILABLE),
+        ("learned", "the learned adversaries beside the fixed pushes: the claims under the strongest attack found "
+         "(docs/method.md, section 13)", "the learned adversaries' snapshots",
+         "the (budget, adversary seed) cells whose jobs are all done", LEARNED_AVAILABLE))
+    for name, helped, snapshot, complete, folder in preliminary_pages:
+        sub = commands.add_parser(name, help=helped)
+        _common(sub, rebuild=f"rebuild {snapshot} from the store")
+        sub.add_argument("--available", action="store_true",
+                         help=f"a preliminary look at {complete}, written under <results>/{folder}/ and <figures>/{folder}/")
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
     _common(sub)
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
