@@ -18,6 +18,7 @@ import torch
 from gymnasium.vector.utils import batch_space
 
 from study.adversarial import NORM_ORDERS
+from study.attack import fixed_push_attack
 
 OBSERVATION_SIZE = 8 + 2 + 1
 """the victim's observation, its clipped sampled action, the elapsed fraction of the time limit"""
@@ -120,8 +121,6 @@ class LearnedAttack:
         self._elapsed = np.zeros(len(obs), dtype=np.int64) if reset else self._elapsed + 1
 
     def __call__(self, action: torch.Tensor, mean: torch.Tensor, std: torch.Tensor):
-        from study.attack import fixed_push_attack  # executed as every attack's: clip(clip(a) + delta)
-
         observation = adversary_observation(self._obs, action.numpy(), self._elapsed, self.time_limit)
         raw, _ = self.distribution(torch.from_numpy(observation))
-        return fixed_push_attack(action, delta=to_ball(raw, self.norm, self.budget))
+        return fixed_push_attack(action, delta=to_ball(raw, self.norm, self.budget))  # clip(clip(a) + delta), as every attack
