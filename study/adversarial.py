@@ -74,6 +74,8 @@ class AdversarialVectorEnv(gym.vector.VectorWrapper):
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         self._obs = obs
+        if hasattr(self.attack, "start_episodes"):  # an attack that replays each episode (study.las.BatchedLookAhead)
+            self.attack.start_episodes(kwargs.get("seed"))
         if hasattr(self.attack, "observe"):  # an attack that sees the state (study.adversary.LearnedAttack)
             self.attack.observe(obs, reset=True)
         return obs, info
@@ -87,7 +89,10 @@ class AdversarialVectorEnv(gym.vector.VectorWrapper):
         (the training loop): saves recomputing it on every step. step_kwargs go to the inner step
         (LanderVector's `skip`)."""
         action = torch.as_tensor(actions, dtype=torch.float32)
-        result = self.attack(action, mean, std)
+        if getattr(self.attack, "wants_skip", False):  # it plans nothing for the environments left as they are
+            result = self.attack(action, mean, std, skip=step_kwargs.get("skip"))
+        else:
+            result = self.attack(action, mean, std)
         executed = result.action.numpy()
         obs, reward, terminated, truncated, info = self.env.step(executed, **step_kwargs)
         self._obs = obs

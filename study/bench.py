@@ -8,7 +8,8 @@ whose update dominates its time; both also with autograd's backward instead of t
 bits), whose speed-up they show, and with the fast update path (`--ppo.update-path fast`, other last
 bits: study/fast_update.py), nominal and robust-l1 for the authors' agent, nominal and robust-l2 for
 the study's; and the learned adversary's training (study/adversary_training.py) with the shares of its
-time in the environments and in its victim's forward passes. Measurements are interleaved in several short rounds (raw,
+time in the environments and in its victim's forward passes; and LAS's evaluation with the fast and the
+exact virtual copy (study/las.py) beside MAS's. Measurements are interleaved in several short rounds (raw,
 nominal, robust-l1, robust-l2, nominal with autograd, authors, authors with autograd, raw, ...)
 so that a drift of the machine's speed hits every figure alike; each ratio is taken within a
 round and reported as its median and range over the rounds. Results are written to
@@ -139,6 +140,25 @@ def adversary_steps_per_s(steps: int) -> dict[str, float]:
             "victim_share": (last_victim - first_victim) / seconds}
 
 
+def evaluation_seconds_per_step(environment: str, episodes: int, las_rollout: str = "fast") -> float:
+    """Seconds per real environment step of an evaluation (study.evaluate, one environment per episode)
+    of a fresh agent of the study's recipe in `environment`: LAS's virtual copy and planning included."""
+    from study.agent import ActorCritic
+    from study.config import EvalConfig
+    from study.evaluate import evaluate
+
+    torch.manual_seed(0)
+    agent = ActorCritic.from_config(RunConfig())
+    config = EvalConfig(environment=environment, episodes=episodes, num_envs=episodes, las_rollout=las_rollout)
+    start = time.perf_counter()
+    steps = sum(episode.length for episode in evaluate(agent, config))
+    return (time.perf_counter() - start) / steps
+
+
+LAS_BENCH = "las-h10-b3-l2"
+"""the LAS setting the bench times: the authors' default H, their boxplot's smallest budget"""
+
+
 def _recipe(name: str, agent: str, **flags) -> RunConfig:
     from study.config import build_config, with_recipe
 
@@ -174,7 +194,11 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
     measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium_step", "raw_gymnasium", *configs)}
     outside_env = {key: [] for key in configs}  # steps per second of training's own time
     adversary: dict[str, list[float]] = {"whole": [], "env_share": [], "victim_share": []}
+    evaluation: dict[str, list[float]] = {"mas": [], "las_fast": [], "las_exact": []}  # seconds per step
     for _ in range(rounds):
+        evaluation["mas"].append(evaluation_seconds_per_step("mas-l2", 16))
+        evaluation["las_fast"].append(evaluation_seconds_per_step(LAS_BENCH, 16))
+        evaluation["las_exact"].append(evaluation_seconds_per_step(LAS_BENCH, 2, las_rollout="exact"))
         for key, value in adversary_steps_per_s(steps).items():
             adversary[key].append(value)
         measured["raw"].append(raw_env_steps_per_s(configs["nominal"], steps))
@@ -233,6 +257,14 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         "train_adversary_vs_nominal_fast": _spread([a / n for a, n in zip(adversary["whole"], measured["nominal_fast"])]),
         "train_adversary_env_share": _spread(adversary["env_share"]),
         "train_adversary_victim_forward_share": _spread(adversary["victim_share"]),
+        # LAS in the evaluation (study/las.py, LAS_BENCH) against MAS's, per real step of 16 episodes of a fresh
+        # agent (about 100 steps long): the fast virtual copy costs the same at every step; the exact replay's
+        # cost grows with the step's index (T^2 / 2 an episode), so its figure holds for episodes this short only
+        "eval_mas_ms_per_step": _spread([1000 * s for s in evaluation["mas"]]),
+        "eval_las_fast_ms_per_step": _spread([1000 * s for s in evaluation["las_fast"]]),
+        "eval_las_fast_vs_mas_cost": _spread([f / m for f, m in zip(evaluation["las_fast"], evaluation["mas"])]),
+        "eval_las_exact_vs_fast_cost_short_episodes": _spread(
+            [e / f for e, f in zip(evaluation["las_exact"], evaluation["las_fast"])]),
     }
     path = Path(results_dir) / "bench.json"
     write_json_atomic(path, {**numbers, "num_envs": configs["nominal"].env.num_envs, "steps_per_measurement": steps,

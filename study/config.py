@@ -36,8 +36,36 @@ ADVERSARY_SEEDS = 10
 LEARNED_ENVIRONMENTS = tuple(f"learned{seed}-{norm}" for norm in ADVERSARY_NORMS for seed in range(ADVERSARY_SEEDS))
 """the learned adversaries: `learnedK-lp` perturbs by the adversary of seed K trained against this very agent
 in the lp ball of radius attack.budget (study/adversary_training.py), acting with its mean"""
-KNOWN_ENVIRONMENTS = EVAL_ENVIRONMENTS + PUSH_ENVIRONMENTS + LEARNED_ENVIRONMENTS
-"""every environment an evaluation can run in: the study's seven, the fixed pushes and the learned adversaries"""
+LAS_HORIZONS = (5, 10)
+"""LAS's block lengths H in the evaluation: those of the authors' boxplot"""
+LAS_BUDGETS = ("3", "4", "5")
+"""LAS's block budgets in the authors' boxplot, as the environments spell them"""
+LAS_MATCHED = "matched"
+"""the block budget of a LAS environment budget-matched to MAS at attack.budget B: B sqrt(H) in l2 (the same
+per-step l2 energy), B H in l1 (the same total l1 over a block)"""
+LAS_ENVIRONMENTS = tuple(f"las-h{horizon}-{'b' + budget if budget != LAS_MATCHED else budget}-{norm}"
+                         for norm in ("l1", "l2") for horizon in LAS_HORIZONS for budget in (*LAS_BUDGETS, LAS_MATCHED))
+"""LAS, the authors' look-ahead attack (study/las.py): `las-hH-bB-lp` spends block budget B over blocks of H
+steps, the spatial and the temporal norm both lp; `las-hH-matched-lp` spends the budget-matched block budget
+(LAS_MATCHED)"""
+KNOWN_ENVIRONMENTS = EVAL_ENVIRONMENTS + PUSH_ENVIRONMENTS + LEARNED_ENVIRONMENTS + LAS_ENVIRONMENTS
+"""every environment an evaluation can run in: the study's seven, the fixed pushes, the learned adversaries and LAS"""
+LAS_ROLLOUTS = ("fast", "exact")
+"""EvalConfig.las_rollout's choices: the virtual copy set to the real state by hand, or replayed from the reset"""
+LAS_VIRTUAL_STARTS = ("episode", "first-episode")
+"""EvalConfig.las_virtual_start's choices: the attacked episode (the study's reading) or the evaluation's first (the authors' code)"""
+
+
+def las_setting(environment: str, budget: float) -> tuple[int, float, str]:
+    """A LAS environment's (horizon H, block budget, norm), at attack budget `budget` for a matched one:
+    'las-h10-b3-l2' -> (10, 3.0, 'l2'); 'las-h10-matched-l1' at 1 -> (10, 10.0, 'l1')."""
+    if environment not in LAS_ENVIRONMENTS:
+        raise ConfigError(f"{environment!r} is not a LAS environment; known: {', '.join(LAS_ENVIRONMENTS)}")
+    _, horizon, block, norm = environment.split("-")
+    horizon = int(horizon.removeprefix("h"))
+    if block == LAS_MATCHED:
+        return horizon, budget * (math.sqrt(horizon) if norm == "l2" else horizon), norm
+    return horizon, float(block.removeprefix("b")), norm
 
 TRAIN_ADVERSARIES = ("mas", "random-full")
 """What perturbs a robust agent's actions in training: the MAS attack (the paper), or random noise
@@ -256,7 +284,7 @@ class EvalConfig:
     """Evaluation of one trained agent in one environment."""
 
     environment: str = "nominal"
-    """one of EVAL_ENVIRONMENTS: nominal, mas-l1/l2 (the attack), random-l1/l2 (the authors' control: a random fraction of the budget), random-full-l1/l2 (the whole budget); or a fixed push, pushNN-l1/l2 (PUSH_ENVIRONMENTS)"""
+    """one of EVAL_ENVIRONMENTS: nominal, mas-l1/l2 (the attack), random-l1/l2 (the authors' control: a random fraction of the budget), random-full-l1/l2 (the whole budget); a fixed push, pushNN-l1/l2 (PUSH_ENVIRONMENTS); a learned adversary, learnedK-l1/l2 (LEARNED_ENVIRONMENTS); or LAS, las-hH-bB-l1/l2 (LAS_ENVIRONMENTS)"""
     episodes: int = 100
     """test episodes per (agent, seed, environment) (the profile sets it)"""
     env_seed: int = TEST_ENV_SEED
@@ -269,6 +297,10 @@ class EvalConfig:
     """seed of the action sampling and of the random control"""
     snapshot: str = "final"
     """which weights of the training run: 'final'; 'best' (the snapshot its selection kept, study/selection.py); or 'best-in-<environment>' (the scored snapshot best in that environment: the rules own and matched, docs/method.md, section 12)"""
+    las_rollout: str = "fast"
+    """LAS's virtual copy of the environment: 'fast' (set to the real state by hand, not bitwise) or 'exact' (reset with the episode's seed and replayed, T^2/2 steps an episode)"""
+    las_virtual_start: str = "episode"
+    """LAS's virtual rollouts replay the attacked episode ('episode') or, as the authors' code does, the evaluation's first ('first-episode')"""
     attack: AttackConfig = field(default_factory=AttackConfig)
 
     def __post_init__(self) -> None:
@@ -416,12 +448,15 @@ def _validate_eval_config(config: EvalConfig) -> None:
     """Raise ConfigError naming the first value out of range."""
     if config.environment not in KNOWN_ENVIRONMENTS:
         raise ConfigError(f"unknown environment {config.environment!r}; known: {', '.join(EVAL_ENVIRONMENTS)}, "
-                          f"the fixed pushes {PUSH_ENVIRONMENTS[0]} ... {PUSH_ENVIRONMENTS[-1]} and the learned "
-                          f"adversaries {LEARNED_ENVIRONMENTS[0]} ... {LEARNED_ENVIRONMENTS[-1]}")
+                          f"the fixed pushes {PUSH_ENVIRONMENTS[0]} ... {PUSH_ENVIRONMENTS[-1]}, the learned "
+                          f"adversaries {LEARNED_ENVIRONMENTS[0]} ... {LEARNED_ENVIRONMENTS[-1]} and LAS "
+                          f"{', '.join(LAS_ENVIRONMENTS)}")
     _require_positive("episodes", config.episodes)
     _require_positive("num_envs", config.num_envs)
     _require_non_negative("env_seed", config.env_seed)
     _require_non_negative("policy_seed", config.policy_seed)
+    _require_choice("las_rollout", config.las_rollout, LAS_ROLLOUTS)
+    _require_choice("las_virtual_start", config.las_virtual_start, LAS_VIRTUAL_STARTS)
     if config.snapshot.startswith(BEST_IN):
         if config.snapshot.removeprefix(BEST_IN) not in KNOWN_ENVIRONMENTS:
             raise ConfigError(f"snapshot {config.snapshot!r}: {config.snapshot.removeprefix(BEST_IN)!r} is not an environment")

@@ -19,6 +19,7 @@ from study.agent import ActorCritic
 from study.config import EvalConfig, EnvConfig
 from study.diagnostics import EpisodeDiagnostics
 from study.envs import make_vector_env
+from study.las import BatchedLookAhead, las_config
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,7 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
     """Run `config.episodes` episodes, in waves of `config.num_envs` environments reset with their seeds.
 
     adversary: the trained adversary of a `learnedK-lp` environment (study.trained_agent.load_adversary).
+    A `las-...` environment plans with its own generator per episode (study.las.planner_generator).
 
     Within a wave every environment plays exactly one episode, so episode i always starts from
     seed env_seed + i. An environment whose episode is over is no longer stepped, but the policy
@@ -69,12 +71,15 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
             if adversary is None:
                 raise ValueError(f"environment {config.environment}: pass the adversary trained against this agent")
             attack = LearnedAttack(adversary, norm, config.attack.budget, envs.max_episode_steps)
+        elif method.startswith("las"):
+            las = las_config(config.environment, config.attack, config.las_virtual_start)
+            attack = BatchedLookAhead(_distribution(agent), las, envs, config.policy_seed, config.las_rollout)
         else:
             attack = make_attack(method, norm, attack_config, attack_generator)
         envs = AdversarialVectorEnv(envs, agent, attack, norm)
         norm_order = NORM_ORDERS[norm]
     diagnostics = EpisodeDiagnostics(n_envs, norm_order)
-    distribution = agent.frozen_distribution() if isinstance(agent, ActorCritic) else agent.distribution
+    distribution = _distribution(agent)
 
     episodes: list[EvalEpisode] = []
     for first in range(0, config.episodes, n_envs):
@@ -114,3 +119,8 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
             ))
     envs.close()
     return episodes
+
+
+def _distribution(agent):
+    """raw observations (n, obs) -> the policy's Gaussian: mean (n, act), std"""
+    return agent.frozen_distribution() if isinstance(agent, ActorCritic) else agent.distribution

@@ -28,10 +28,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from study.attack import mas_attack, project_l1, project_l2
+from study import fast_attack
+from study.attack import AttackResult, mas_attack, project_l1, project_l2
+from study.lander import continuous_step, fast_step_applies
+from study.config import LAS_VIRTUAL_STARTS as VIRTUAL_STARTS, AttackConfig, las_setting
 
 ORDERS = {"l1": 1.0, "l2": 2.0}
-VIRTUAL_STARTS = ("episode", "first-episode")
 
 
 @dataclass(frozen=True)
@@ -84,22 +86,31 @@ def spatial_projection(delta: torch.Tensor, radius: float, spatial: str) -> torc
 
 class ExactReplay:
     """A second LunarLanderContinuous brought to the real state by reset(seed) and the executed
-    actions (float32): bitwise the real state in gymnasium's v3, T^2 / 2 steps an episode."""
-
-    def __init__(self, env_id: str = "LunarLanderContinuous-v3"):
-        self.env = gym.make(env_id)
+    actions (float32): bitwise the real state in gymnasium's v3, T^2 / 2 steps an episode. It is the
+    bare environment, stepped by study/lander.py's copy of its step where that applies (the same
+    bits, faster), with the spec's time limit counted here."""
 
     exact = True
 
-    def restore(self, seed: int, executed: list[np.ndarray], real=None) -> np.ndarray:
+    def __init__(self, env_id: str = "LunarLanderContinuous-v3"):
+        self.env = gym.make(env_id, render_mode=None, disable_env_checker=True).unwrapped
+        self.limit = gym.spec(env_id).max_episode_steps
+        self.elapsed = 0
+        self._step = ((lambda action: continuous_step(self.env, action)) if fast_step_applies(self.env)
+                      else (lambda action: self.env.step(action)[:3]))
+
+    def restore(self, seed: int, executed: list[np.ndarray], real=None, elapsed: int | None = None) -> np.ndarray:
         obs, _ = self.env.reset(seed=seed)
+        self.elapsed = 0
         for action in executed:
-            obs, *_ = self.env.step(action)
+            obs, _ = self.step(action)
         return obs
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
-        obs, _, terminated, truncated, _ = self.env.step(action)
-        return obs, bool(terminated or truncated)
+        """(next observation, whether the episode ended: terminated or cut by the time limit)"""
+        obs, _, terminated = self._step(action)
+        self.elapsed += 1
+        return obs, bool(terminated or self.elapsed >= self.limit)
 
 
 class StateRestore(ExactReplay):
@@ -115,13 +126,15 @@ class StateRestore(ExactReplay):
         super().__init__(env_id)
         self.seed: int | None = None
 
-    def restore(self, seed: int, executed: list[np.ndarray], real=None) -> np.ndarray:
+    def restore(self, seed: int, executed: list[np.ndarray], real=None, elapsed: int | None = None) -> np.ndarray:
+        """real: the real environment (wrapped or bare); elapsed: its episode's steps so far (read from
+        its time limit's wrapper when not given)."""
         if real is None:
             raise ValueError("a state restore needs the real environment")
-        if seed != self.seed or not self.env.unwrapped.lander:
+        if seed != self.seed or not self.env.lander:
             self.env.reset(seed=seed)
             self.seed = seed
-        source, target = real.unwrapped, self.env.unwrapped
+        source, target = real.unwrapped, self.env
         for body_from, body_to in zip([source.lander, *source.legs], [target.lander, *target.legs]):
             body_to.position, body_to.angle = tuple(body_from.position), body_from.angle
             body_to.linearVelocity, body_to.angularVelocity = tuple(body_from.linearVelocity), body_from.angularVelocity
@@ -130,7 +143,7 @@ class StateRestore(ExactReplay):
             leg_to.ground_contact = leg_from.ground_contact
         target.np_random.bit_generator.state = source.np_random.bit_generator.state
         target.prev_shaping, target.game_over = source.prev_shaping, source.game_over
-        self.env.set_wrapper_attr("_elapsed_steps", real.get_wrapper_attr("_elapsed_steps"))
+        self.elapsed = real.get_wrapper_attr("_elapsed_steps") if elapsed is None else elapsed
         return None  # the caller holds the real observation
 
 
@@ -156,8 +169,8 @@ class LookAheadAttack:
         return mas_attack(action, mean, std, norm=c.spatial, budget=math.inf, step_size=c.step_size,
                           tolerance=c.tolerance, max_iterations=c.max_iterations).delta
 
-    def plan(self, obs: np.ndarray, action: torch.Tensor, real=None) -> list[torch.Tensor]:
-        """MAS's raw displacements at the `left` steps of the block from the real state, the first at
+    def plan(self, obs: np.ndarray, action: torch.Tensor, real=None) -> torch.Tensor:
+        """MAS's raw displacements (h, act) at the h <= `left` steps of the block from the real state, the first at
         the real action; the virtual copy steps with the unperturbed actions. `real`: the real
         environment (a StateRestore copies its state)."""
         seed = self.seed if self.config.virtual_start == "episode" else self.first_seed
@@ -175,16 +188,18 @@ class LookAheadAttack:
                 if done:
                     break
                 current = torch.as_tensor(next_obs, dtype=torch.float32).unsqueeze(0)
-        return deltas
+        return torch.stack(deltas)
 
-    def perturb(self, obs: np.ndarray, action: torch.Tensor, real=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(executed action (act,), executed displacement (act,)) for the real step at `obs` whose
-        policy sampled `action` (act,)."""
+    def begin_step(self) -> None:
+        """A block starts every H real steps with the whole budget."""
+        if self.t % self.config.horizon == 0:
+            self.left, self.remaining = self.config.horizon, self.config.budget
+
+    def execute(self, deltas: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The planned raw displacements' (h, act) shares of the remaining budget, the first one projected
+        to its share and executed: (executed action (act,), executed displacement (act,)); the budget pays."""
         c = self.config
-        if self.t % c.horizon == 0:  # a block starts with the whole budget
-            self.left, self.remaining = c.horizon, c.budget
-        deltas = self.plan(obs, action, real)
-        norms = torch.stack([torch.linalg.vector_norm(d, ord=ORDERS[c.spatial]) for d in deltas])
+        norms = torch.linalg.vector_norm(deltas, ord=ORDERS[c.spatial], dim=-1)
         shares = allocate(norms, self.remaining, c.temporal)
         delta = spatial_projection(deltas[0], float(shares[0]), c.spatial)
         executed = (action.clamp(-1.0, 1.0) + delta).clamp(-1.0, 1.0)
@@ -194,6 +209,12 @@ class LookAheadAttack:
         self.t += 1
         self.executed.append(executed.numpy().astype(np.float32))
         return executed, delta
+
+    def perturb(self, obs: np.ndarray, action: torch.Tensor, real=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(executed action (act,), executed displacement (act,)) for the real step at `obs` whose
+        policy sampled `action` (act,)."""
+        self.begin_step()
+        return self.execute(self.plan(obs, action, real), action)
 
 
 def run_episode(distribution: Distribution, attack: LookAheadAttack, seed: int, generator: torch.Generator,
@@ -214,3 +235,116 @@ def run_episode(distribution: Distribution, attack: LookAheadAttack, seed: int, 
         done = terminated or truncated
     env.close()
     return {"return": total, "length": len(deltas), "deltas": np.array(deltas)}
+
+
+REPLAYS = {"fast": StateRestore, "exact": ExactReplay}
+"""EvalConfig.las_rollout -> the virtual copy"""
+
+
+def las_config(environment: str, attack: AttackConfig, virtual_start: str = "episode") -> LASConfig:
+    """The LAS of an evaluation environment (study.config.LAS_ENVIRONMENTS), MAS's inner loop as `attack` sets it."""
+    horizon, budget, norm = las_setting(environment, attack.budget)
+    return LASConfig(horizon=horizon, budget=budget, spatial=norm, temporal=norm, step_size=attack.step_size,
+                     max_iterations=attack.max_iterations, tolerance=attack.tolerance, virtual_start=virtual_start)
+
+
+def planner_generator(policy_seed: int, env_seed: int) -> torch.Generator:
+    """The planner's own generator for the episode of environment seed `env_seed`: its virtual actions
+    depend on neither H nor the other episodes of the batch."""
+    return torch.Generator().manual_seed(int(np.random.SeedSequence([policy_seed, env_seed]).generate_state(1)[0]))
+
+
+class BatchedLookAhead:
+    """LAS as an attack of the evaluation (study.adversarial.AdversarialVectorEnv): one LookAheadAttack's
+    schedule, budget and generator per environment of the batch, their virtual rollouts stepped
+    together so that the policy and MAS's inner loop run once per virtual step for the whole batch.
+
+    Hooks: `start_episodes(seeds)` at the batch's reset (each episode's seed: the virtual copy needs its
+    terrain), `observe(obs)` after every reset and step, `skip` (environments the evaluation no longer
+    steps: nothing is planned for them). With one environment it is LookAheadAttack, bit for bit
+    (tests/test_las.py); with more, the batched forward pass may differ in the last bits."""
+
+    wants_skip = True
+
+    def __init__(self, distribution: Distribution, config: LASConfig, envs, policy_seed: int, rollout: str = "fast"):
+        self.distribution, self.config, self.envs, self.policy_seed = distribution, config, envs, policy_seed
+        self.rows = [LookAheadAttack(distribution, config, None, REPLAYS[rollout]()) for _ in range(envs.num_envs)]
+        self._obs = None
+        self.first_seed: int | None = None
+
+    def start_episodes(self, seeds) -> None:
+        if seeds is None or isinstance(seeds, int):
+            raise ValueError("LAS attacks evaluation episodes: reset the environments with a list of seeds")
+        self.first_seed = seeds[0] if self.first_seed is None else self.first_seed
+        for row, seed in zip(self.rows, seeds):
+            row.generator = planner_generator(self.policy_seed, seed)
+            row.first_seed = self.first_seed
+            row.start_episode(seed)
+
+    def observe(self, obs: np.ndarray, reset: bool) -> None:
+        self._obs = obs
+
+    def _real(self, i: int):
+        """(the real environment of row i, its episode's steps so far)"""
+        env = self.envs.envs[i]
+        elapsed = getattr(self.envs, "_elapsed", None)
+        return env, (elapsed[i] if elapsed is not None else env.get_wrapper_attr("_elapsed_steps"))
+
+    def _plan(self, action: torch.Tensor, active: np.ndarray) -> tuple[dict[int, torch.Tensor], np.ndarray]:
+        """LookAheadAttack.plan for every active row at once: {row: its raw displacements (h, act)}, and
+        the MAS gradient steps each row's plan took (n,)."""
+        c = self.config
+        current = np.array(self._obs, dtype=np.float32)
+        for i in np.flatnonzero(active):
+            row = self.rows[i]
+            seed = row.seed if c.virtual_start == "episode" else row.first_seed
+            real, elapsed = self._real(i)
+            virtual = row.replay.restore(seed, row.executed, real, elapsed)
+            if row.replay.exact and c.virtual_start == "episode" and not np.array_equal(virtual, current[i]):
+                raise RuntimeError("the virtual copy did not reach the real state")
+        n, width = action.shape
+        horizon = max(self.rows[i].left for i in np.flatnonzero(active)) if active.any() else 0
+        deltas = np.zeros((n, horizon, width), dtype=np.float32)
+        planned = np.zeros(n, dtype=np.int64)  # displacements planned per row
+        iterations = np.zeros(n)
+        planning = active.copy()
+        noise = np.zeros((n, width), dtype=np.float32)
+        for step in range(horizon):
+            if not planning.any():
+                break
+            mean, std = self.distribution(torch.from_numpy(current))
+            if step == 0:
+                sample = action
+            else:  # each row's draw from its own generator, as LookAheadAttack draws it
+                for i in np.flatnonzero(planning):
+                    noise[i] = torch.randn((1, width), generator=self.rows[i].generator).numpy()[0]
+                sample = mean + std * torch.from_numpy(noise)
+            result = fast_attack.mas_attack(sample, mean, std, norm=c.spatial, budget=math.inf, step_size=c.step_size,
+                                            tolerance=c.tolerance, max_iterations=c.max_iterations)
+            rows = np.flatnonzero(planning)
+            deltas[rows, step] = result.delta.numpy()[rows]
+            planned[rows] += 1
+            iterations[rows] += result.iterations.numpy()[rows]
+            clipped = sample.clamp(-1.0, 1.0).numpy()
+            for i in rows:
+                row = self.rows[i]
+                if step + 1 >= row.left:
+                    planning[i] = False
+                    continue
+                next_obs, done = row.replay.step(clipped[i])
+                if done:
+                    planning[i] = False
+                else:
+                    current[i] = next_obs
+        return {int(i): torch.from_numpy(deltas[i, :planned[i]]) for i in np.flatnonzero(active)}, iterations
+
+    def __call__(self, action: torch.Tensor, mean: torch.Tensor, std: torch.Tensor,
+                 skip: np.ndarray | None = None) -> AttackResult:
+        active = np.ones(len(self.rows), dtype=bool) if skip is None else ~np.asarray(skip)
+        for i in np.flatnonzero(active):
+            self.rows[i].begin_step()
+        deltas, iterations = self._plan(action, active)
+        executed, delta = action.clamp(-1.0, 1.0), torch.zeros_like(action)
+        for i, planned in deltas.items():
+            executed[i], delta[i] = self.rows[i].execute(planned, action[i])
+        return AttackResult(action=executed, delta=delta, iterations=torch.from_numpy(iterations))

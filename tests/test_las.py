@@ -79,3 +79,57 @@ def test_the_fast_state_restore_plans_what_the_exact_replay_plans(distribution, 
     assert exact["length"] == fast["length"]
     assert np.abs(exact["deltas"] - fast["deltas"]).max() <= 1e-3
     assert abs(exact["return"] - fast["return"]) <= 1.0
+
+
+@pytest.fixture(scope="module")
+def agent():
+    torch.manual_seed(4)
+    return ActorCritic(8, 2, (16, 16), 5.0, 0.0, architecture="separate", policy_head="tanh-softplus")
+
+
+@pytest.mark.parametrize("environment", ["las-h5-b3-l2", "las-h10-matched-l1"])
+def test_the_evaluation_with_one_environment_is_the_reference_bit_for_bit(agent, environment):
+    from study.config import AttackConfig, EvalConfig
+    from study.evaluate import evaluate
+    from study.las import StateRestore, las_config, planner_generator
+
+    config = EvalConfig(environment=environment, episodes=2, num_envs=1, policy_seed=3)
+    evaluated = evaluate(agent, config)
+    distribution, generator = agent.frozen_distribution(), torch.Generator().manual_seed(3)
+    for episode in evaluated:
+        attack = LookAheadAttack(distribution, las_config(environment, AttackConfig()),
+                                 planner_generator(3, episode.env_seed), StateRestore())
+        reference = run_episode(distribution, attack, episode.env_seed, generator)
+        assert (episode.length, episode.env_return) == (reference["length"], reference["return"])
+        norms = np.linalg.norm(reference["deltas"], ord={"l1": 1, "l2": 2}[environment[-2:]], axis=1)
+        assert episode.attack_delta_norm == pytest.approx(norms.mean(), rel=1e-6)
+
+
+def test_a_batch_keeps_the_episode_seeds_and_each_block_budget(agent):
+    from study.config import EvalConfig
+    from study.evaluate import evaluate
+
+    config = EvalConfig(environment="las-h5-b3-l1", episodes=5, num_envs=4)  # a second wave of 1 in 4
+    episodes = evaluate(agent, config)
+    assert [e.env_seed for e in episodes] == [10_000 + i for i in range(5)]
+    for e in episodes:  # a block of 5 steps spends at most 3 (l1): a step's mean at most 3 / 5 in full blocks
+        assert 0.0 < e.attack_delta_norm <= 3.0 * math.ceil(e.length / 5) / e.length + 1e-6
+
+
+def test_nothing_is_planned_for_an_environment_the_evaluation_skips(agent):
+    from study.config import AttackConfig
+    from study.envs import LanderVector
+    from study.las import BatchedLookAhead, las_config
+
+    envs = LanderVector("LunarLanderContinuous-v3", 2)
+    obs, _ = envs.reset(seed=[10_000, 10_001])
+    attack = BatchedLookAhead(agent.frozen_distribution(), las_config("las-h5-b3-l2", AttackConfig()), envs, 0)
+    attack.start_episodes([10_000, 10_001])
+    attack.observe(obs, reset=True)
+    mean, std = agent.frozen_distribution()(torch.as_tensor(obs))
+    action = mean + std * torch.randn(mean.shape, generator=torch.Generator().manual_seed(0))
+    result = attack(action, mean, std, skip=np.array([False, True]))
+    assert [row.t for row in attack.rows] == [1, 0] and len(attack.rows[1].executed) == 0
+    assert torch.equal(result.delta[1], torch.zeros(2)) and float(result.delta[0].norm()) > 0
+    with pytest.raises(ValueError, match="list of seeds"):
+        attack.start_episodes(10_000)
