@@ -50,7 +50,7 @@ STORE := $(R)/store.json
 
 # Goals that need the study's job rules: its targets, or any file of the profile's results
 # folder (one job redone by naming its receipt).
-STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes pushes-jobs learned learned-jobs
+STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs
 STUDY_FILE_GOALS := $(filter $(R)/%,$(MAKECMDGOALS))
 ifneq ($(filter $(STUDY_GOALS) clean-profile,$(MAKECMDGOALS))$(STUDY_FILE_GOALS),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
@@ -73,7 +73,7 @@ FIGURE_FILES := $(foreach name,convergence histograms-l1 histograms-l2 controls,
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs \
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs \
         fast-path fast-path-jobs faithful faithful-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs \
@@ -261,6 +261,21 @@ $(LEARNED_OUTPUTS) &: $(LEARNED_RECEIPTS) $(R)/pushes_episodes.parquet $(R)/swee
 
 learned: $(LEARNED_OUTPUTS) ## the strongest attack found (learned adversaries and fixed pushes), the claims under it
 	@echo "done: $(R)/learned.md, $(F)/learned-curves.png"
+
+# ---- LAS, the authors' look-ahead attack (docs/method.md, section 14): every trained agent of PROFILE
+# under LAS budget-matched to MAS at the study's budget, and beside MAS at the block budgets of the
+# authors' boxplot (study/plan.py's LAS_BUDGETS), on the test episodes.
+LAS_OUTPUTS := $(R)/las.md $(R)/las.csv $(R)/las_claims.csv $(R)/las_episodes.parquet $(F)/las-attacks.png $(F)/las-attacks.pdf
+
+las-jobs: $(LAS_RECEIPTS) ## every trained agent of PROFILE under LAS, budget-matched to MAS and at the authors' boxplot budgets (resumable)
+
+$(LAS_OUTPUTS) &: $(LAS_RECEIPTS) $(R)/eval_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(R)/logs; echo "analysis las ($(PROFILE)): log in $(R)/logs/analysis-las.log"
+	@$(call ANALYSIS,las) --rebuild-snapshot > $(R)/logs/analysis-las.log 2>&1 \
+	  || $(call show_failure,analysis las,$(R)/logs/analysis-las.log)
+
+las: $(LAS_OUTPUTS) ## LAS beside MAS: stronger at a matched budget? Table I's claims under it
+	@echo "done: $(R)/las.md, $(F)/las-attacks.png"
 endif
 
 # ---- The experiments of study/plan.py's EXPERIMENTS: one job list each, its make rules generated into
@@ -376,7 +391,7 @@ import: | $(NEED_PY) ## load results/PROFILE/exported-runs/ into the store (a fr
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
 	$(PY) -m study import --profile $(PROFILE) --results-dir $(RESULTS)$(if $(FULL_HISTORY), --full-history)
 
-status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE (PART=sweep, pushes, learned: those jobs), time spent and left
+status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE (PART=sweep, pushes, learned, las: those jobs), time spent and left
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
 	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS)$(if $(PART), --part $(PART))
 

@@ -18,6 +18,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
                <figures>/<p>/pushes-attacks.{png,pdf}, pushes-directions.{png,pdf} (the fixed pushes; needs the sweep)
   learned      results/<p>/learned.{md,csv}, learned_claims.csv, learned_episodes.parquet, learned_curves.parquet,
                <figures>/<p>/learned-curves.{png,pdf} (the learned adversaries; needs the sweep and the pushes)
+  las          results/<p>/las.{md,csv}, las_claims.csv, las_episodes.parquet, <figures>/<p>/las-attacks.{png,pdf}
+               (LAS beside MAS; needs the study's snapshot)
   rollouts     <figures>/<p>/rollouts-l1.gif, rollouts-l2.gif (2 x 2 animations; needs the store's agents)
   ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
                <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
@@ -107,7 +109,9 @@ def make_parser() -> argparse.ArgumentParser:
          "(docs/method.md, section 13)", "the pushes' snapshot", "the budgets whose jobs are all done", PUSHES_AVAILABLE),
         ("learned", "the learned adversaries beside the fixed pushes: the claims under the strongest attack found "
          "(docs/method.md, section 13)", "the learned adversaries' snapshots",
-         "the (budget, adversary seed) cells whose jobs are all done", LEARNED_AVAILABLE))
+         "the (budget, adversary seed) cells whose jobs are all done", LEARNED_AVAILABLE),
+        ("las", "LAS, the authors' look-ahead attack, beside MAS: at a matched budget and at theirs, Table I's claims "
+         "under it (docs/method.md, section 14)", "the LAS snapshot", "the budgets whose jobs are all done", LAS_AVAILABLE))
     for name, helped, snapshot, complete, folder in preliminary_pages:
         sub = commands.add_parser(name, help=helped)
         _common(sub, rebuild=f"rebuild {snapshot} from the store")
@@ -465,6 +469,34 @@ def run_learned(profile: Profile, results_dir: Path, figures_dir: Path, rebuild:
     return [episodes, curves, *_write_products(products, tables_dir, figures_out)]
 
 
+LAS_AVAILABLE = Path("partial") / "las-available"
+"""where `analysis las --available` writes (under the results and the figures folders)"""
+
+
+def run_las(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: bool, available: bool = False) -> list[Path]:
+    """LAS's outputs from its snapshot (built from the store when missing or asked for) and the study's
+    evaluation snapshot (unattacked and MAS at B = 1), which must exist; available: the budgets whose jobs
+    are all done, always from the store, written apart under LAS_AVAILABLE (a preliminary page, which says so)."""
+    from analysis import las
+
+    tables_dir = Path(results_dir) / (LAS_AVAILABLE if available else "") / profile.name
+    figures_out = Path(figures_dir) / (LAS_AVAILABLE if available else "") / profile.name
+    snapshot = tables_dir / las.SNAPSHOT
+    evaluation = Path(results_dir) / profile.name / loader.EVAL_FILE
+    if not evaluation.exists():
+        raise FileNotFoundError(f"{evaluation} is missing: LAS is read beside the study's evaluation; "
+                                f"run `make snapshot PROFILE={profile.name}` first")
+    if available or rebuild or not snapshot.exists():
+        loader.write_parquet_atomic(las.load(profile, results_dir, available_only=available), snapshot)
+    episodes = pd.read_parquet(snapshot)
+    preliminary = ""
+    if available:
+        done = sorted(set(episodes["budget"]))
+        preliminary = f"budgets {', '.join(f'{b:g}' for b in done)} of the plan's {', '.join(las.LAS_BUDGETS)}"
+    products = las.outputs(episodes, pd.read_parquet(evaluation), profile.name, preliminary)
+    return [snapshot, *_write_products(products, tables_dir, figures_out)]
+
+
 def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path,
                  variant: str = "", learned_budget: float | None = None) -> list[Path]:
     """rollouts-l1.gif and rollouts-l2.gif of the profile's agents of one seed (and ablation arm), from the store;
@@ -524,14 +556,10 @@ def main(argv: list[str] | None = None) -> int:
                                   store_dir=args.results_dir, preliminary=preliminary):
                 print(path)
             return 0
-        if args.command == "pushes":
-            for path in run_pushes(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot,
-                                   args.available):
-                print(path)
-            return 0
-        if args.command == "learned":
-            for path in run_learned(get_profile(args.profile), args.results_dir, args.figures_dir, args.rebuild_snapshot,
-                                    args.available):
+        preliminary_runs = {"pushes": run_pushes, "learned": run_learned, "las": run_las}
+        if args.command in preliminary_runs:
+            for path in preliminary_runs[args.command](get_profile(args.profile), args.results_dir, args.figures_dir,
+                                                       args.rebuild_snapshot, args.available):
                 print(path)
             return 0
         if args.command == "rollouts":

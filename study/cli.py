@@ -129,13 +129,15 @@ def make_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--run-id", help="only this training run")
     evaluate.add_argument("--environments", nargs="+", choices=KNOWN_ENVIRONMENTS, default=list(EVAL_ENVIRONMENTS),
                           metavar="ENV", help=f"environments to evaluate in: {', '.join(EVAL_ENVIRONMENTS)} (the "
-                          f"default: all seven), or the fixed pushes {PUSH_ENVIRONMENTS[0]} ... {PUSH_ENVIRONMENTS[-1]} "
-                          "(study.config.PUSH_ENVIRONMENTS)")
+                          f"default: all seven), the fixed pushes {PUSH_ENVIRONMENTS[0]} ... {PUSH_ENVIRONMENTS[-1]} "
+                          "(study.config.PUSH_ENVIRONMENTS), the learned adversaries learnedK-lp or LAS las-hH-bB-lp, "
+                          "las-hH-matched-lp (study.config.LAS_ENVIRONMENTS)")
     evaluate.add_argument("--policy-seeds", type=int, nargs="+",
                           help="evaluate once per action-sampling seed (runs <environment>-p<seed>); default: --policy-seed")
     evaluate.add_argument("--stage", choices=("evaluate", *BUDGET_STAGES), default="evaluate",
                           help="evaluate: the study's evaluation; sweep: a cell of the budget sweep (make sweep); "
-                          "pushes: a cell of the fixed pushes (make pushes); the last two have a receipt per budget")
+                          "pushes: a cell of the fixed pushes (make pushes); las: a cell of LAS (make las); the last "
+                          "three have a receipt per budget")
     evaluate.add_argument("--sweep", dest="stage", action="store_const", const="sweep", help="--stage sweep")
     evaluate.add_argument("--selection-episodes", type=int, default=0, metavar="N",
                           help="also evaluate every environment on N selection episodes (environment seeds "
@@ -166,7 +168,7 @@ def make_parser() -> argparse.ArgumentParser:
     status.add_argument("--line", action="store_true", help="one line: jobs done and the time left")
     status.add_argument("--part", choices=tuple(PARTS), default="study",
                         help="which jobs of a study profile: the study itself (default), the budget sweep, the fixed "
-                             "pushes or the learned adversaries")
+                             "pushes, the learned adversaries or LAS")
     common(status)
 
     bench = commands.add_parser("bench", help="environment and training throughput, to results/bench.json")

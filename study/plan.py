@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from study import ablation, released
-from study.config import ADVERSARY_NORMS, AGENT_KINDS, PUSH_ENVIRONMENTS, get_profile, job_eval_episodes
+from study.config import ADVERSARY_NORMS, AGENT_KINDS, LAS_ENVIRONMENTS, LAS_MATCHED, PUSH_ENVIRONMENTS, get_profile, job_eval_episodes
 from study.receipts import adversary_cell, receipt, snapshot_job, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
@@ -34,10 +34,14 @@ LEARNED_CELLS = (("0.25", (0, 1, 2)), ("0.5", (0,)), ("0.1", (0,)))
 the largest budget where the fixed pushes leave the agents landing, one at the budget where a lateral push
 already fells them (does the adversary find as much?) and one at the smallest; about 11.5 job-hours"""
 LEARNED_BUDGETS = tuple(budget for budget, _ in LEARNED_CELLS)
-TARGETS = ("train", "evaluate", "ablation", "sweep", "pushes", "learned")
+LAS_BUDGETS = ("1", "3", "4", "5")
+"""the LAS jobs' --attack.budget (docs/method.md, section 14): at the study's budget, LAS budget-matched to MAS
+(whose cells are the study's evaluation); at the block budgets of the authors' boxplot, LAS beside MAS at the
+same --budget value; the study's budget first"""
+TARGETS = ("train", "evaluate", "ablation", "sweep", "pushes", "learned", "las")
 """what a plan can be of: the study's training jobs, the study (training and evaluation), the
 ablation, the budget sweep (its jobs and the study's evaluations, which need the training receipts),
-the fixed pushes (their jobs), the learned adversaries (theirs)"""
+the fixed pushes (their jobs), the learned adversaries (theirs), LAS (its)"""
 
 
 @dataclass(frozen=True)
@@ -48,7 +52,7 @@ class Job:
     """run name: kind-seedN; arm/kind-seedN in the ablation; kind-seedN/bB in the sweep"""
     kind: str
     stage: str
-    """train, evaluate, sweep, pushes or learned"""
+    """train, evaluate, sweep, pushes, learned or las"""
     profile: str
     receipt: Path
     log: Path
@@ -61,7 +65,7 @@ class Job:
     seed: int | None = None
     """the training seed of the agent the job trains or evaluates (None where a spec does not say)"""
     budget: str | None = None
-    """the attack budget of a sweep, pushes or learned job, as its argv spells it"""
+    """the attack budget of a sweep, pushes, learned or las job, as its argv spells it"""
     adversary_seed: int | None = None
     """the adversary seed of a learned job"""
 
@@ -177,6 +181,30 @@ def learned_jobs(profile: str, results_dir: Path) -> list[Job]:
     return jobs
 
 
+def las_environments(budget: str) -> tuple[str, ...]:
+    """A LAS job's environments at `budget` (LAS_BUDGETS): at the study's budget the budget-matched LAS; at a
+    boxplot budget MAS at that budget and LAS of that block budget, both norms, every horizon."""
+    if budget == LAS_BUDGETS[0]:
+        return tuple(e for e in LAS_ENVIRONMENTS if f"-{LAS_MATCHED}-" in e)
+    return ("mas-l1", "mas-l2", *(e for e in LAS_ENVIRONMENTS if f"-b{budget}-" in e))
+
+
+def las_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:
+    """Every trained agent of the profile under LAS at every budget of LAS_BUDGETS (las_environments), on
+    the test episodes (docs/method.md, section 14), as `make las` runs them; budget by budget."""
+    root = Path(results_dir) / profile
+    jobs = []
+    for budget in LAS_BUDGETS:
+        for train in study_jobs(profile, results_dir, stages=("train",)):
+            argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--stage", "las",
+                    *shlex.split(eval_flags), "--attack.budget", budget, "--environments", *las_environments(budget))
+            name = sweep_cell(train.name, budget)
+            jobs.append(Job(name, train.kind, "las", profile, Path(receipt(str(results_dir), profile, "las", name)),
+                            root / "logs" / "las" / f"{train.name}-b{budget}.log", argv, needs=train.receipt,
+                            seed=train.seed, budget=budget))
+    return jobs
+
+
 def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", train_flags: str = "",
          eval_flags: str = "") -> list[Job]:
     """The jobs of a make target (TARGETS): `evaluate` is the study's training and evaluation."""
@@ -193,6 +221,8 @@ def plan(target: str, profile: str, results_dir: Path, *, size: str = "full", tr
         return pushes_jobs(profile, results_dir, eval_flags)
     if target == "learned":
         return learned_jobs(profile, results_dir)
+    if target == "las":
+        return las_jobs(profile, results_dir, eval_flags)
     raise ValueError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
 
 
@@ -313,7 +343,7 @@ def make_rules(results: str, profile: str) -> str:
     """
     jobs = plan("evaluate", profile, Path(results), train_flags=TRAIN_FLAGS, eval_flags=EVAL_FLAGS)
     sweep = (sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS) + pushes_jobs(profile, Path(results), EVAL_FLAGS)
-             + learned_jobs(profile, Path(results)))
+             + learned_jobs(profile, Path(results)) + las_jobs(profile, Path(results), EVAL_FLAGS))
     receipts_of = lambda stage, kind=None: " ".join(  # noqa: E731
         str(job.receipt) for job in jobs + sweep if job.stage == stage and kind in (None, job.kind))
     lines = [f"# Generated from study/plan.py by `python3 -m study.plan {results} {profile}`; do not edit.", "",
@@ -321,7 +351,8 @@ def make_rules(results: str, profile: str) -> str:
              f"EVAL_RECEIPTS := {receipts_of('evaluate')}",
              f"SWEEP_RECEIPTS := {receipts_of('sweep')}",
              f"PUSHES_RECEIPTS := {receipts_of('pushes')}",
-             f"LEARNED_RECEIPTS := {receipts_of('learned')}"]
+             f"LEARNED_RECEIPTS := {receipts_of('learned')}",
+             f"LAS_RECEIPTS := {receipts_of('las')}"]
     lines += [f"TRAIN_RECEIPTS_{kind} := {receipts_of('train', kind)}" for kind in AGENT_KINDS]
     lines.append("")
     for job in jobs + sweep:

@@ -14,9 +14,9 @@ import json
 from pathlib import Path
 from typing import TypedDict
 
-BUDGET_STAGES = ("sweep", "pushes")
-"""evaluation stages of one budget per job: the budget sweep (MAS and random noise, `make sweep`) and
-the fixed pushes (`make pushes`); the study's tables count neither"""
+BUDGET_STAGES = ("sweep", "pushes", "las")
+"""evaluation stages of one budget per job: the budget sweep (MAS and random noise, `make sweep`), the
+fixed pushes (`make pushes`) and LAS (`make las`); the study's tables count none of them"""
 ADVERSARY_STAGES = ("adversary", "learned")
 """a learned adversary's training (receipts/adversary/<victim>/b<B>-<norm>-a<seed>.json) and its victim's
 evaluation under it (receipts/learned/<the same name>.json, the job's target)"""
@@ -53,7 +53,7 @@ class CellReceipt(TypedDict):
 
 
 class EvaluationReceipt(TypedDict, total=False):
-    """receipts/evaluate/<run name>.json (and .../best.json), receipts/<sweep|pushes>/<run name>/b<budget>.json:
+    """receipts/evaluate/<run name>.json (and .../best.json), receipts/<sweep|pushes|las>/<run name>/b<budget>.json:
     one trained agent evaluated in several environments (one run each)."""
 
     stage: str  # "evaluate", or one of BUDGET_STAGES
