@@ -22,6 +22,7 @@ from analysis.figures import KIND_COLORS, convergence_curves, style
 from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from study import ablation, receipts, tracking
+from study.config import Environment
 from study.diagnostics import OUTCOMES, STEP_FEATURES
 
 TRAIN_FILE, EVAL_FILE = "train_episodes.parquet", "eval_episodes.parquet"
@@ -103,7 +104,7 @@ def arm_table(evaluation: pd.DataFrame, size: str = "full") -> pd.DataFrame:
         if _cell(evaluation, a.name, kind, "nominal").empty:  # not evaluated yet (a preliminary look)
             continue
         for agent_arm, agent in ((a.nominal_arm, "nominal"), (a.name, kind)):
-            for environment in ("nominal", f"mas-{norm}", f"random-full-{norm}"):
+            for environment in ("nominal", Environment("mas", norm).name, Environment("random-full", norm).name):
                 cell = _cell(evaluation, agent_arm, agent, environment)
                 if cell.empty:
                     continue
@@ -129,7 +130,7 @@ def robust_vs_nominal_tests(evaluation: pd.DataFrame, size: str = "full") -> pd.
     """
     rows = []
     for a, kind in comparisons(size):
-        environment = f"mas-{_norm(kind)}"
+        environment = Environment("mas", _norm(kind)).name
         robust = _cell(evaluation, a.name, kind, environment)
         nominal = _cell(evaluation, a.nominal_arm, "nominal", environment)
         if robust.empty or nominal.empty:

@@ -418,6 +418,12 @@ def _write_products(products: dict, tables_dir: Path, figures_dir: Path) -> list
     return list(files)
 
 
+def _page_folders(profile: Profile, results_dir: Path, figures_dir: Path, preliminary: Path | None) -> tuple[Path, Path]:
+    """(tables folder, figures folder) of a page of the profile; a preliminary page's under `preliminary`."""
+    apart = preliminary or Path()
+    return Path(results_dir) / apart / profile.name, Path(figures_dir) / apart / profile.name
+
+
 PUSHES_AVAILABLE = Path("partial") / "pushes-available"
 """where `analysis pushes --available` writes (under the results and the figures folders)"""
 
@@ -430,8 +436,7 @@ def run_pushes(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: 
     PUSHES_AVAILABLE (a preliminary page, which says so)."""
     from analysis import pushes, sweep
 
-    tables_dir = Path(results_dir) / (PUSHES_AVAILABLE if available else "") / profile.name
-    figures_out = Path(figures_dir) / (PUSHES_AVAILABLE if available else "") / profile.name
+    tables_dir, figures_out = _page_folders(profile, results_dir, figures_dir, PUSHES_AVAILABLE if available else None)
     snapshot = tables_dir / pushes.SNAPSHOT
     sweep_snapshot = Path(results_dir) / profile.name / sweep.SNAPSHOT
     if not sweep_snapshot.exists():
@@ -453,8 +458,7 @@ def run_learned(profile: Profile, results_dir: Path, figures_dir: Path, rebuild:
     available: the budgets whose jobs are all done, from the store, written apart under LEARNED_AVAILABLE."""
     from analysis import learned, pushes, sweep
 
-    tables_dir = Path(results_dir) / (LEARNED_AVAILABLE if available else "") / profile.name
-    figures_out = Path(figures_dir) / (LEARNED_AVAILABLE if available else "") / profile.name
+    tables_dir, figures_out = _page_folders(profile, results_dir, figures_dir, LEARNED_AVAILABLE if available else None)
     episodes, curves = tables_dir / learned.SNAPSHOT, tables_dir / learned.CURVES
     needed = [Path(results_dir) / profile.name / sweep.SNAPSHOT, Path(results_dir) / profile.name / pushes.SNAPSHOT]
     for path in needed:
@@ -479,8 +483,7 @@ def run_las(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: boo
     are all done, always from the store, written apart under LAS_AVAILABLE (a preliminary page, which says so)."""
     from analysis import las
 
-    tables_dir = Path(results_dir) / (LAS_AVAILABLE if available else "") / profile.name
-    figures_out = Path(figures_dir) / (LAS_AVAILABLE if available else "") / profile.name
+    tables_dir, figures_out = _page_folders(profile, results_dir, figures_dir, LAS_AVAILABLE if available else None)
     snapshot = tables_dir / las.SNAPSHOT
     evaluation = Path(results_dir) / profile.name / loader.EVAL_FILE
     if not evaluation.exists():

@@ -17,6 +17,7 @@ import pandas as pd
 from analysis import verdicts
 from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from study import plan, tracking
+from study.config import Environment
 from study.receipts import read_receipt
 
 PLAN_COMMIT = "e17d76d"
@@ -46,7 +47,7 @@ class Side:
 def sides(claim: str, projection: str, rule: str) -> tuple[Side, Side]:
     """The two cells a claim compares under a rule (docs/method.md, section 12): (left, right), the
     difference being left - right."""
-    attack, robust = f"mas-{projection}", f"robust-{projection}"
+    attack, robust = Environment("mas", projection).name, f"robust-{projection}"
     best = lambda environment: "final" if rule == "final" else f"best-in-{environment}"  # noqa: E731
     if claim == "the attack hurts the nominal agent":  # the same agents unattacked and attacked
         attacked = best("nominal") if rule == "own" else best(attack)

@@ -24,7 +24,7 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 from analysis import stats  # noqa: E402
 from analysis.paper import CONTROL_ORDER, PAPER_CONVERGENCE, PROJECTIONS, ZONES  # noqa: E402
 from analysis.stats import stable_seed  # noqa: E402
-from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS  # noqa: E402
+from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Environment  # noqa: E402
 
 SMOOTHING_WINDOW = 100
 """episodes in the moving average of the training curves (the paper's 100)"""
@@ -197,7 +197,8 @@ def histogram_bins(values, *, max_bins: int = 80) -> np.ndarray:
 
 def histogram_cells(projection: str) -> list[tuple[str, str]]:
     """(environment, agent) of the 2 x 2 grid: rows nominal and MAS env, columns nominal and robust agent."""
-    return [(env, agent) for env in ("nominal", f"mas-{projection}") for agent in ("nominal", f"robust-{projection}")]
+    return [(env, agent) for env in ("nominal", Environment("mas", projection).name)
+            for agent in ("nominal", f"robust-{projection}")]
 
 
 def histogram_values(eval_df: pd.DataFrame) -> np.ndarray:

@@ -26,6 +26,7 @@ import pandas as pd
 
 from analysis import stats
 from analysis.paper import PAPER_TABLE, PROJECTIONS
+from study.config import Environment
 
 ALPHA = 0.05
 LATE = 0.9
@@ -86,11 +87,11 @@ def findings_markdown(summary: pd.DataFrame, tests: pd.DataFrame, convergence: p
         lines.append(f"| {claim} | {p} | {measured} | {reported} | {p_text} | {verdict(test, sign, equivalence=equivalence)} |")
 
     for p in PROJECTIONS:
-        row("the attack hurts the nominal agent", p, ("nominal", f"mas-{p}"), ("nominal", "nominal"),
+        row("the attack hurts the nominal agent", p, ("nominal", Environment("mas", p).name), ("nominal", "nominal"),
             f"nominal agent: mas-{p} vs nominal env", -1)
     for p in PROJECTIONS:
-        row("adversarial training makes the agent robust to the attack", p, (f"robust-{p}", f"mas-{p}"),
-            ("nominal", f"mas-{p}"), f"robust-{p} vs nominal agent in mas-{p} env", +1)
+        row("adversarial training makes the agent robust to the attack", p, (f"robust-{p}", Environment("mas", p).name),
+            ("nominal", Environment("mas", p).name), f"robust-{p} vs nominal agent in mas-{p} env", +1)
     for p in PROJECTIONS:
         row("robust agents keep their nominal performance", p, (f"robust-{p}", "nominal"), ("nominal", "nominal"),
             f"robust-{p} vs nominal agent in nominal env", +1, equivalence=True)

@@ -20,9 +20,9 @@ from matplotlib.figure import Figure
 
 from analysis import pushes, stats, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, MissingRunsError, run_episodes
+from analysis.loader import LoaderError, finished_jobs, run_episodes
 from study import receipts, tracking
-from study.config import AGENT_KINDS, LAS_HORIZONS, LAS_MATCHED, Profile, las_setting
+from study.config import AGENT_KINDS, LAS_HORIZONS, LAS_MATCHED, Environment, Profile
 from study.plan import LAS_BUDGETS, las_jobs
 
 PLAN_COMMIT = "49295d5"
@@ -38,17 +38,8 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
     """Episodes of every agent in every environment of its LAS jobs, from the runs their receipts name:
     kind, seed, budget (the job's --attack.budget), environment, episode, return_scaled. Refuses unless
     every job is done; available_only: the budgets whose every job is."""
-    jobs = las_jobs(profile.name, Path(results_dir))
-    if available_only:
-        whole = {b for b in LAS_BUDGETS if all(job.receipt.exists() for job in jobs if job.budget == b)}
-        if not whole:
-            raise MissingRunsError(f"no budget of study.plan.LAS_BUDGETS has all its LAS jobs done; run "
-                                   f"`make las-jobs PROFILE={profile.name}`")
-        jobs = [job for job in jobs if job.budget in whole]
-    missing = [job.name for job in jobs if not job.receipt.exists()]
-    if missing:
-        raise MissingRunsError(f"{len(missing)} of {len(jobs)} LAS jobs are missing: " + ", ".join(missing[:8])
-                               + (" ..." if len(missing) > 8 else "") + f"; run `make las-jobs PROFILE={profile.name}`")
+    jobs = finished_jobs(las_jobs(profile.name, Path(results_dir)), lambda job: job.budget, "LAS",
+                         f"las-jobs PROFILE={profile.name}", available_only)
     store = tracking.client(results_dir)
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -72,14 +63,11 @@ def seed_means(las: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFrame:
     rows = []
     means = las.groupby(["kind", "seed", "budget", "environment"], as_index=False)["return_scaled"].mean()
     for row in means.itertuples():
-        method, norm = row.environment.rsplit("-", 1)
-        if method == "mas":
-            rows.append(dict(kind=row.kind, seed=row.seed, norm=norm, attack="mas", budget=row.budget, horizon=0,
-                             matched=False, block_budget=math.nan, mean=row.return_scaled))
-            continue
-        horizon, block, _ = las_setting(row.environment, row.budget)
-        rows.append(dict(kind=row.kind, seed=row.seed, norm=norm, attack="las", budget=row.budget, horizon=horizon,
-                         matched=f"-{LAS_MATCHED}-" in row.environment, block_budget=block, mean=row.return_scaled))
+        environment = Environment.parse(row.environment)
+        look_ahead = environment.attack == "las"
+        rows.append(dict(kind=row.kind, seed=row.seed, norm=environment.norm, attack=environment.attack, budget=row.budget,
+                         horizon=environment.horizon, matched=environment.block == LAS_MATCHED,
+                         block_budget=environment.block_budget(row.budget) if look_ahead else math.nan, mean=row.return_scaled))
     study = evaluation[evaluation["environment"].isin(("nominal", "mas-l1", "mas-l2"))]
     study = study.groupby(["kind", "seed", "environment"], as_index=False)["return_scaled"].mean()
     for row in study.itertuples():
@@ -88,7 +76,7 @@ def seed_means(las: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFrame:
                 rows.append(dict(kind=row.kind, seed=row.seed, norm=norm, attack="none", budget=0.0, horizon=0,
                                  matched=False, block_budget=math.nan, mean=row.return_scaled))
         else:
-            rows.append(dict(kind=row.kind, seed=row.seed, norm=row.environment.rsplit("-", 1)[1], attack="mas",
+            rows.append(dict(kind=row.kind, seed=row.seed, norm=Environment.parse(row.environment).norm, attack="mas",
                              budget=STUDY_BUDGET, horizon=0, matched=False, block_budget=math.nan, mean=row.return_scaled))
     frame = pd.DataFrame(rows)
     agents = set(map(tuple, las[["kind", "seed"]].drop_duplicates().to_numpy()))

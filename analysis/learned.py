@@ -22,9 +22,9 @@ from matplotlib.figure import Figure
 
 from analysis import pushes, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, MissingRunsError, run_episodes
+from analysis.loader import LoaderError, finished_jobs, run_episodes
 from study import receipts, tracking
-from study.config import AGENT_KINDS, SELECT_ENV_SEED, Profile
+from study.config import AGENT_KINDS, SELECT_ENV_SEED, Environment, Profile
 from study.plan import LEARNED_CELLS, learned_jobs
 
 PLAN_COMMIT = "0da5963"
@@ -39,19 +39,9 @@ CURVE_BIN = 50_000
 
 
 def _complete_jobs(profile: Profile, results_dir: Path, available_only: bool) -> list:
-    jobs = learned_jobs(profile.name, Path(results_dir))
-    if available_only:  # the (budget, adversary seed) cells whose every job is done
-        cells = {(job.budget, job.adversary_seed) for job in jobs}
-        whole = {cell for cell in cells if all(job.receipt.exists() for job in jobs if (job.budget, job.adversary_seed) == cell)}
-        if not whole:
-            raise MissingRunsError("no (budget, adversary seed) of study.plan.LEARNED_CELLS has all its learned-adversary "
-                                   f"jobs done; run `make learned-jobs PROFILE={profile.name}`")
-        jobs = [job for job in jobs if (job.budget, job.adversary_seed) in whole]
-    missing = [job.name for job in jobs if not job.receipt.exists()]
-    if missing:
-        raise MissingRunsError(f"{len(missing)} of {len(jobs)} learned-adversary jobs are missing: " + ", ".join(missing[:8])
-                               + (" ..." if len(missing) > 8 else "") + f"; run `make learned-jobs PROFILE={profile.name}`")
-    return jobs
+    """The learned jobs, all done; available_only: the (budget, adversary seed) cells whose every job is done."""
+    return finished_jobs(learned_jobs(profile.name, Path(results_dir)), lambda job: (job.budget, job.adversary_seed),
+                         "learned-adversary", f"learned-jobs PROFILE={profile.name}", available_only)
 
 
 def load(profile: Profile, results_dir: Path, available_only: bool = False) -> pd.DataFrame:
@@ -67,11 +57,11 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
                 environment, _, env_seed = cell.partition("-s")
                 if env_seed and int(env_seed) != SELECT_ENV_SEED:
                     raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
-                name, norm = environment.rsplit("-", 1)
+                adversary = Environment.parse(environment)
                 frame = run_episodes(store, entry["run_id"], tmp, f"{job.name} in {cell}")
                 parts.append(frame[["episode", "return_scaled"]].assign(
-                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=norm,
-                    adversary=int(name.removeprefix("learned")), episodes="selection" if env_seed else "test"))
+                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=adversary.norm,
+                    adversary=adversary.index, episodes="selection" if env_seed else "test"))
     frame = pd.concat(parts, ignore_index=True)
     return frame[["kind", "seed", "budget", "norm", "adversary", "episodes", "episode", "return_scaled"]]
 

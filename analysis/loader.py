@@ -56,6 +56,23 @@ class MissingRunsError(LoaderError):
     """Some cells of the profile have no FINISHED run (the message names every one)."""
 
 
+def finished_jobs(jobs: list, cell, what: str, make_target: str, available_only: bool = False) -> list:
+    """The jobs (study.plan.Job) if every one's receipt exists, else MissingRunsError naming the missing and
+    the make target that runs them; available_only: the jobs of the cells (`cell(job)`, e.g. its budget) whose
+    every job is done, MissingRunsError when no cell is. `what` names the jobs in the messages."""
+    if available_only:
+        cells = {cell(job) for job in jobs}
+        whole = {key for key in cells if all(job.receipt.exists() for job in jobs if cell(job) == key)}
+        if not whole:
+            raise MissingRunsError(f"no cell of the plan has all its {what} jobs done; run `make {make_target}`")
+        jobs = [job for job in jobs if cell(job) in whole]
+    missing = [job.name for job in jobs if not job.receipt.exists()]
+    if missing:
+        raise MissingRunsError(f"{len(missing)} of {len(jobs)} {what} jobs are missing: " + ", ".join(missing[:8])
+                               + (" ..." if len(missing) > 8 else "") + f"; run `make {make_target}`")
+    return jobs
+
+
 class DuplicateRunsError(LoaderError):
     """Some cells have several FINISHED runs of the same config (the message names the run ids)."""
 

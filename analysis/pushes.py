@@ -22,9 +22,9 @@ from matplotlib.figure import Figure
 
 from analysis import stats, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, MissingRunsError, run_episodes
+from analysis.loader import LoaderError, finished_jobs, run_episodes
 from study import receipts, tracking
-from study.config import AGENT_KINDS, PUSH_DIRECTIONS, SELECT_ENV_SEED, Profile
+from study.config import AGENT_KINDS, PUSH_DIRECTIONS, SELECT_ENV_SEED, Environment, Profile
 from study.plan import PUSH_BUDGETS, pushes_jobs
 
 PLAN_COMMIT = "4597383"
@@ -51,17 +51,8 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
     """Episodes of every push of every agent and budget of the profile, from the runs the pushes'
     receipts name: kind, seed, budget, norm, direction, episodes ('test' or 'selection'), episode,
     return_scaled. Refuses unless every job is done; available_only: the budgets whose every job is."""
-    jobs = pushes_jobs(profile.name, Path(results_dir))
-    if available_only:
-        whole = [budget for budget in PUSH_BUDGETS if all(job.receipt.exists() for job in jobs if job.budget == budget)]
-        if not whole:
-            raise MissingRunsError(f"no budget of {', '.join(PUSH_BUDGETS)} has all its pushes jobs done; "
-                                   f"run `make pushes-jobs PROFILE={profile.name}`")
-        jobs = [job for job in jobs if job.budget in whole]
-    missing = [job.name for job in jobs if not job.receipt.exists()]
-    if missing:
-        raise MissingRunsError(f"{len(missing)} of {len(jobs)} pushes jobs are missing: " + ", ".join(missing[:8])
-                               + (" ..." if len(missing) > 8 else "") + f"; run `make pushes-jobs PROFILE={profile.name}`")
+    jobs = finished_jobs(pushes_jobs(profile.name, Path(results_dir)), lambda job: job.budget, "pushes",
+                         f"pushes-jobs PROFILE={profile.name}", available_only)
     store = tracking.client(results_dir)
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -72,10 +63,10 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
                 if env_seed and int(env_seed) != SELECT_ENV_SEED:
                     raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
                 frame = run_episodes(store, entry["run_id"], tmp, f"{job.name} in {cell}")
-                name, norm = environment.rsplit("-", 1)
+                push = Environment.parse(environment)
                 parts.append(frame[["episode", "return_scaled"]].assign(
-                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=norm,
-                    direction=int(name.removeprefix("push")), episodes="selection" if env_seed else "test"))
+                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=push.norm,
+                    direction=push.index, episodes="selection" if env_seed else "test"))
     frame = pd.concat(parts, ignore_index=True)
     return frame[["kind", "seed", "budget", "norm", "direction", "episodes", "episode", "return_scaled"]]
 

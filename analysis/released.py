@@ -23,7 +23,7 @@ from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from analysis.paper import PAPER_TABLE, ZONES
 from analysis.table import cell_stats
 from study import released, tracking
-from study.config import EVAL_ENVIRONMENTS
+from study.config import EVAL_ENVIRONMENTS, Environment
 from study.receipts import read_receipt
 
 N_RESAMPLES = 10_000
@@ -302,7 +302,7 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot:
         if snapshot != "final" and control_arm.startswith("cal-"):
             continue  # the calibration's agents kept no best snapshot
         norm = kind.removeprefix("robust-")
-        for environment in (f"mas-{norm}", "nominal"):
+        for environment in (Environment("mas", norm).name, "nominal"):
             robust = _seed_means(evaluation, arm, kind, environment, snapshot).to_numpy()
             control = _seed_means(evaluation, control_arm, control_kind, environment, snapshot).to_numpy()
             if len(robust) == 0 or len(control) == 0:
@@ -348,9 +348,9 @@ def attack_tests(evaluation: pd.DataFrame) -> pd.DataFrame:
     means = agent.groupby(["environment", "policy_seed"])["return_scaled"].mean()
     rows = []
     for norm in ("l1", "l2"):
-        if f"mas-{norm}" not in means.index.get_level_values(0):
+        if Environment("mas", norm).name not in means.index.get_level_values(0):
             continue
-        attacked, nominal = means[f"mas-{norm}"].to_numpy(), means["nominal"].to_numpy()
+        attacked, nominal = means[Environment("mas", norm).name].to_numpy(), means["nominal"].to_numpy()
         rows.append({"projection": norm, "attacked": attacked.mean(), "nominal": nominal.mean(),
                      "p": stats.permutation_test_means(attacked, nominal), "policy_seeds": len(attacked)})
     return pd.DataFrame(rows)
@@ -363,7 +363,7 @@ def selection_table(runs: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFram
     rows = []
     selected = runs[runs["selection_best_return"].notna()]
     for (arm, kind), group in selected.groupby(["arm", "kind"], sort=True):
-        environment = "nominal" if kind == "nominal" else f"mas-{kind.removeprefix('robust-')}"
+        environment = "nominal" if kind == "nominal" else Environment("mas", kind.removeprefix("robust-")).name
         score = group.set_index("seed")["selection_best_return"] / 100.0
         best = _seed_means(evaluation, arm, kind, environment, "best")
         final = _seed_means(evaluation, arm, kind, environment, "final")

@@ -18,7 +18,7 @@ from PIL import Image, ImageDraw
 
 from study.adversarial import make_attack
 from study.adversary import LearnedAttack
-from study.config import AttackConfig, EnvConfig, EvalConfig
+from study.config import AttackConfig, Environment, EnvConfig, EvalConfig
 
 TILE = (240, 160)
 """width, height of one panel in pixels"""
@@ -40,10 +40,11 @@ def rollout_frames(agent, environment: str, *, env_id: str = EnvConfig.env_id, e
     """
     env = gym.make(env_id, render_mode="rgb_array")
     generator = torch.Generator().manual_seed(policy_seed)
-    norm = environment.split("-")[-1]
-    if environment == "nominal":
+    parsed = Environment.parse(environment)
+    norm = parsed.norm
+    if parsed.attack == "nominal":
         adversary = None
-    elif environment.startswith("learned"):
+    elif parsed.attack == "learned":
         adversary = LearnedAttack(learned, norm, attack.budget, env.spec.max_episode_steps)
     else:
         adversary = make_attack("mas", norm, attack)
@@ -101,7 +102,7 @@ def rollout_gif(nominal_agent, robust_agent, norm: str, *, env_seed: int = EvalC
     """The 2 x 2 animation of one norm: rows nominal / robust agent, columns nominal / attacked env: MAS,
     or with `adversaries` (each agent's own trained adversary, in the same order) the learned one, at `budget`."""
     panels = []
-    attacked = f"mas-{norm}" if adversaries is None else f"learned0-{norm}"
+    attacked = Environment("mas" if adversaries is None else "learned", norm).name
     for (name, agent), learned in zip((("nominal", nominal_agent), (f"robust-{norm}", robust_agent)), adversaries or (None, None)):
         for environment in ("nominal", attacked):
             frames, total = rollout_frames(agent, environment, env_id=env_id, env_seed=env_seed, max_steps=max_steps,

@@ -22,7 +22,7 @@ from analysis.figures import KIND_COLORS, style
 from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError, run_episodes
 from study import receipts, tracked_run, tracking
-from study.config import AGENT_KINDS, Profile
+from study.config import AGENT_KINDS, Environment, Profile
 from study.plan import SWEEP_BUDGETS, SWEEP_ENVIRONMENTS
 
 BUDGETS = tuple(float(budget) for budget in SWEEP_BUDGETS)
@@ -78,7 +78,8 @@ def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
                     raise LoaderError(f"{kind}-seed{seed} in {environment} ({path.name}) was evaluated at budget "
                                       f"{tagged}, not the sweep's {budget:g}")
                 frame = run_episodes(store, run_id, tmp, f"{kind}-seed{seed} in {environment}")
-                attack, norm = ("none", "") if environment == "nominal" else tuple(environment.rsplit("-", 1))
+                parsed = Environment.parse(environment)
+                attack, norm = ("none", "") if parsed.attack == "nominal" else (parsed.attack, parsed.norm)
                 parts.append(frame[["episode", "env_seed", "return_scaled"]].assign(
                     kind=kind, seed=seed, budget=budget, attack=attack, norm=norm))
     frame = pd.concat(parts, ignore_index=True)

@@ -20,7 +20,7 @@ import pandas as pd
 from analysis import stats
 from analysis.paper import CONTROL_ORDER, PAPER_TABLE, PROJECTIONS, ZONES
 from analysis.stats import stable_seed
-from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS
+from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Environment
 
 ALPHA = 0.05
 N_RESAMPLES = 10_000
@@ -41,7 +41,7 @@ TESTS_COLUMNS = [
 
 def table1_cells(projection: str) -> list[tuple[str, str]]:
     """(agent, environment) in the paper's column order: nominal env (nominal, robust), adversarial env (same)."""
-    robust, mas = f"robust-{projection}", f"mas-{projection}"
+    robust, mas = f"robust-{projection}", Environment("mas", projection).name
     return [("nominal", "nominal"), (robust, "nominal"), ("nominal", mas), (robust, mas)]
 
 
@@ -121,7 +121,7 @@ def comparisons() -> list[dict]:
     """
     out = []
     for p in PROJECTIONS:
-        robust, mas = f"robust-{p}", f"mas-{p}"
+        robust, mas = f"robust-{p}", Environment("mas", p).name
         for environment in ("nominal", mas):
             out.append({"family": "table1", "projection": p, "comparison": "agent",
                         "question": f"{robust} vs nominal agent in {environment} env",
@@ -133,10 +133,10 @@ def comparisons() -> list[dict]:
     for p in PROJECTIONS:
         for agent in AGENT_KINDS:
             # the authors' control (a random fraction of the budget) and the size-matched one (all of it)
-            for control in (f"random-{p}", f"random-full-{p}"):
+            for control in (Environment("random", p).name, Environment("random-full", p).name):
                 out.append({"family": "controls", "projection": p, "comparison": "mas-vs-random",
                             "question": f"{agent} agent: mas-{p} vs {control} env",
-                            "a": (agent, f"mas-{p}"), "b": (agent, control)})
+                            "a": (agent, Environment("mas", p).name), "b": (agent, control)})
     return out
 
 

@@ -27,12 +27,12 @@ class GaussianPolicy(Protocol):
     def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
 
 
-def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.Generator | None = None) -> Attack:
+def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.Generator | None = None,
+                push: int = 0) -> Attack:
     """The MAS attack ('mas'), its random control of the same budget ('random') or a fixed push
-    ('pushNN': direction NN of the PUSH_DIRECTIONS grid on the norm's unit sphere) as a callable."""
-    if method.startswith("push") and method[4:].isdigit():
-        delta = config.budget * push_direction(norm, int(method[4:]), PUSH_DIRECTIONS)
-        return partial(_push, delta=delta)
+    ('push': direction `push` of the PUSH_DIRECTIONS grid on the norm's unit sphere) as a callable."""
+    if method == "push":
+        return partial(_push, delta=config.budget * push_direction(norm, push, PUSH_DIRECTIONS))
     if method == "mas":
         return partial(_mas, norm=norm, config=config)
     if method == "random":
@@ -40,7 +40,7 @@ def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.G
             raise ValueError("generator: the random attack needs a torch.Generator")
         return partial(_random, norm=norm, budget=config.budget, fraction=config.random_fraction,
                        generator=generator)
-    raise ValueError(f"method must be 'mas' or 'random', got {method!r}")
+    raise ValueError(f"method must be 'mas', 'random' or 'push', got {method!r}")
 
 
 def _mas(action, mean, std, *, norm: str, config: AttackConfig) -> AttackResult:

@@ -18,33 +18,100 @@ from functools import cache
 AGENT_KINDS = ("nominal", "robust-l1", "robust-l2")
 """Agent kinds of the study: trained without attack, or under the MAS attack with an l1 or l2 ball."""
 
-EVAL_ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-l1", "random-l2", "random-full-l1", "random-full-l2")
-"""Environments every agent is evaluated in: no attack, the MAS attack, the authors' random control
-(a uniform fraction of the budget) and the size-matched random control (the whole budget)."""
-
+ATTACK_NORMS = ("l1", "l2")
+"""the balls an attack perturbs inside: every attacked environment has an l1 and an l2 version"""
 PUSH_DIRECTIONS = 16
 """directions of the fixed-push grid on each norm's unit sphere, the 4 axis directions among them
 (study.attack.push_direction)"""
-PUSH_ENVIRONMENTS = tuple(f"push{index:02d}-{norm}" for norm in ("l1", "l2") for index in range(PUSH_DIRECTIONS))
+LAS_MATCHED = "matched"
+"""the block budget of a LAS environment budget-matched to MAS at attack.budget B: B sqrt(H) in l2 (the same
+per-step l2 energy), B H in l1 (the same total l1 over a block)"""
+ENVIRONMENT_ATTACKS = ("nominal", "mas", "random", "random-full", "push", "learned", "las")
+
+
+@dataclass(frozen=True)
+class Environment:
+    """An evaluation environment as a value: what perturbs the action and with which parameters.
+    `name` spells it ('nominal', 'mas-l1', 'random-full-l2', 'push03-l1', 'learned2-l2', 'las-h10-b3-l2',
+    'las-h5-matched-l1') and `parse` reads a name back; nowhere else is a name built or taken apart."""
+
+    attack: str = "nominal"
+    """one of ENVIRONMENT_ATTACKS"""
+    norm: str = ""
+    """the ball: l1 or l2 ('' unattacked)"""
+    index: int = 0
+    """push: the direction of the grid; learned: the adversary's seed"""
+    horizon: int = 0
+    """las: the block length H"""
+    block: str = ""
+    """las: the block budget as the name spells it ('3'), or LAS_MATCHED"""
+
+    @property
+    def name(self) -> str:
+        if self.attack == "nominal":
+            return "nominal"
+        if self.attack == "push":
+            return f"push{self.index:02d}-{self.norm}"
+        if self.attack == "learned":
+            return f"learned{self.index}-{self.norm}"
+        if self.attack == "las":
+            return f"las-h{self.horizon}-{self.block if self.block == LAS_MATCHED else 'b' + self.block}-{self.norm}"
+        return f"{self.attack}-{self.norm}"
+
+    @classmethod
+    def parse(cls, name: str) -> "Environment":
+        """The environment a name spells; ConfigError for a name no environment has."""
+        head, _, norm = name.rpartition("-")
+        try:
+            if name == "nominal":
+                environment = cls()
+            elif head.startswith("las-"):
+                _, horizon, block = head.split("-")
+                environment = cls("las", norm, horizon=int(horizon.removeprefix("h")), block=block.removeprefix("b"))
+            elif head.startswith("push"):
+                environment = cls("push", norm, index=int(head.removeprefix("push")))
+            elif head.startswith("learned"):
+                environment = cls("learned", norm, index=int(head.removeprefix("learned")))
+            else:
+                environment = cls(head, norm)
+        except ValueError:
+            environment = None
+        if (environment is None or environment.name != name or environment.attack not in ENVIRONMENT_ATTACKS
+                or (environment.attack != "nominal" and environment.norm not in ATTACK_NORMS)):
+            raise ConfigError(f"{name!r} is not an environment name (nominal, mas-l1, push03-l2, learned0-l1, las-h10-b3-l2, ...)")
+        return environment
+
+    def block_budget(self, budget: float) -> float:
+        """LAS's block budget, at attack budget `budget` for a matched one: 3.0 for 'las-h10-b3-l2';
+        10.0 for 'las-h10-matched-l1' at 1, sqrt(10) for 'las-h10-matched-l2' at 1."""
+        if self.attack != "las":
+            raise ConfigError(f"{self.name} is not a LAS environment")
+        if self.block == LAS_MATCHED:
+            return budget * (math.sqrt(self.horizon) if self.norm == "l2" else self.horizon)
+        return float(self.block)
+
+
+EVAL_ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-l1", "random-l2", "random-full-l1", "random-full-l2")
+"""Environments every agent is evaluated in: no attack, the MAS attack, the authors' random control
+(a uniform fraction of the budget) and the size-matched random control (the whole budget)."""
+PUSH_ENVIRONMENTS = tuple(Environment("push", norm, index=i).name for norm in ATTACK_NORMS for i in range(PUSH_DIRECTIONS))
 """the fixed pushes: the same perturbation at every step of an episode, direction `index` of the grid on
 the unit sphere of the norm, of size attack.budget, executed as clip(clip(a) + delta): the
 strongest attacks of the paper's threat model that need no model of the lander"""
-ADVERSARY_NORMS = ("l1", "l2")
+ADVERSARY_NORMS = ATTACK_NORMS
 """the balls a learned adversary perturbs inside (AdversaryConfig.norm)"""
 ADVERSARY_SEEDS = 10
 """adversary seeds a victim can have at one (norm, budget): AdversaryConfig.seed is below it"""
-LEARNED_ENVIRONMENTS = tuple(f"learned{seed}-{norm}" for norm in ADVERSARY_NORMS for seed in range(ADVERSARY_SEEDS))
+LEARNED_ENVIRONMENTS = tuple(Environment("learned", norm, index=seed).name for norm in ADVERSARY_NORMS
+                             for seed in range(ADVERSARY_SEEDS))
 """the learned adversaries: `learnedK-lp` perturbs by the adversary of seed K trained against this very agent
 in the lp ball of radius attack.budget (study/adversary_training.py), acting with its mean"""
 LAS_HORIZONS = (5, 10)
 """LAS's block lengths H in the evaluation: those of the authors' boxplot"""
-LAS_BUDGETS = ("3", "4", "5")
+LAS_BOXPLOT_BUDGETS = ("3", "4", "5")
 """LAS's block budgets in the authors' boxplot, as the environments spell them"""
-LAS_MATCHED = "matched"
-"""the block budget of a LAS environment budget-matched to MAS at attack.budget B: B sqrt(H) in l2 (the same
-per-step l2 energy), B H in l1 (the same total l1 over a block)"""
-LAS_ENVIRONMENTS = tuple(f"las-h{horizon}-{'b' + budget if budget != LAS_MATCHED else budget}-{norm}"
-                         for norm in ("l1", "l2") for horizon in LAS_HORIZONS for budget in (*LAS_BUDGETS, LAS_MATCHED))
+LAS_ENVIRONMENTS = tuple(Environment("las", norm, horizon=horizon, block=block).name for norm in ATTACK_NORMS
+                         for horizon in LAS_HORIZONS for block in (*LAS_BOXPLOT_BUDGETS, LAS_MATCHED))
 """LAS, the authors' look-ahead attack (study/las.py): `las-hH-bB-lp` spends block budget B over blocks of H
 steps, the spatial and the temporal norm both lp; `las-hH-matched-lp` spends the budget-matched block budget
 (LAS_MATCHED)"""
@@ -54,18 +121,6 @@ LAS_ROLLOUTS = ("fast", "exact")
 """EvalConfig.las_rollout's choices: the virtual copy set to the real state by hand, or replayed from the reset"""
 LAS_VIRTUAL_STARTS = ("episode", "first-episode")
 """EvalConfig.las_virtual_start's choices: the attacked episode (the study's reading) or the evaluation's first (the authors' code)"""
-
-
-def las_setting(environment: str, budget: float) -> tuple[int, float, str]:
-    """A LAS environment's (horizon H, block budget, norm), at attack budget `budget` for a matched one:
-    'las-h10-b3-l2' -> (10, 3.0, 'l2'); 'las-h10-matched-l1' at 1 -> (10, 10.0, 'l1')."""
-    if environment not in LAS_ENVIRONMENTS:
-        raise ConfigError(f"{environment!r} is not a LAS environment; known: {', '.join(LAS_ENVIRONMENTS)}")
-    _, horizon, block, norm = environment.split("-")
-    horizon = int(horizon.removeprefix("h"))
-    if block == LAS_MATCHED:
-        return horizon, budget * (math.sqrt(horizon) if norm == "l2" else horizon), norm
-    return horizon, float(block.removeprefix("b")), norm
 
 TRAIN_ADVERSARIES = ("mas", "random-full")
 """What perturbs a robust agent's actions in training: the MAS attack (the paper), or random noise
@@ -264,7 +319,7 @@ class AdversaryConfig:
     @property
     def environment(self) -> str:
         """the evaluation environment this adversary makes for its victim (LEARNED_ENVIRONMENTS)"""
-        return f"learned{self.seed}-{self.norm}"
+        return Environment("learned", self.norm, index=self.seed).name
 
     @property
     def run_name(self) -> str:

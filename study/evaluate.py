@@ -16,7 +16,7 @@ import torch
 from study.adversarial import NORM_ORDERS, AdversarialVectorEnv, make_attack
 from study.adversary import LearnedAttack
 from study.agent import ActorCritic
-from study.config import EvalConfig, EnvConfig
+from study.config import Environment, EvalConfig, EnvConfig
 from study.diagnostics import EpisodeDiagnostics
 from study.envs import make_vector_env
 from study.las import BatchedLookAhead, las_config
@@ -33,14 +33,6 @@ class EvalEpisode:
     attack_iterations: float | None
     diagnostics: dict = field(default_factory=dict)
     """per-episode means of study.diagnostics.STEP_FEATURES and the episode's outcome"""
-
-
-def environment_attack(environment: str) -> tuple[str, str] | None:
-    """'mas-l1' -> ('mas', 'l1'); 'random-full-l2' -> ('random-full', 'l2'); 'nominal' -> None."""
-    if environment == "nominal":
-        return None
-    method, norm = environment.rsplit("-", 1)
-    return method, norm
 
 
 def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(),
@@ -60,22 +52,22 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
     attack_generator = torch.Generator().manual_seed(config.policy_seed + 1)
     n_envs = min(config.num_envs, config.episodes)
     envs = make_vector_env(env, n_envs)
-    attack_spec = environment_attack(config.environment)
+    environment = Environment.parse(config.environment)
+    attacked = environment.attack != "nominal"
     norm_order = 2.0
-    if attack_spec is not None:
-        method, norm = attack_spec
-        attack_config = config.attack
-        if method == "random-full":  # the size-matched control: the whole budget, every step
-            method, attack_config = "random", dataclasses.replace(config.attack, random_fraction="full")
-        if method.startswith("learned"):
+    if attacked:
+        norm = environment.norm
+        if environment.attack == "learned":
             if adversary is None:
                 raise ValueError(f"environment {config.environment}: pass the adversary trained against this agent")
             attack = LearnedAttack(adversary, norm, config.attack.budget, envs.max_episode_steps)
-        elif method.startswith("las"):
-            las = las_config(config.environment, config.attack, config.las_virtual_start)
+        elif environment.attack == "las":
+            las = las_config(environment, config.attack, config.las_virtual_start)
             attack = BatchedLookAhead(_distribution(agent), las, envs, config.policy_seed, config.las_rollout)
+        elif environment.attack == "random-full":  # the size-matched control: the whole budget, every step
+            attack = make_attack("random", norm, dataclasses.replace(config.attack, random_fraction="full"), attack_generator)
         else:
-            attack = make_attack(method, norm, attack_config, attack_generator)
+            attack = make_attack(environment.attack, norm, config.attack, attack_generator, push=environment.index)
         envs = AdversarialVectorEnv(envs, agent, attack, norm)
         norm_order = NORM_ORDERS[norm]
     diagnostics = EpisodeDiagnostics(n_envs, norm_order)
@@ -94,7 +86,7 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
         while running.any():
             mean, std = distribution(torch.as_tensor(obs, dtype=torch.float32))
             action = mean if config.deterministic else mean + std * torch.randn(mean.shape, generator=generator)
-            if attack_spec is not None:  # the adversary sees the Gaussian the action was drawn from
+            if attacked:  # the adversary sees the Gaussian the action was drawn from
                 obs, reward, terminated, truncated, info = envs.step_with_distribution(action, mean, std, skip=~running)
                 executed = info["executed_action"]
             else:
@@ -103,7 +95,7 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
             returns += reward * running
             lengths += running
             diagnostics.step(action.numpy(), executed, mean.numpy(), running)
-            if attack_spec is not None:
+            if attacked:
                 deltas += info["attack_delta_norm"] * running
                 iterations += info["attack_iterations"] * running
             for i in np.flatnonzero(running & (terminated | truncated)):
@@ -113,8 +105,8 @@ def evaluate(agent: ActorCritic, config: EvalConfig, env: EnvConfig = EnvConfig(
         for i in range(wanted):
             episodes.append(EvalEpisode(
                 episode=first + i + 1, env_seed=seeds[i], env_return=float(returns[i]), length=int(lengths[i]),
-                attack_delta_norm=float(deltas[i] / lengths[i]) if attack_spec else None,
-                attack_iterations=float(iterations[i] / lengths[i]) if attack_spec else None,
+                attack_delta_norm=float(deltas[i] / lengths[i]) if attacked else None,
+                attack_iterations=float(iterations[i] / lengths[i]) if attacked else None,
                 diagnostics=ends[i],
             ))
     envs.close()

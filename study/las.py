@@ -31,7 +31,7 @@ import torch
 from study import fast_attack
 from study.attack import AttackResult, mas_attack, project_l1, project_l2
 from study.lander import continuous_step, fast_step_applies
-from study.config import LAS_VIRTUAL_STARTS as VIRTUAL_STARTS, AttackConfig, las_setting
+from study.config import LAS_VIRTUAL_STARTS as VIRTUAL_STARTS, AttackConfig, Environment
 
 ORDERS = {"l1": 1.0, "l2": 2.0}
 
@@ -241,10 +241,11 @@ REPLAYS = {"fast": StateRestore, "exact": ExactReplay}
 """EvalConfig.las_rollout -> the virtual copy"""
 
 
-def las_config(environment: str, attack: AttackConfig, virtual_start: str = "episode") -> LASConfig:
+def las_config(environment: Environment, attack: AttackConfig, virtual_start: str = "episode") -> LASConfig:
     """The LAS of an evaluation environment (study.config.LAS_ENVIRONMENTS), MAS's inner loop as `attack` sets it."""
-    horizon, budget, norm = las_setting(environment, attack.budget)
-    return LASConfig(horizon=horizon, budget=budget, spatial=norm, temporal=norm, step_size=attack.step_size,
+    norm = environment.norm
+    return LASConfig(horizon=environment.horizon, budget=environment.block_budget(attack.budget), spatial=norm,
+                     temporal=norm, step_size=attack.step_size,
                      max_iterations=attack.max_iterations, tolerance=attack.tolerance, virtual_start=virtual_start)
 
 

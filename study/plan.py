@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from study import ablation, released
-from study.config import ADVERSARY_NORMS, AGENT_KINDS, LAS_ENVIRONMENTS, LAS_MATCHED, PUSH_ENVIRONMENTS, get_profile, job_eval_episodes
+from study.config import (ADVERSARY_NORMS, AGENT_KINDS, ATTACK_NORMS, LAS_BOXPLOT_BUDGETS, LAS_HORIZONS, LAS_MATCHED,
+                          PUSH_ENVIRONMENTS, Environment, get_profile, job_eval_episodes)
 from study.receipts import adversary_cell, receipt, snapshot_job, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
@@ -34,7 +35,7 @@ LEARNED_CELLS = (("0.25", (0, 1, 2)), ("0.5", (0,)), ("0.1", (0,)))
 the largest budget where the fixed pushes leave the agents landing, one at the budget where a lateral push
 already fells them (does the adversary find as much?) and one at the smallest; about 11.5 job-hours"""
 LEARNED_BUDGETS = tuple(budget for budget, _ in LEARNED_CELLS)
-LAS_BUDGETS = ("1", "3", "4", "5")
+LAS_BUDGETS = ("1", *LAS_BOXPLOT_BUDGETS)
 """the LAS jobs' --attack.budget (docs/method.md, section 14): at the study's budget, LAS budget-matched to MAS
 (whose cells are the study's evaluation); at the block budgets of the authors' boxplot, LAS beside MAS at the
 same --budget value; the study's budget first"""
@@ -184,9 +185,11 @@ def learned_jobs(profile: str, results_dir: Path) -> list[Job]:
 def las_environments(budget: str) -> tuple[str, ...]:
     """A LAS job's environments at `budget` (LAS_BUDGETS): at the study's budget the budget-matched LAS; at a
     boxplot budget MAS at that budget and LAS of that block budget, both norms, every horizon."""
+    las = lambda block: tuple(Environment("las", norm, horizon=horizon, block=block).name  # noqa: E731
+                              for norm in ATTACK_NORMS for horizon in LAS_HORIZONS)
     if budget == LAS_BUDGETS[0]:
-        return tuple(e for e in LAS_ENVIRONMENTS if f"-{LAS_MATCHED}-" in e)
-    return ("mas-l1", "mas-l2", *(e for e in LAS_ENVIRONMENTS if f"-b{budget}-" in e))
+        return las(LAS_MATCHED)
+    return (*(Environment("mas", norm).name for norm in ATTACK_NORMS), *las(budget))
 
 
 def las_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:

@@ -89,7 +89,7 @@ def agent():
 
 @pytest.mark.parametrize("environment", ["las-h5-b3-l2", "las-h10-matched-l1"])
 def test_the_evaluation_with_one_environment_is_the_reference_bit_for_bit(agent, environment):
-    from study.config import AttackConfig, EvalConfig
+    from study.config import AttackConfig, Environment, EvalConfig
     from study.evaluate import evaluate
     from study.las import StateRestore, las_config, planner_generator
 
@@ -97,7 +97,7 @@ def test_the_evaluation_with_one_environment_is_the_reference_bit_for_bit(agent,
     evaluated = evaluate(agent, config)
     distribution, generator = agent.frozen_distribution(), torch.Generator().manual_seed(3)
     for episode in evaluated:
-        attack = LookAheadAttack(distribution, las_config(environment, AttackConfig()),
+        attack = LookAheadAttack(distribution, las_config(Environment.parse(environment), AttackConfig()),
                                  planner_generator(3, episode.env_seed), StateRestore())
         reference = run_episode(distribution, attack, episode.env_seed, generator)
         assert (episode.length, episode.env_return) == (reference["length"], reference["return"])
@@ -117,13 +117,13 @@ def test_a_batch_keeps_the_episode_seeds_and_each_block_budget(agent):
 
 
 def test_nothing_is_planned_for_an_environment_the_evaluation_skips(agent):
-    from study.config import AttackConfig
+    from study.config import AttackConfig, Environment
     from study.envs import LanderVector
     from study.las import BatchedLookAhead, las_config
 
     envs = LanderVector("LunarLanderContinuous-v3", 2)
     obs, _ = envs.reset(seed=[10_000, 10_001])
-    attack = BatchedLookAhead(agent.frozen_distribution(), las_config("las-h5-b3-l2", AttackConfig()), envs, 0)
+    attack = BatchedLookAhead(agent.frozen_distribution(), las_config(Environment.parse("las-h5-b3-l2"), AttackConfig()), envs, 0)
     attack.start_episodes([10_000, 10_001])
     attack.observe(obs, reset=True)
     mean, std = agent.frozen_distribution()(torch.as_tensor(obs))
