@@ -306,7 +306,7 @@ define experiment_job
 @echo "$(1) ($(2)): log in $(3)"
 @$(PY) -m study $(4) --results-dir $(RESULTS) > $(3) 2>&1 || $(call show_failure,$(1),$(3))
 @tail -n 1 $(3)
-@$(PY) -m study status --profile $(2) --results-dir $(RESULTS) --line 2>/dev/null || true
+@$(PY) -m study status --profile $(2) --results-dir $(RESULTS) --line --of-stage $(firstword $(1)) 2>/dev/null || true
 endef
 
 # ---- The ablation (study/ablation.py): which difference from the authors' agent decides the verdict.

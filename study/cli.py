@@ -166,6 +166,8 @@ def make_parser() -> argparse.ArgumentParser:
     status = commands.add_parser("status", help="jobs done, running and missing, time spent and left")
     status.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
     status.add_argument("--line", action="store_true", help="one line: jobs done and the time left")
+    status.add_argument("--of-stage", metavar="STAGE",
+                        help="the part a job of this stage belongs to (its progress line after a job: make's); overrides --part")
     status.add_argument("--part", choices=tuple(PARTS), default="study",
                         help="which jobs of a study profile: the study itself (default), the budget sweep, the fixed "
                              "pushes, the learned adversaries or LAS")
@@ -281,7 +283,8 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.profile != "ablation":
                 get_profile(args.profile)
-            print(report(args.profile, args.results_dir, one_line=args.line, part=args.part))
+            part = args.part if args.of_stage is None else (args.of_stage if args.of_stage in PARTS else "study")
+            print(report(args.profile, args.results_dir, one_line=args.line, part=part))
             return 0
         if args.command == "bench":
             from study.bench import run_bench
