@@ -291,9 +291,11 @@ class BatchedLookAhead:
         elapsed = getattr(self.envs, "_elapsed", None)
         return env, (elapsed[i] if elapsed is not None else env.get_wrapper_attr("_elapsed_steps"))
 
-    def _plan(self, action: torch.Tensor, active: np.ndarray) -> tuple[dict[int, torch.Tensor], np.ndarray]:
+    def _plan(self, action: torch.Tensor, real_mean: torch.Tensor, real_std: torch.Tensor,
+              active: np.ndarray) -> tuple[dict[int, torch.Tensor], np.ndarray]:
         """LookAheadAttack.plan for every active row at once: {row: its raw displacements (h, act)}, and
-        the MAS gradient steps each row's plan took (n,)."""
+        the MAS gradient steps each row's plan took (n,). real_mean, real_std: the policy's Gaussian at the
+        real observations, which the first virtual step starts from (the evaluation has computed it)."""
         c = self.config
         current = np.array(self._obs, dtype=np.float32)
         for i in np.flatnonzero(active):
@@ -313,10 +315,10 @@ class BatchedLookAhead:
         for step in range(horizon):
             if not planning.any():
                 break
-            mean, std = self.distribution(torch.from_numpy(current))
             if step == 0:
-                sample = action
+                mean, std, sample = real_mean, real_std, action
             else:  # each row's draw from its own generator, as LookAheadAttack draws it
+                mean, std = self.distribution(torch.from_numpy(current))
                 for i in np.flatnonzero(planning):
                     noise[i] = torch.randn((1, width), generator=self.rows[i].generator).numpy()[0]
                 sample = mean + std * torch.from_numpy(noise)
@@ -344,7 +346,7 @@ class BatchedLookAhead:
         active = np.ones(len(self.rows), dtype=bool) if skip is None else ~np.asarray(skip)
         for i in np.flatnonzero(active):
             self.rows[i].begin_step()
-        deltas, iterations = self._plan(action, active)
+        deltas, iterations = self._plan(action, mean, std, active)
         executed, delta = action.clamp(-1.0, 1.0), torch.zeros_like(action)
         for i, planned in deltas.items():
             executed[i], delta[i] = self.rows[i].execute(planned, action[i])
