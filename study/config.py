@@ -264,7 +264,7 @@ class RunConfig:
     select_episodes: int = 10
     """episodes of each selection score"""
     select_environments: tuple[str, ...] = ()
-    """environments every selection check scores the agent in too, each score a metric of the run, and every scored snapshot's weights kept in the local store (artifacts snapshots/, not exported) for a rule applied after training (docs/method.md, section 12); empty: only its own environment, the best snapshot kept"""
+    """environments every selection check scores the agent in too, each score a metric of the run, and every scored snapshot's weights kept in the local store (artifacts snapshots/; the export takes those a rule names) for a rule applied after training (docs/method.md, section 12); empty: only its own environment, the best snapshot kept"""
     torch_threads: int = 1
     """torch intra-op threads; one per job keeps runs bit-identical and lets jobs run side by side"""
     env: EnvConfig = field(default_factory=EnvConfig)

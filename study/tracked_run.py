@@ -176,7 +176,7 @@ def log_config(run: TrackedRun, config) -> None:
 
 SNAPSHOTS_ARTIFACTS = "snapshots"
 """a training run's artifact folder of its scored snapshots (RunConfig.select_environments): kept in
-the local store, left out of `make export` (tens of MB a run)"""
+the local store; `make export` takes only those a rule names (study.transfer.picked_snapshots)"""
 
 
 def snapshot_file(update: int) -> str:

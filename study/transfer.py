@@ -113,7 +113,11 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
         for item in store.list_artifacts(run_id):
             if withheld and item.path == "model":  # not ours to redistribute (the tag says why)
                 continue
-            if item.path == tracked_run.SNAPSHOTS_ARTIFACTS:  # every scored snapshot: the local store's, not the repository's
+            if item.path == tracked_run.SNAPSHOTS_ARTIFACTS:  # tens of MB: only those a rule names leave the store
+                kept = staging / "artifacts" / item.path
+                kept.mkdir()
+                for update in picked_snapshots(metrics):
+                    store.download_artifacts(run_id, f"{item.path}/{tracked_run.snapshot_file(update)}", str(kept))
                 continue
             store.download_artifacts(run_id, item.path, str(staging / "artifacts"))
         tags = {k: exported_ids.get(v, v) if k in RUN_ID_TAGS else v for k, v in run.data.tags.items()
@@ -125,6 +129,19 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
         (staging / "run.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
         folder.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(staging), str(folder))  # a whole folder or none
+
+
+def picked_snapshots(metrics: pd.DataFrame) -> list[int]:
+    """The updates whose snapshots some rule names: for every environment a run was scored in
+    (its metric `selection_return_<environment>`), the update `best-in-<environment>` picks.
+
+    `metrics` has columns key, step, value, as exported. These snapshots go with the exported run,
+    so that a fresh clone's `make import` evaluates them without retraining; the others stay in the
+    local store."""
+    from study.selection import pick_update, selection_metric
+
+    scored = metrics[metrics["key"].str.startswith(selection_metric(""))]
+    return sorted({pick_update(list(zip(group["step"], group["value"]))) for _, group in scored.groupby("key")})
 
 
 def browsed_history(metrics: pd.DataFrame, stage: str, points: int = BROWSED_POINTS) -> pd.DataFrame:

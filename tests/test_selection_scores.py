@@ -1,7 +1,7 @@
 """Selection as a measurement (RunConfig.select_environments; docs/method.md, section 12): every check
 scores the agent in every environment asked, each score a metric of the run, every scored snapshot
-kept in the local store and left out of the export; the run's own training and its best snapshot are
-what they are without it."""
+kept in the local store and those a rule names exported with the run; the run's own training and its
+best snapshot are what they are without it."""
 
 from __future__ import annotations
 
@@ -49,10 +49,14 @@ def test_every_check_scores_every_environment_and_keeps_its_snapshot(tmp_path):
     for key in ("final_mean_return", "env_steps", "selection"):
         assert plain[key] == receipt[key], key
     assert [m.value for m in plain_store.get_metric_history(plain["run_id"], "selection_return")] == list(own.values())
-    # the snapshots stay in the local store
+    # the export takes the snapshots a rule names, one per environment's best score, and no other
     export_runs("smoke", tmp_path / "with")
     exported = tmp_path / "with/smoke/exported-runs" / run_id / "artifacts"
-    assert (exported / "model").exists() and not (exported / tracked_run.SNAPSHOTS_ARTIFACTS).exists()
+    picked = {pick_update([(m.step, m.value) for m in store.get_metric_history(run_id, selection_metric(e))])
+              for e in ENVIRONMENTS}
+    assert (exported / "model").exists()
+    assert {p.name for p in (exported / tracked_run.SNAPSHOTS_ARTIFACTS).iterdir()} == {
+        tracked_run.snapshot_file(u) for u in picked}
 
 
 def test_a_rule_picks_the_best_scored_snapshot_of_an_environment_and_evaluates_it(tmp_path):
@@ -71,6 +75,14 @@ def test_a_rule_picks_the_best_scored_snapshot_of_an_environment_and_evaluates_i
     loaded = trained_agent.load_agent(trained["run_id"], results, "best-in-mas-l2").state_dict()
     assert all(torch.equal(loaded[key], value) for key, value in expected.items())
     assert store.get_run(receipt["environments"]["nominal"]["run_id"]).info.run_name.endswith("-best-in-mas-l2")
+    # a fresh store made from the export alone has the snapshot, bit for bit, and evaluates it
+    export_runs("smoke", results)
+    fresh = tmp_path / "fresh"
+    assert main(["import", "--profile", "smoke", "--from", str(results / "smoke/exported-runs"),
+                 "--results-dir", str(fresh)]) == 0
+    imported = json.loads((fresh / "smoke/receipts/train/robust-l1-seed0.json").read_text())["run_id"]
+    copy = trained_agent.load_agent(imported, fresh, "best-in-mas-l2").state_dict()
+    assert all(torch.equal(copy[key], value) for key, value in expected.items())
 
 
 def test_the_pick_is_the_highest_score_and_the_earliest_of_ties():
