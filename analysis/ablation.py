@@ -22,7 +22,7 @@ from analysis.figures import KIND_COLORS, convergence_curves, style
 from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from study import ablation, receipts, tracking
-from study.config import Environment
+from study.config import Environment, agent_name
 from study.diagnostics import OUTCOMES, STEP_FEATURES
 
 TRAIN_FILE, EVAL_FILE = "train_episodes.parquet", "eval_episodes.parquet"
@@ -32,7 +32,7 @@ N_RESAMPLES = 10_000
 def evaluated_jobs(results_dir: Path, size: str = "full") -> list[tuple[ablation.Arm, str, int]]:
     """The jobs of the ablation whose evaluation receipt exists (for a preliminary look)."""
     return [(a, kind, seed) for a, kind, seed in ablation.jobs(size)
-            if receipts.receipt_path(results_dir, "ablation", "evaluate", f"{a.name}/{kind}-seed{seed}").exists()]
+            if receipts.receipt_path(results_dir, "ablation", "evaluate", agent_name(kind, seed, a.name)).exists()]
 
 
 def load(results_dir: Path, size: str = "full", available_only: bool = False) -> dict[str, pd.DataFrame]:
@@ -43,8 +43,8 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     wanted = evaluated_jobs(results_dir, size) if available_only else ablation.jobs(size)
     if not wanted:
         raise MissingRunsError("no ablation job is evaluated yet; run `make ablation-jobs`")
-    missing = [f"{a.name}/{kind}-seed{seed}" for a, kind, seed in wanted
-               if not receipts.receipt_path(results_dir, "ablation", "evaluate", f"{a.name}/{kind}-seed{seed}").exists()]
+    missing = [agent_name(kind, seed, a.name) for a, kind, seed in wanted
+               if not receipts.receipt_path(results_dir, "ablation", "evaluate", agent_name(kind, seed, a.name)).exists()]
     if missing:
         raise MissingRunsError(f"{len(missing)} of {len(wanted)} ablation jobs are not evaluated yet: "
                                + ", ".join(missing) + "; run `make ablation-jobs`")
@@ -52,11 +52,11 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     train_parts, eval_parts = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for a, kind, seed in wanted:
-            name = f"{kind}-seed{seed}"
-            trained = receipts.read_receipt(receipts.receipt_path(results_dir, "ablation", "train", f"{a.name}/{name}"))
-            evaluated = receipts.read_receipt(receipts.receipt_path(results_dir, "ablation", "evaluate", f"{a.name}/{name}"))
+            name = agent_name(kind, seed, a.name)
+            trained = receipts.read_receipt(receipts.receipt_path(results_dir, "ablation", "train", name))
+            evaluated = receipts.read_receipt(receipts.receipt_path(results_dir, "ablation", "evaluate", name))
             if evaluated["training_run_id"] != trained["run_id"]:
-                raise LoaderError(f"{a.name}/{name}: the evaluation receipt is of another training run "
+                raise LoaderError(f"{name}: the evaluation receipt is of another training run "
                                   f"({evaluated['training_run_id']}, trained {trained['run_id']}); rerun make")
             frame = finished_run_episodes(store, trained["run_id"], tmp)
             train_parts.append(frame.assign(arm=a.name, kind=kind, seed=seed))

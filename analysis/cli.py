@@ -43,7 +43,7 @@ import pandas as pd
 
 from analysis import loader
 from study.atomic import write_bytes_atomic
-from study.config import PROFILES, ConfigError, EvalConfig, Profile, get_profile
+from study.config import PROFILES, ConfigError, EvalConfig, Profile, agent_name, get_profile
 from study.oneline import OneLineParser
 from study.receipts import ReceiptError
 from study.tracking import DEFAULT_RESULTS, StoreError
@@ -513,21 +513,21 @@ def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir:
     seed = profile.seeds[0] if seed is None else seed
     agents = {}
     for kind in ("nominal", "robust-l1", "robust-l2"):
-        name = f"{variant}/{kind}-seed{seed}" if variant else f"{kind}-seed{seed}"
+        name = agent_name(kind, seed, variant)
         path = Path(receipts.receipt(str(results_dir), profile.name, "train", name))
         if path.exists():  # the agent its training job made
             agents[kind] = trained_agent.load_agent(receipts.read_receipt(path)["run_id"], results_dir)
     norms = [norm for norm in ("l1", "l2") if f"robust-{norm}" in agents]
     if "nominal" not in agents or not norms:
         raise StoreError(f"profile {profile.name!r} has no receipts of a trained nominal and robust agent named "
-                         f"{(variant + '/') if variant else ''}<kind>-seed{seed}; train them first")
+                         f"{agent_name('<kind>', seed, variant)}; train them first")
     for norm in ("l1", "l2"):
         if norm not in norms:
             print(f"note: no robust-{norm} agent of seed {seed}: rollouts-{norm}.gif not made", file=sys.stderr)
     out_dir = Path(figures_dir) / profile.name / (variant or "")
     if learned_budget is not None:  # each agent under the adversary trained against it
         training_runs = {kind: receipts.read_receipt(Path(receipts.receipt(str(results_dir), profile.name, "train",
-                                                                           f"{kind}-seed{seed}")))["run_id"] for kind in agents}
+                                                                           agent_name(kind, seed))))["run_id"] for kind in agents}
         files = {}
         for norm in norms:
             adversaries = tuple(trained_agent.load_adversary(trained_agent.find_adversary(

@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 from analysis import stats
 from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from study import plan, tracking
+from study.config import parse_agent_name
 from study.receipts import read_receipt
 
 MARGIN = 0.1
@@ -41,9 +42,8 @@ def _pairs(results_dir: Path, size: str) -> list[tuple[str, str, int, Path, Path
     out = []
     for job in jobs:
         if job.stage == "evaluate":
-            path, rest = job.name.split("/")
-            kind, seed = rest.rsplit("-seed", 1)
-            out.append((path, kind, int(seed), trains[job.name].receipt, job.receipt))
+            path, kind, seed = parse_agent_name(job.name)
+            out.append((path, kind, seed, trains[job.name].receipt, job.receipt))
     return out
 
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import pandas as pd
 
 from study import tracked_run, tracking
-from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile
+from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile, agent_name
 from study.atomic import write_bytes_atomic
 from study.tracking import StoreError
 
@@ -213,7 +213,7 @@ def select_runs(profile: Profile, store_dir: Path, *, evaluations: bool = True) 
         by_cell.setdefault(record.cell, []).append(record)
     for kind in AGENT_KINDS:
         for seed in profile.seeds:
-            chosen = _pick(f"train {kind}-seed{seed}", by_cell.get((kind, seed), []), duplicates, notes)
+            chosen = _pick(f"train {agent_name(kind, seed)}", by_cell.get((kind, seed), []), duplicates, notes)
             if chosen is None:
                 train_missing.append((kind, seed))
             else:
@@ -234,11 +234,11 @@ def select_runs(profile: Profile, store_dir: Path, *, evaluations: bool = True) 
                         continue
                     linked = [r for r in candidates if r.training_run_id == training.run_id]
                     if candidates and not linked:
-                        stale.append(f"{kind}-seed{seed} in {environment}")
+                        stale.append(f"{agent_name(kind, seed)} in {environment}")
                     elif len(linked) < len(candidates):
-                        notes.append(f"evaluate {kind}-seed{seed} in {environment}: ignored "
+                        notes.append(f"evaluate {agent_name(kind, seed)} in {environment}: ignored "
                                      f"{len(candidates) - len(linked)} evaluation(s) of an older training run")
-                    chosen = _pick(f"evaluate {kind}-seed{seed} in {environment}", linked, duplicates, notes)
+                    chosen = _pick(f"evaluate {agent_name(kind, seed)} in {environment}", linked, duplicates, notes)
                     if chosen is None:
                         eval_missing.append((kind, seed, environment))
                     else:
@@ -248,7 +248,7 @@ def select_runs(profile: Profile, store_dir: Path, *, evaluations: bool = True) 
         hashes: dict[str, list[str]] = {}
         for (kind, seed, env), record in evaluate.items():
             if env == environment:
-                hashes.setdefault(record.config_hash, []).append(f"{kind}-seed{seed}")
+                hashes.setdefault(record.config_hash, []).append(agent_name(kind, seed))
         if len(hashes) > 1:
             notes.append(f"evaluations in {environment} use {len(hashes)} different configs ("
                          + "; ".join(f"{h}: {', '.join(cells)}" for h, cells in sorted(hashes.items()))

@@ -23,7 +23,7 @@ from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
 from analysis.paper import PAPER_TABLE, ZONES
 from analysis.table import cell_stats
 from study import released, tracking
-from study.config import EVAL_ENVIRONMENTS, Environment
+from study.config import EVAL_ENVIRONMENTS, Environment, agent_name, parse_agent_name
 from study.receipts import read_receipt
 
 N_RESAMPLES = 10_000
@@ -54,9 +54,8 @@ def _jobs(results_dir: Path, size: str) -> list[tuple[str, str, int, str, tuple[
     jobs = [(released.RELEASED, "nominal", 0, released.released_receipt(results),
              (released.released_eval_receipt(results),))]
     for spec in released.job_specs(results, size):
-        arm, rest = spec.name.split("/")
-        kind, seed = rest.rsplit("-seed", 1)
-        jobs.append((arm, kind, int(seed), spec.train_receipt, spec.eval_receipts))
+        arm, kind, seed = parse_agent_name(spec.name)
+        jobs.append((arm, kind, seed, spec.train_receipt, spec.eval_receipts))
     return jobs
 
 
@@ -100,7 +99,7 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
             trained = read_receipt(train_receipt)
             run = store.get_run(trained["run_id"])
             if run.info.status != "FINISHED":
-                raise LoaderError(f"{arm}/{kind}-seed{seed}: training run {trained['run_id']} is {run.info.status}")
+                raise LoaderError(f"{agent_name(kind, seed, arm)}: training run {trained['run_id']} is {run.info.status}")
             if arm != released.RELEASED:
                 frame = finished_run_episodes(store, trained["run_id"], tmp)
                 training.append(frame.assign(arm=arm, kind=kind, seed=seed)[TRAIN_COLUMNS])

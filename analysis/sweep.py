@@ -22,7 +22,7 @@ from analysis.figures import KIND_COLORS, style
 from analysis.stats import stable_seed
 from analysis.loader import LoaderError, MissingRunsError, run_episodes
 from study import receipts, tracked_run, tracking
-from study.config import AGENT_KINDS, Environment, Profile
+from study.config import AGENT_KINDS, Environment, Profile, agent_name
 from study.plan import SWEEP_BUDGETS, SWEEP_ENVIRONMENTS
 
 BUDGETS = tuple(float(budget) for budget in SWEEP_BUDGETS)
@@ -43,7 +43,7 @@ def _cells(profile: Profile, results_dir: Path) -> dict[tuple, tuple[Path, tuple
     cells = {}
     for kind in AGENT_KINDS:
         for seed in profile.seeds:
-            run = f"{kind}-seed{seed}"
+            run = agent_name(kind, seed)
             for budget in BUDGETS:
                 if budget == 0:
                     cells[(kind, seed, budget)] = (receipt("evaluate", run), ("nominal",))
@@ -57,7 +57,7 @@ def _cells(profile: Profile, results_dir: Path) -> dict[tuple, tuple[Path, tuple
 def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
     """Episodes of every sweep point of the profile, from the runs the receipts name."""
     cells = _cells(profile, results_dir)
-    missing = [f"{k}-seed{s} at budget {b:g}" for (k, s, b), (path, _) in cells.items() if not path.exists()]
+    missing = [f"{agent_name(k, s)} at budget {b:g}" for (k, s, b), (path, _) in cells.items() if not path.exists()]
     if missing:
         raise MissingRunsError(f"{len(missing)} of {len(cells)} sweep points are missing: "
                                + ", ".join(missing[:12]) + (" ..." if len(missing) > 12 else "")
@@ -75,9 +75,9 @@ def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
                     raise LoaderError(f"sweep run {run_id} is {run.info.status}, not FINISHED")
                 tagged = run.data.tags.get(tracked_run.TAG_EVAL_BUDGET)
                 if environment != "nominal" and tagged is not None and float(tagged) != budget:
-                    raise LoaderError(f"{kind}-seed{seed} in {environment} ({path.name}) was evaluated at budget "
+                    raise LoaderError(f"{agent_name(kind, seed)} in {environment} ({path.name}) was evaluated at budget "
                                       f"{tagged}, not the sweep's {budget:g}")
-                frame = run_episodes(store, run_id, tmp, f"{kind}-seed{seed} in {environment}")
+                frame = run_episodes(store, run_id, tmp, f"{agent_name(kind, seed)} in {environment}")
                 parsed = Environment.parse(environment)
                 attack, norm = ("none", "") if parsed.attack == "nominal" else (parsed.attack, parsed.norm)
                 parts.append(frame[["episode", "env_seed", "return_scaled"]].assign(

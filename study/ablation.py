@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from study.config import job_eval_episodes
+from study.config import agent_name, job_eval_episodes
 from study.receipts import receipt
 
 EPISODES = 10_000
@@ -137,14 +137,14 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
     smoke = size == "smoke"
     specs = []
     for a, kind, seed in jobs(size):
-        name = f"{a.name}/{kind}-seed{seed}"
+        name = agent_name(kind, seed, a.name)
         train = receipt(results, "ablation", "train", name)
         episodes = 40 if smoke else a.episodes
         train_argv = ["train", "--agent", kind, "--seed", str(seed), "--profile", "ablation", *a.flags,
                       "--episodes", str(episodes), "--variant", a.name]
         source = ""
         if a.init_from is not None and kind != "nominal":
-            source = receipt(results, "ablation", "train", f"{a.init_from}/nominal-seed{seed}")
+            source = receipt(results, "ablation", "train", agent_name("nominal", seed, a.init_from))
             train_argv += ["--init-from-receipt", source]
         eval_argv = ("evaluate", "--profile", "ablation", "--train-receipt", train, "--environments", *ENVIRONMENTS,
                      "--episodes", str(job_eval_episodes("ablation", size)), *RAN_WITH)

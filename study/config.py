@@ -131,6 +131,22 @@ class ConfigError(ValueError):
     """A configuration value is out of range; the message names the value."""
 
 
+def agent_name(kind: str, seed: int | str, arm: str = "") -> str:
+    """The name of a trained agent, of its training run and of its receipts: `<kind>-seed<seed>`, under
+    `<arm>/` when an experiment has arms (the ablation's, the released experiment's, the fast path's)."""
+    name = f"{kind}-seed{seed}"
+    return f"{arm}/{name}" if arm else name
+
+
+def parse_agent_name(name: str) -> tuple[str, str, int]:
+    """(arm, kind, seed) of an `agent_name`; arm is '' for an agent of no arm."""
+    arm, _, agent = name.rpartition("/")
+    kind, separator, seed = agent.rpartition("-seed")
+    if not separator or not kind or not seed.isdigit():
+        raise ConfigError(f"{name!r} is not an agent's name ([<arm>/]<kind>-seed<seed>)")
+    return arm, kind, int(seed)
+
+
 SNAPSHOTS = ("final", "best")
 """EvalConfig.snapshot's fixed choices; besides them `best-in-<environment>` (BEST_IN)"""
 BEST_IN = "best-in-"
@@ -281,8 +297,7 @@ class RunConfig:
 
     @property
     def run_name(self) -> str:
-        name = f"{self.agent}-seed{self.seed}"
-        return f"{self.variant}/{name}" if self.variant else name
+        return agent_name(self.agent, self.seed, self.variant)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ import pandas as pd
 
 from study import receipts, tracked_run, tracking, trained_agent
 from study.atomic import write_json_atomic
-from study.config import LEARNED_ENVIRONMENTS, EvalConfig, RunConfig, config_hash
+from study.config import LEARNED_ENVIRONMENTS, EvalConfig, RunConfig, agent_name, config_hash
 from study.selection import selection_metric
 from study.diagnostics import OUTCOMES
 from study.fingerprint import fingerprint
@@ -216,7 +216,7 @@ def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None
     for run in runs:  # newest first
         newest.setdefault(run.info.run_name, run)
     if not newest:
-        wanted = f"{agent or '*'}-seed{'*' if seed is None else seed}"
+        wanted = agent_name(agent or "*", "*" if seed is None else seed)
         raise tracking.StoreError(f"no FINISHED training run {wanted} in profile {profile!r}; train it first")
     return sorted(newest.values(), key=lambda run: run.info.run_name)
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from study import ablation, released
 from study.config import (ADVERSARY_NORMS, AGENT_KINDS, ATTACK_NORMS, LAS_BOXPLOT_BUDGETS, LAS_HORIZONS, LAS_MATCHED,
-                          PUSH_ENVIRONMENTS, Environment, get_profile, job_eval_episodes)
+                          PUSH_ENVIRONMENTS, Environment, agent_name, get_profile, job_eval_episodes)
 from study.receipts import adversary_cell, receipt, snapshot_job, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
@@ -80,7 +80,7 @@ def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flag
     for stage in stages:
         for kind in AGENT_KINDS:
             for seed in spec.seeds:
-                name = f"{kind}-seed{seed}"
+                name = agent_name(kind, seed)
                 train_receipt = Path(receipt(str(results_dir), profile, "train", name))
                 if stage == "train":
                     argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", profile, *shlex.split(train_flags))
@@ -254,7 +254,7 @@ def fast_path_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     for seed in profile.seeds[:1] if smoke else profile.seeds:
         for kind in FAST_PATH_KINDS:
             for path in FAST_PATH_PATHS:
-                name = f"{path}/{kind}-seed{seed}"
+                name = agent_name(kind, seed, path)
                 train_receipt = Path(receipt(str(results_dir), FAST_PATH, "train", name))
                 argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAST_PATH, *recipe,
                         "--ppo.update-path", path, "--variant", path, *(("--max-updates", "1") if smoke else ()))
@@ -298,7 +298,7 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     jobs = []
     for seed in profile.seeds[:1] if smoke else profile.seeds:
         for kind in ("robust-l1", "robust-l2", "nominal"):  # the long jobs of a seed first
-            name = f"{kind}-seed{seed}"
+            name = agent_name(kind, seed)
             train_receipt = Path(receipt(str(results_dir), FAITHFUL, "train", name))
             argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAITHFUL, *recipe, *selection)
             jobs.append(Job(name, kind, "train", FAITHFUL, train_receipt, root / "logs" / f"{name}.train.log", argv,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-from study.config import job_eval_episodes
+from study.config import agent_name, job_eval_episodes
 from study.receipts import best_snapshot, receipt
 
 PROFILE = "released"
@@ -193,7 +193,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
             continue
         for seed in a.seeds[:1] if smoke else a.seeds:
             for kind in a.kinds:
-                name = f"{a.name}/{kind}-seed{seed}"
+                name = agent_name(kind, seed, a.name)
                 train = receipt(results, PROFILE, "train", name)
                 flags = list(a.flags)
                 if smoke:  # one short update of 2,048 samples, a selection score after it

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from study import plan
+from study.config import AGENT_KINDS, ConfigError, agent_name, parse_agent_name
 
 
 @pytest.mark.parametrize("name", list(plan.EXPERIMENTS))
@@ -37,3 +38,17 @@ def test_the_faithful_arm_is_the_planned_one():
     assert {s for n, s in snapshots if n == "nominal-seed3"} == {"final", "best-in-nominal", "best-in-mas-l1", "best-in-mas-l2"}
     assert {s for n, s in snapshots if n == "robust-l2-seed9"} == {"final", "best-in-mas-l2", "best-in-nominal"}
     assert len(snapshots) == 10 * (4 + 3 + 3)
+
+
+
+@pytest.mark.parametrize("name", list(plan.EXPERIMENTS))
+def test_every_trained_agent_is_named_by_agent_name_and_read_back_by_its_parser(name):
+    trains = [job for job in plan.EXPERIMENTS[name](Path("R")) if job.stage == "train"]
+    assert trains
+    for job in trains:
+        arm, kind, seed = parse_agent_name(job.name)
+        assert agent_name(kind, seed, arm) == job.name and kind in AGENT_KINDS
+    assert parse_agent_name(agent_name("robust-l1", 12, "fast")) == ("fast", "robust-l1", 12)
+    for bad in ("nominal", "nominal-seedx", "-seed1", "arm/"):
+        with pytest.raises(ConfigError, match="not an agent's name"):
+            parse_agent_name(bad)
