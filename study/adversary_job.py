@@ -20,7 +20,9 @@ import pandas as pd
 from study import receipts, tracked_run, tracking, trained_agent
 from study.atomic import write_json_atomic
 from study.config import SELECT_ENV_SEED, AdversaryConfig, AttackConfig, EvalConfig, config_hash
-from study.jobs import RECENT, Progress, _evaluate, log_table
+from study.jobs import EvaluationJob, run_evaluation
+from study.progress import RECENT, Progress
+from study.tracked_run import log_table
 from study.optim import detached_state
 
 STAGE = "adversary"
@@ -49,10 +51,10 @@ def adversary_job(config: AdversaryConfig, results_dir: Path, *, eval_episodes: 
     cells = [EvalConfig(environment=config.environment, episodes=eval_episodes, attack=attack),
              EvalConfig(environment=config.environment, episodes=selection_episodes, env_seed=SELECT_ENV_SEED,
                         attack=attack)]
-    evaluation, = _evaluate(config.profile, cells, results_dir, stage="learned", suffix=f"-b{config.budget:g}",
-                            receipt_name=lambda name: job, agent=None, seed=None, run_id=victim.info.run_id,
-                            receipt_fields={"budget": config.budget, "adversary_run_id": adversary["run_id"]},
-                            progress=progress, command=command)
+    evaluation, = run_evaluation(EvaluationJob(config.profile, tuple(cells), "learned", run_id=victim.info.run_id,
+                                               receipt_name=job,
+                                               receipt_fields=(("adversary_run_id", adversary["run_id"]),)),
+                                 results_dir, progress, command)
     return evaluation
 
 

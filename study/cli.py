@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import sys
 from pathlib import Path
 
@@ -245,11 +244,10 @@ def main(argv: list[str] | None = None) -> int:
                 configs += [dataclasses.replace(config, env_seed=SELECT_ENV_SEED, episodes=args.selection_episodes)
                             for config in configs]
             require_clean_tree(profile, args.allow_dirty)
-            from study.jobs import budget_job, evaluate_job
+            from study.jobs import evaluation_job, run_evaluation
 
-            job = evaluate_job if args.stage == "evaluate" else functools.partial(budget_job, args.stage)
-            job(profile.name, configs, args.results_dir, agent=args.agent, seed=args.seed, run_id=run_id,
-                progress=not args.no_progress, command=command)
+            job = evaluation_job(args.stage, profile.name, configs, agent=args.agent, seed=args.seed, run_id=run_id)
+            run_evaluation(job, args.results_dir, progress=not args.no_progress, command=command)
             return 0
         if args.command == "import-chainerrl":
             profile = get_profile(values.get("profile") or "paper")

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,76 +17,12 @@ import pandas as pd
 
 from study import receipts, tracked_run, tracking, trained_agent
 from study.atomic import write_json_atomic
-from study.config import LEARNED_ENVIRONMENTS, EvalConfig, RunConfig, agent_name, config_hash
-from study.selection import selection_metric
-from study.diagnostics import OUTCOMES
+from study.config import LEARNED_ENVIRONMENTS, EvalConfig, RunConfig, config_hash
 from study.fingerprint import fingerprint
 from study.optim import detached_state
-
-RECENT = 100  # episodes in the "recent mean return" of progress bars and receipts
-
-
-class Progress:
-    """A tqdm bar over episodes showing the recent mean return and environment steps per second."""
-
-    def __init__(self, total: int, name: str, enabled: bool):
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=total, desc=name, unit="ep", file=sys.stderr, disable=not enabled,
-                        mininterval=1.0, dynamic_ncols=True)
-        self.returns: list[float] = []
-        self.start = time.perf_counter()
-
-    def update(self, returns: list[float], env_steps: int) -> None:
-        self.returns.extend(returns)
-        seconds = max(time.perf_counter() - self.start, 1e-9)
-        if self.returns:
-            self.bar.set_postfix(ret=f"{np.mean(self.returns[-RECENT:]):.1f}", sps=f"{env_steps / seconds:,.0f}",
-                                 refresh=False)
-        self.bar.update(len(returns))
-
-    def close(self) -> None:
-        self.bar.close()
-
-
-def episode_metrics(episodes) -> tuple[list[dict[str, float | None]], list[int]]:
-    """Per-episode MLflow metrics of training or evaluation episodes, and their steps (the episode numbers).
-
-    The outcome is a code (OUTCOMES index: 0 at rest, 1 crashed, 2 time limit); episodes.parquet
-    holds it as text.
-    """
-    rows = []
-    for e in episodes:
-        row = {"episode_return": e.env_return, "episode_return_scaled": e.env_return / 100.0,
-               "episode_length": e.length, "attack_delta_norm": e.attack_delta_norm,
-               "attack_iterations": e.attack_iterations}
-        row.update({key: value for key, value in e.diagnostics.items() if key != "outcome"})
-        if "outcome" in e.diagnostics:
-            row["outcome_code"] = OUTCOMES.index(e.diagnostics["outcome"])
-        rows.append(row)
-    return rows, [e.episode for e in episodes]
-
-
-def episodes_frame(episodes) -> pd.DataFrame:
-    if not episodes:  # a run stopped by --max-updates before any episode ended
-        return pd.DataFrame({"episode": pd.Series(dtype="int64"), "return": pd.Series(dtype="float64"),
-                             "length": pd.Series(dtype="int64"), "return_scaled": pd.Series(dtype="float64")})
-    rows = []
-    for e in episodes:
-        row = {key: value for key, value in vars(e).items() if key != "diagnostics"}
-        row.update(e.diagnostics)
-        rows.append(row)
-    frame = pd.DataFrame(rows).rename(columns={"env_return": "return"})
-    frame["return_scaled"] = frame["return"] / 100.0
-    return frame.dropna(axis=1, how="all")
-
-
-def log_table(run: tracked_run.TrackedRun, frame: pd.DataFrame, name: str) -> None:
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / name
-        frame.to_parquet(path, index=False)
-        run.log_file(path)
-
+from study.progress import RECENT, Progress
+from study.selection import selection_metric
+from study.tracked_run import episode_metrics, episodes_frame, log_table
 
 def train_job(config: RunConfig, results_dir: Path, progress: bool = True, command: str | None = None) -> dict:
     """Train one agent inside a tracked run; return (and write) its receipt."""
@@ -143,17 +79,14 @@ def train_job(config: RunConfig, results_dir: Path, progress: bool = True, comma
             for update, state in selection.snapshots.items():
                 tracked_run.save_weights(run, state, tracked_run.snapshot_file(update), tracked_run.SNAPSHOTS_ARTIFACTS)
 
-    receipt: receipts.TrainReceipt = {
-        "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
-        "agent": config.agent, "seed": config.seed, "git_commit": tracked_run.git_commit(),
-        "config_hash": config_hash(config), "episodes": len(result.episodes), "env_steps": result.env_steps,
-        "seconds": round(result.seconds, 1), "final_mean_return": round(final_mean, 3) if recent else None,
-    }
+    receipt = receipts.train_receipt(
+        config, run.run_id, tracked_run.git_commit(), config_hash(config), episodes=len(result.episodes),
+        env_steps=result.env_steps, seconds=round(result.seconds, 1),
+        final_mean_return=round(final_mean, 3) if recent else None)
     if result.selection.scores:
         receipt["selection"] = {"best_update": result.selection.best_update,
                                 "best_return": round(result.selection.best_score, 3), "updates": len(result.updates)}
-    write_json_atomic(receipts.receipt_path(results_dir, config.profile, "train", config.run_name),
-                               receipt)
+    write_json_atomic(receipts.receipt_path(results_dir, config.profile, "train", config.run_name), receipt)
     print(f"{config.run_name}: {len(result.episodes)} episodes, {result.env_steps:,} steps in "
           f"{result.seconds:.0f} s ({result.env_steps / result.seconds:,.0f} steps/s), "
           f"last-{RECENT} mean return {final_mean:.1f}, run {run.run_id}", flush=True)
@@ -204,23 +137,6 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
     return trained_agent.load_agent(config.init_from, results_dir).state_dict(), optimizer
 
 
-def training_runs_to_evaluate(profile: str, results_dir: Path, agent: str | None, seed: int | None) -> list:
-    """The newest FINISHED training run of each (agent, seed) of the profile, after the filters."""
-    filters = {}
-    if agent is not None:
-        filters["agent_kind"] = agent
-    if seed is not None:
-        filters["seed"] = str(seed)
-    runs = tracking.finished_runs(profile, "train", results_dir, **filters)
-    newest = {}
-    for run in runs:  # newest first
-        newest.setdefault(run.info.run_name, run)
-    if not newest:
-        wanted = agent_name(agent or "*", "*" if seed is None else seed)
-        raise tracking.StoreError(f"no FINISHED training run {wanted} in profile {profile!r}; train it first")
-    return sorted(newest.values(), key=lambda run: run.info.run_name)
-
-
 def evaluation_cell(config) -> str:
     """An evaluation config's key in its receipt and run name: the environment, `-p<seed>` for a
     policy seed other than 0 (analysis/released.py reads it back) and `-s<seed>` for a first
@@ -229,91 +145,98 @@ def evaluation_cell(config) -> str:
             + (f"-s{config.env_seed}" if config.env_seed != EvalConfig.env_seed else ""))
 
 
-def evaluate_job(profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
-                 seed: int | None = None, run_id: str | None = None, progress: bool = True,
-                 command: str | None = None) -> list[dict]:
-    """Evaluate training runs in every environment of `configs`; one MLflow run per environment.
+@dataclass(frozen=True)
+class EvaluationJob:
+    """One evaluation job: which agents, in which environments (one MLflow run each), under which
+    stage, and the receipt it ends in.
 
-    The training runs: `run_id`'s, or the newest FINISHED one of each (agent, seed) the filters
-    leave. Configs of several policy seeds give one run per (environment, policy seed), named and
-    keyed `<environment>-p<seed>` for seeds other than 0. All configs evaluate one snapshot; the
-    best one's runs end in `-best` and its receipt is receipts/evaluate/<run>/best.json.
+    The agents: `run_id`'s training run, or the newest FINISHED one of each (agent, seed) the filters
+    leave. Configs of several policy seeds give one run per (environment, policy seed), keyed
+    `<environment>-p<seed>` for seeds other than 0. All configs evaluate one snapshot; one other than
+    the final agent's ends the runs' names in `-<snapshot>` and the receipt's in `/<snapshot>`.
     """
-    return _evaluate(profile, configs, results_dir, stage="evaluate", suffix="", receipt_name=lambda name: name,
-                     receipt_fields={}, agent=agent, seed=seed, run_id=run_id, progress=progress, command=command)
+
+    profile: str
+    configs: tuple[EvalConfig, ...]
+    stage: str = "evaluate"
+    """`evaluate`, a stage of receipts.BUDGET_STAGES (one budget per job) or `learned`"""
+    agent: str | None = None
+    seed: int | None = None
+    run_id: str | None = None
+    receipt_name: str = ""
+    """the receipt's name if not the training run's (`evaluate`) or `<run>/b<budget>` (a budget stage)"""
+    receipt_fields: tuple[tuple[str, object], ...] = ()
+    """what the receipt holds besides the evaluation (a learned adversary's run)"""
+
+    def __post_init__(self) -> None:
+        if self.stage not in ("evaluate", "learned", *receipts.BUDGET_STAGES):
+            raise tracking.StoreError(f"unknown evaluation stage {self.stage!r}; known: evaluate, "
+                                      f"{', '.join(receipts.BUDGET_STAGES)}")
+        if len({config.snapshot for config in self.configs}) != 1:
+            raise tracking.StoreError("one evaluation job evaluates one snapshot ('final', 'best' or "
+                                      "'best-in-<environment>')")
+        if self.stage != "evaluate" and len({config.attack.budget for config in self.configs}) != 1:
+            raise tracking.StoreError(f"one {self.stage} cell evaluates one budget, got "
+                                      f"{sorted({config.attack.budget for config in self.configs})}")
+
+    @property
+    def snapshot(self) -> str:
+        return self.configs[0].snapshot
+
+    @property
+    def budget(self) -> float | None:
+        """the one attack budget of a cell of a budget stage; None for `evaluate`"""
+        return None if self.stage == "evaluate" else self.configs[0].attack.budget
+
+    def run_name(self, training_run_name: str, config: EvalConfig) -> str:
+        """`eval-<run>-<cell>`, then `-b<budget>` in a budget stage and `-<snapshot>` for a snapshot's."""
+        return (f"eval-{training_run_name}-{evaluation_cell(config)}"
+                + ("" if self.budget is None else f"-b{self.budget:g}")
+                + ("" if self.snapshot == "final" else f"-{self.snapshot}"))
+
+    def receipt(self, training_run_name: str) -> str:
+        """the job name of the receipt for one training run"""
+        name = self.receipt_name or (training_run_name if self.budget is None
+                                     else receipts.sweep_cell(training_run_name, self.budget))
+        return name if self.snapshot == "final" else receipts.snapshot_job(name, self.snapshot)
 
 
-def budget_job(stage: str, profile: str, configs: list, results_dir: Path, *, agent: str | None = None,
-               seed: int | None = None, run_id: str | None = None, progress: bool = True,
-               command: str | None = None) -> list[dict]:
-    """A cell of a stage of receipts.BUDGET_STAGES: `evaluate_job` at the one attack budget of `configs`, in
-    that stage; its runs' names end in `-b<budget>` and its receipt is
-    receipts/<stage>/<run>/b<budget>.json, holding the budget."""
-    if stage not in receipts.BUDGET_STAGES:
-        raise tracking.StoreError(f"unknown evaluation stage {stage!r}; known: evaluate, {', '.join(receipts.BUDGET_STAGES)}")
-    budgets = {config.attack.budget for config in configs}
-    if len(budgets) != 1:
-        raise tracking.StoreError(f"one {stage} cell evaluates one budget, got {sorted(budgets)}")
-    budget = budgets.pop()
-    return _evaluate(profile, configs, results_dir, stage=stage, suffix=f"-b{budget:g}",
-                     receipt_name=lambda name: receipts.sweep_cell(name, budget), receipt_fields={"budget": budget},
-                     agent=agent, seed=seed, run_id=run_id, progress=progress, command=command)
+def evaluation_job(stage: str, profile: str, configs: list, *, agent: str | None = None, seed: int | None = None,
+                   run_id: str | None = None) -> EvaluationJob:
+    """`study evaluate`'s job: every config in `stage` (`evaluate`, or a stage of receipts.BUDGET_STAGES
+    at the one attack budget of `configs`, its receipt receipts/<stage>/<run>/b<budget>.json)."""
+    return EvaluationJob(profile, tuple(configs), stage, agent, seed, run_id)
 
 
-def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suffix: str, receipt_name,
-              receipt_fields: dict, agent: str | None, seed: int | None, run_id: str | None, progress: bool,
-              command: str | None) -> list[dict]:
-    """The evaluation both job kinds run: `stage` tags the runs, `suffix` ends their names,
-    `receipt_name(run name)` names the receipt, which also holds `receipt_fields`."""
-    snapshot = configs[0].snapshot
-    if any(config.snapshot != snapshot for config in configs):
-        raise tracking.StoreError("one evaluation job evaluates one snapshot ('final', 'best' or 'best-in-<environment>')")
-    suffix += "" if snapshot == "final" else f"-{snapshot}"
+def run_evaluation(job: EvaluationJob, results_dir: Path, progress: bool = True, command: str | None = None) -> list[dict]:
+    """Evaluate every agent of `job` in every environment of its configs; write and return the receipts."""
     from study.evaluate import evaluate
 
-    if run_id is not None:
-        training_runs = [tracking.get_run(run_id, results_dir)]
-        if training_runs[0].info.experiment_id != tracking.require_experiment(profile, results_dir):  # noqa: E501
-            raise tracking.StoreError(f"run {run_id} is not in the experiment of profile {profile!r}")
-        if training_runs[0].data.tags.get(tracked_run.TAG_STAGE) != "train":
-            raise tracking.StoreError(f"run {run_id} is not a training run")
-        if training_runs[0].info.status != "FINISHED":
-            raise tracking.StoreError(f"training run {run_id} is {training_runs[0].info.status}, not FINISHED")
-    else:
-        training_runs = training_runs_to_evaluate(profile, results_dir, agent, seed)
-    experiment_id = tracking.ensure_experiment(profile, results_dir)
+    training_runs = ([trained_agent.training_run(job.run_id, job.profile, results_dir)] if job.run_id is not None
+                     else trained_agent.newest_training_runs(job.profile, results_dir, job.agent, job.seed))
+    experiment_id = tracking.ensure_experiment(job.profile, results_dir)
     store = tracking.client(results_dir)
     written = []
     for training_run in training_runs:
-        train_tags = training_run.data.tags
-        name = training_run.info.run_name
-        picked = trained_agent.snapshot_update(training_run.info.run_id, snapshot, results_dir)
-        policy = trained_agent.load_agent(training_run.info.run_id, results_dir, snapshot, picked)
-        train_config = trained_agent.load_training_config(training_run.info.run_id, results_dir)
+        name, training_run_id = training_run.info.run_name, training_run.info.run_id
+        picked = trained_agent.snapshot_update(training_run_id, job.snapshot, results_dir)
+        policy = trained_agent.load_agent(training_run_id, results_dir, job.snapshot, picked)
+        train_config = trained_agent.load_training_config(training_run_id, results_dir)
         summary = {}
-        for config in configs:
+        for config in job.configs:
             cell = evaluation_cell(config)
-            tags = tracked_run.run_tags(config, stage, command or tracked_run.command_line(), profile=profile, **{
-                tracked_run.TAG_AGENT: train_tags[tracked_run.TAG_AGENT], tracked_run.TAG_SEED: train_tags[tracked_run.TAG_SEED],
-                tracked_run.TAG_ENVIRONMENT: config.environment, tracked_run.TAG_TRAINING_RUN: training_run.info.run_id,
-                tracked_run.TAG_PARENT: training_run.info.run_id,
-                # what the agent was trained under, so that a table can say when it differs from the test
-                tracked_run.TAG_TRAINING_ATTACK: train_config.attack_norm and f"{train_config.adversary}-{train_config.attack_norm}" or "none",
-                tracked_run.TAG_TRAINING_BUDGET: str(train_config.attack.budget) if train_config.attack_norm else "",
-                tracked_run.TAG_EVAL_BUDGET: str(config.attack.budget),
-                "study.training_config_hash": train_tags.get(tracked_run.TAG_HASH, ""),
-                tracked_run.TAG_SNAPSHOT: snapshot,
-            })
+            tags = tracked_run.evaluation_tags(config, job.stage, command or tracked_run.command_line(), job.profile,
+                                               training_run, train_config, job.snapshot)
             adversary = None
             if config.environment in LEARNED_ENVIRONMENTS:  # the adversary trained against this very agent
-                adversary_run = trained_agent.find_adversary(profile, training_run.info.run_id, config.environment,
+                adversary_run = trained_agent.find_adversary(job.profile, training_run_id, config.environment,
                                                              config.attack.budget, results_dir)
                 adversary = trained_agent.load_adversary(adversary_run.info.run_id, results_dir)
                 tags[tracked_run.TAG_ADVERSARY_RUN] = adversary_run.info.run_id
             start = time.perf_counter()
-            earlier = tracking.finished_runs(profile, stage, results_dir, training_run_id=training_run.info.run_id,
+            earlier = tracking.finished_runs(job.profile, job.stage, results_dir, training_run_id=training_run_id,
                                              environment=config.environment, config_hash=tags[tracked_run.TAG_HASH])
-            with tracked_run.TrackedRun(store, experiment_id, f"eval-{name}-{cell}{suffix}", tags) as run:
+            with tracked_run.TrackedRun(store, experiment_id, job.run_name(name, config), tags) as run:
                 tracked_run.supersede(store, earlier, run.run_id)  # left by an earlier attempt of this job
                 tracked_run.log_config(run, config)
                 episodes = evaluate(policy, config, train_config.env, adversary)
@@ -327,20 +250,20 @@ def _evaluate(profile: str, configs: list, results_dir: Path, *, stage: str, suf
                 print(f"  {name} in {cell}: mean return {mean_return:.1f} over {len(episodes)} "
                       f"episodes ({summary[cell]['seconds']:.1f} s)", file=sys.stderr, flush=True)
         receipt: receipts.EvaluationReceipt = {
-            "stage": stage, "profile": profile, "training_run_id": training_run.info.run_id,
+            "stage": job.stage, "profile": job.profile, "training_run_id": training_run_id,
             "seconds": round(sum(cell.pop("seconds") for cell in summary.values()), 1),
             "run_name": name, "git_commit": tracked_run.git_commit(),
-            "config_hashes": {evaluation_cell(config): config_hash(config) for config in configs},
+            "config_hashes": {evaluation_cell(config): config_hash(config) for config in job.configs},
             "environments": summary,
         }
-        receipt.update(receipt_fields)
-        path = receipt_name(name)
-        if snapshot != "final":
-            path = receipts.snapshot_job(path, snapshot)
-            receipt["snapshot"] = snapshot
+        if job.budget is not None:
+            receipt["budget"] = job.budget
+        receipt.update(dict(job.receipt_fields))
+        if job.snapshot != "final":
+            receipt["snapshot"] = job.snapshot
         if picked is not None:
             receipt["snapshot_update"] = picked
-        target = receipts.receipt_path(results_dir, profile, stage, path)
+        target = receipts.receipt_path(results_dir, job.profile, job.stage, job.receipt(name))
         try:
             earlier = receipts.read_receipt(target) if target.exists() else None
         except receipts.ReceiptError:  # a broken receipt is replaced
@@ -382,12 +305,9 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
         tracked_run.save_weights(run, detached_state(agent))
         if optimizer is not None:
             tracked_run.save_weights(run, optimizer, "optimizer.pt")
-    receipt: receipts.TrainReceipt = {
-        "run_id": run.run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
-        "agent": config.agent, "seed": config.seed, "git_commit": tracked_run.git_commit(),
-        "config_hash": config_hash(config), "source": "chainerrl", "sha256": checkpoint.sha256,
-        "updates": checkpoint.updates, "seconds": 0.0,
-    }
+    receipt = receipts.train_receipt(config, run.run_id, tracked_run.git_commit(), config_hash(config),
+                                     source="chainerrl", sha256=checkpoint.sha256, updates=checkpoint.updates,
+                                     seconds=0.0)
     write_json_atomic(receipts.receipt_path(results_dir, config.profile, "train", config.run_name), receipt)
     print(f"{config.run_name}: imported {checkpoint.folder} ({checkpoint.updates} updates; "
           f"{'the authors released agent' if source['source.is_the_released_agent'] == 'True' else 'not the released files'}), "

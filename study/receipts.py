@@ -69,6 +69,14 @@ class EvaluationReceipt(TypedDict, total=False):
     budget: float  # a sweep cell's attack budget
 
 
+def train_receipt(config, run_id: str, git_commit: str, config_hash: str, **fields) -> TrainReceipt:
+    """The receipt of a training run of `config` (a RunConfig): what every training receipt holds,
+    then `fields` (a trained agent's episodes, steps and return; an imported agent's source)."""
+    return {"run_id": run_id, "run_name": config.run_name, "stage": "train", "profile": config.profile,
+            "agent": config.agent, "seed": config.seed, "git_commit": git_commit, "config_hash": config_hash,
+            **fields}
+
+
 REQUIRED = {"train": ("run_id", "run_name", "stage", "profile"),
             "evaluate": ("training_run_id", "run_name", "stage", "profile", "environments")}
 """the keys every receipt of a kind has (read_receipt checks them)"""

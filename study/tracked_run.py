@@ -169,6 +169,69 @@ def training_tags(config: RunConfig, command: str) -> dict[str, str]:
                                                  TAG_RECIPE: config.recipe, TAG_VARIANT: config.variant})
 
 
+def evaluation_tags(config, stage: str, command: str, profile: str, training_run, train_config: RunConfig,
+                    snapshot: str) -> dict[str, str]:
+    """The tags of an evaluation run of `config` (an EvalConfig) of the agent `training_run` trained
+    (an MLflow run of config `train_config`), its weights `snapshot`: nested under that run, with
+    what the agent was trained under, so that a table can say when it differs from the test."""
+    train_tags = training_run.data.tags
+    trained_under = f"{train_config.adversary}-{train_config.attack_norm}" if train_config.attack_norm else "none"
+    return run_tags(config, stage, command, profile=profile, **{
+        TAG_AGENT: train_tags[TAG_AGENT], TAG_SEED: train_tags[TAG_SEED], TAG_ENVIRONMENT: config.environment,
+        TAG_TRAINING_RUN: training_run.info.run_id, TAG_PARENT: training_run.info.run_id,
+        TAG_TRAINING_ATTACK: trained_under,
+        TAG_TRAINING_BUDGET: str(train_config.attack.budget) if train_config.attack_norm else "",
+        TAG_EVAL_BUDGET: str(config.attack.budget),
+        "study.training_config_hash": train_tags.get(TAG_HASH, ""),
+        TAG_SNAPSHOT: snapshot,
+    })
+
+
+def episode_metrics(episodes) -> tuple[list[dict[str, float | None]], list[int]]:
+    """Per-episode MLflow metrics of training or evaluation episodes, and their steps (the episode numbers).
+
+    The outcome is a code (OUTCOMES index: 0 at rest, 1 crashed, 2 time limit); episodes.parquet
+    holds it as text.
+    """
+    from study.diagnostics import OUTCOMES
+
+    rows = []
+    for e in episodes:
+        row = {"episode_return": e.env_return, "episode_return_scaled": e.env_return / 100.0,
+               "episode_length": e.length, "attack_delta_norm": e.attack_delta_norm,
+               "attack_iterations": e.attack_iterations}
+        row.update({key: value for key, value in e.diagnostics.items() if key != "outcome"})
+        if "outcome" in e.diagnostics:
+            row["outcome_code"] = OUTCOMES.index(e.diagnostics["outcome"])
+        rows.append(row)
+    return rows, [e.episode for e in episodes]
+
+
+def episodes_frame(episodes):
+    """Training or evaluation episodes as the table a run keeps (episodes.parquet): one row each."""
+    import pandas as pd
+
+    if not episodes:  # a run stopped by --max-updates before any episode ended
+        return pd.DataFrame({"episode": pd.Series(dtype="int64"), "return": pd.Series(dtype="float64"),
+                             "length": pd.Series(dtype="int64"), "return_scaled": pd.Series(dtype="float64")})
+    rows = []
+    for e in episodes:
+        row = {key: value for key, value in vars(e).items() if key != "diagnostics"}
+        row.update(e.diagnostics)
+        rows.append(row)
+    frame = pd.DataFrame(rows).rename(columns={"env_return": "return"})
+    frame["return_scaled"] = frame["return"] / 100.0
+    return frame.dropna(axis=1, how="all")
+
+
+def log_table(run: TrackedRun, frame, name: str) -> None:
+    """A pandas table as the run's artifact `name` (parquet)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / name
+        frame.to_parquet(path, index=False)
+        run.log_file(path)
+
+
 def log_config(run: TrackedRun, config) -> None:
     run.log_params(flat_params(config))
     run.log_json(to_dict(config), "config.json")

@@ -9,8 +9,37 @@ import json
 import tempfile
 from pathlib import Path
 
-from study.config import RunConfig, from_dict
+from study import tracked_run, tracking
+from study.config import RunConfig, agent_name, from_dict
 from study.tracking import DEFAULT_RESULTS, StoreError, client, get_run
+
+
+def training_run(run_id: str, profile: str, results_dir: Path = DEFAULT_RESULTS):
+    """The MLflow run `run_id`, after checking it is a FINISHED training run of the profile's experiment."""
+    run = get_run(run_id, results_dir)
+    if run.info.experiment_id != tracking.require_experiment(profile, results_dir):
+        raise StoreError(f"run {run_id} is not in the experiment of profile {profile!r}")
+    if run.data.tags.get(tracked_run.TAG_STAGE) != "train":
+        raise StoreError(f"run {run_id} is not a training run")
+    if run.info.status != "FINISHED":
+        raise StoreError(f"training run {run_id} is {run.info.status}, not FINISHED")
+    return run
+
+
+def newest_training_runs(profile: str, results_dir: Path, agent: str | None, seed: int | None) -> list:
+    """The newest FINISHED training run of each (agent, seed) of the profile, after the filters, by name."""
+    filters = {}
+    if agent is not None:
+        filters["agent_kind"] = agent
+    if seed is not None:
+        filters["seed"] = str(seed)
+    newest = {}
+    for run in tracking.finished_runs(profile, "train", results_dir, **filters):  # newest first
+        newest.setdefault(run.info.run_name, run)
+    if not newest:
+        wanted = agent_name(agent or "*", "*" if seed is None else seed)
+        raise StoreError(f"no FINISHED training run {wanted} in profile {profile!r}; train it first")
+    return sorted(newest.values(), key=lambda run: run.info.run_name)
 
 
 def load_training_config(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> RunConfig:
