@@ -406,65 +406,39 @@ PROFILES = {
     "faithful": Profile("faithful", 15_000, tuple(range(10)), 100, committed=True),
 }
 
-OURS = {
-    "ppo.architecture": "shared",
-    "ppo.hidden_sizes": (64, 64),
-    "ppo.policy_head": "linear",
-    "ppo.rollout_steps": 256,
-    "ppo.minibatch_size": 1024,
-    "ppo.update_epochs": 10,
-    "ppo.learning_rate": 1e-3,
-    "ppo.anneal_learning_rate": True,
-    "ppo.anneal_clip_range": False,
-    "ppo.gamma": 0.999,
-    "ppo.gae_lambda": 0.98,
-    "ppo.value_coef": 0.5,
-    "ppo.entropy_coef": 0.0,
-    "ppo.max_grad_norm": 0.5,
-    "ppo.advantage_normalization": "minibatch",
-    "ppo.time_limit": "bootstrap",
-    "ppo.normalizer_update": "step",
-}
-"""The agent this study started with (shared 2 x 64 trunk, unbounded mean, 16 x 256 samples per
-update, minibatch 1,024, ...): the ablation's `default` arm. Configs written before a field
-existed are read with these values (from_dict)."""
-
-AUTHORS = {
-    "ppo.architecture": "separate",
-    "ppo.hidden_sizes": (128, 128, 128),
-    "ppo.policy_head": "tanh-softplus",
-    "ppo.rollout_steps": 128,
-    "ppo.minibatch_size": 64,
-    "ppo.update_epochs": 10,
-    "ppo.learning_rate": 3e-4,
-    "ppo.anneal_learning_rate": False,
-    "ppo.anneal_clip_range": False,
-    "ppo.gamma": 0.99,
-    "ppo.gae_lambda": 0.95,
-    "ppo.value_coef": 2.0,
-    "ppo.entropy_coef": 0.0,
-    "ppo.max_grad_norm": math.inf,
-    "ppo.advantage_normalization": "batch",
-    "ppo.time_limit": "terminal",
-    "ppo.normalizer_update": "rollout",
-}
-"""The authors' whole agent as their code and checkpoint have it (docs/method.md): separate 3 x 128
-networks, 2,048 samples per update (16 environments x 128 steps), minibatch 64, lr 3e-4 constant,
-gamma 0.99, lambda 0.95, no gradient clipping, advantages standardised over the batch, the time
-limit terminal, the normaliser updated per rollout."""
-
 RECIPES: dict[str, dict[str, object]] = {
-    "authors-head": {**OURS, "ppo.policy_head": "tanh-softplus"},
-    "authors": AUTHORS,
-    "ours": OURS,
+    "authors-head": {},
+    "ours": {"ppo.policy_head": "linear"},
+    "authors": {
+        "ppo.architecture": "separate",
+        "ppo.hidden_sizes": (128, 128, 128),
+        "ppo.rollout_steps": 128,
+        "ppo.minibatch_size": 64,
+        "ppo.learning_rate": 3e-4,
+        "ppo.anneal_learning_rate": False,
+        "ppo.gamma": 0.99,
+        "ppo.gae_lambda": 0.95,
+        "ppo.value_coef": 2.0,
+        "ppo.max_grad_norm": math.inf,
+        "ppo.advantage_normalization": "batch",
+        "ppo.time_limit": "terminal",
+        "ppo.normalizer_update": "rollout",
+    },
 }
-"""Named bundles of agent settings (dotted field -> value) on top of the field defaults.
-`authors-head` (the defaults; the study's agent) is `ours` with the authors' bounded policy head;
-`authors` is the authors' whole agent; `ours` is the agent this study started with. Each lists
-every value it sets, so it does not depend on the field defaults; flags given beside a recipe
-override it."""
+"""Named bundles of agent settings, each the dotted fields it changes from the field defaults; flags
+given beside a recipe override it.
 
-ADVERSARY_RECIPE = {**OURS, "ppo.update_path": "fast"}
+- `authors-head`, the field defaults: the study's agent (shared 2 x 64 trunk, the authors' bounded
+  tanh-softplus head, 16 x 256 samples per update, minibatch 1,024, lr 1e-3 annealed, gamma 0.999,
+  lambda 0.98, ...).
+- `ours`: the agent this study started with, an unbounded linear Gaussian mean (the ablation's
+  `default` arm). Configs written before a field existed behaved as it does (from_dict).
+- `authors`: the authors' whole agent as their code and checkpoint have it (docs/method.md):
+  separate 3 x 128 networks, 2,048 samples per update (16 environments x 128 steps), minibatch 64,
+  lr 3e-4 constant, gamma 0.99, lambda 0.95, no gradient clipping, advantages standardised over
+  the batch, the time limit terminal, the normaliser updated per rollout."""
+
+ADVERSARY_RECIPE = {**RECIPES["ours"], "ppo.update_path": "fast"}
 """the learned adversary's agent settings (AdversaryConfig): recipe `ours`, whose Gaussian mean is
 unbounded (the map into the ball bounds it), on the fast update path (docs/method.md, section 11)"""
 
@@ -650,7 +624,7 @@ def from_dict(cls, data: dict, missing: dict | None = None):
     missing: dotted field -> value for fields the data lacks (else the field's default). A RunConfig
     written before a field existed behaved as recipe `ours` does: its fields are filled from it."""
     if cls is RunConfig and missing is None:
-        missing = OURS
+        missing = RECIPES["ours"]
         if data.get("recipe") in LEGACY_RECIPE_NAMES:
             data = {**data, "recipe": LEGACY_RECIPE_NAMES[data["recipe"]]}
     missing = missing or {}

@@ -42,6 +42,18 @@ def test_authors_recipe_sets_their_values_and_flags_override_it():
         with_recipe({"recipe": "theirs"})
 
 
+
+def test_a_recipe_is_what_it_changes_from_the_field_defaults():
+    defaults = flat_params(RunConfig())
+    assert RECIPES[RunConfig.recipe] == {}
+    for name, recipe in RECIPES.items():
+        assert all(flat_params(recipe_config(name))[key] != defaults[key] for key in recipe), name
+    # the authors' agent differs from the study's in these settings and no others (docs/method.md)
+    changed = {key for key in defaults if flat_params(recipe_config("authors"))[key]
+               != flat_params(recipe_config("authors-head"))[key]} - {"recipe"}
+    assert changed == set(RECIPES["authors"])
+
+
 @pytest.mark.parametrize("architecture", ["shared", "separate"])
 def test_tanh_softplus_head_stays_in_bounds_with_softplus_variance(architecture):
     torch.manual_seed(0)
