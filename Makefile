@@ -165,7 +165,7 @@ snapshot: $(SNAPSHOT) ## pull every finished run of the profile from the store i
 
 # Tables and figures share code (the table's convergence.csv comes from figures.py, the figures
 # use the table's summary): both are redone when any analysis module changes.
-ANALYSIS_CODE := $(wildcard analysis/*.py)
+ANALYSIS_CODE := $(wildcard analysis/*.py analysis/*/*.py)
 
 ANALYSIS = $(PY) -m analysis $(1) --profile $(PROFILE) --results-dir $(RESULTS) --figures-dir $(FIGURES)
 run_analysis = @mkdir -p $(R)/logs; echo "analysis $(1) ($(PROFILE)): log in $(R)/logs/analysis-$(1).log"; \

@@ -139,7 +139,7 @@ def initial_agent_state(config: RunConfig, experiment_id: str, results_dir: Path
 
 def evaluation_cell(config) -> str:
     """An evaluation config's key in its receipt and run name: the environment, `-p<seed>` for a
-    policy seed other than 0 (analysis/released.py reads it back) and `-s<seed>` for a first
+    policy seed other than 0 (analysis/released/runs.py reads it back) and `-s<seed>` for a first
     environment seed other than the test episodes' (the selection episodes: `-s50000`)."""
     return (config.environment + (f"-p{config.policy_seed}" if config.policy_seed else "")
             + (f"-s{config.env_seed}" if config.env_seed != EvalConfig.env_seed else ""))

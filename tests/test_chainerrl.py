@@ -262,7 +262,7 @@ def test_export_leaves_out_the_weights_of_the_released_agent_and_of_what_is_trai
 def test_the_released_page_reads_a_job_back_from_the_store_with_its_training_episodes(imported):
     """A smoke job of the experiment (its own argv, as make runs it) trained from the imported agent
     and evaluated at both snapshots; `analysis.released.load` finds it through its receipts."""
-    from analysis import released as page
+    from analysis.released import arms, load
     from analysis.loader import finished_run_episodes
     from study import released
     from study.receipts import read_receipt
@@ -271,7 +271,7 @@ def test_the_released_page_reads_a_job_back_from_the_store_with_its_training_epi
     spec = next(s for s in released.job_specs(str(results), "smoke") if s.name == "finetune/robust-l1-seed0")
     for argv in (spec.train_argv, *spec.eval_argvs):
         assert main([*argv, "--results-dir", str(results), "--allow-dirty", "--no-progress"]) == 0
-    tables = page.load(results, "smoke", available_only=True)
+    tables = load(results, "smoke", available_only=True)
     train = tables["train"]
     assert set(train["arm"]) == {"finetune"}  # the imported agent brings no training episodes
     run_id = read_receipt(spec.train_receipt)["run_id"]
@@ -281,4 +281,4 @@ def test_the_released_page_reads_a_job_back_from_the_store_with_its_training_epi
     np.testing.assert_array_equal(train["return_scaled"].to_numpy(), episodes["return_scaled"].to_numpy())
     evaluation = tables["eval"]
     assert set(evaluation["snapshot"]) == {"final", "best"} and set(evaluation["arm"]) == {"finetune"}
-    assert page.curves_table(page.arm_curves(train, None)).iloc[0]["episodes"] == len(episodes)
+    assert arms.curves_table(arms.arm_curves(train, None)).iloc[0]["episodes"] == len(episodes)

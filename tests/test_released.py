@@ -163,9 +163,9 @@ def _episodes(arm, kind, seed, environment, mean, n=20, snapshot="final", policy
 def test_calibration_gap_is_zero_for_the_released_agent_and_grows_with_the_distance():
     import pandas as pd
 
-    from analysis import released as page
+    from analysis.released import calibration
 
-    fingerprints = dict(zip(page.FINGERPRINTS, (0.5, 0.31, 63.0, 0.59, 0.66)))
+    fingerprints = dict(zip(calibration.FINGERPRINTS, (0.5, 0.31, 63.0, 0.59, 0.66)))
     runs = pd.DataFrame([
         {"arm": "released", "kind": "nominal", "seed": 0, **fingerprints},
         *[{"arm": "cal-near", "kind": "nominal", "seed": s, **{k: v * 1.1 for k, v in fingerprints.items()}} for s in (0, 1)],
@@ -174,26 +174,26 @@ def test_calibration_gap_is_zero_for_the_released_agent_and_grows_with_the_dista
     evaluation = pd.concat([_episodes("released", "nominal", 0, "nominal", 2.0), _episodes("released", "nominal", 0, "mas-l1", 1.0),
                             *[_episodes(arm, "nominal", s, env, level * factor) for arm, factor in (("cal-near", 1.1), ("cal-far", 3))
                               for s in (0, 1) for env, level in (("nominal", 2.0), ("mas-l1", 1.0))]])
-    table = page.calibration_table(runs, evaluation).set_index("setting")
+    table = calibration.calibration_table(runs, evaluation).set_index("setting")
     assert table.loc["released", "gap"] == pytest.approx(0.0, abs=1e-12)
     assert table.loc["near", "gap"] == pytest.approx(np.log(1.1), rel=1e-9)
     assert table.loc["far", "gap"] == pytest.approx(np.log(3), rel=1e-9)
     # a critic of the wrong sign counts as 1,000 times off
     runs.loc[runs["arm"] == "cal-near", "fingerprint_v_s0_raw"] = -5.0
-    worse = page.calibration_table(runs, evaluation).set_index("setting").loc["near", "gap"]
+    worse = calibration.calibration_table(runs, evaluation).set_index("setting").loc["near", "gap"]
     assert worse == pytest.approx((6 * np.log(1.1) + np.log(1000)) / 7, rel=1e-9)
 
 
 def test_selection_inflation_is_the_selection_score_minus_the_picked_snapshots_fresh_score():
     import pandas as pd
 
-    from analysis import released as page
+    from analysis.released import selection
 
     runs = pd.DataFrame([{"arm": "finetune", "kind": "robust-l1", "seed": s, "selection_best_return": 150.0 + 10 * s,
                           "selection_best_update": 100 + s} for s in (0, 1, 2)])
     evaluation = pd.concat([_episodes("finetune", "robust-l1", s, "mas-l1", level, snapshot=snap)
                             for s in (0, 1, 2) for snap, level in (("best", 1.0), ("final", 0.8))])
-    row = page.selection_table(runs, evaluation).iloc[0]
+    row = selection.selection_table(runs, evaluation).iloc[0]
     assert row["selection_score"] == pytest.approx(1.6) and row["best_snapshot_fresh"] == pytest.approx(1.0)
     assert row["inflation"] == pytest.approx(0.6) and row["best_minus_final"] == pytest.approx(0.2)
     assert row["best_updates"] == "100 101 102"
@@ -202,26 +202,26 @@ def test_selection_inflation_is_the_selection_score_minus_the_picked_snapshots_f
 def test_robust_arms_are_tested_against_their_controls_seed_by_seed():
     import pandas as pd
 
-    from analysis import released as page
+    from analysis.released import arms
 
     evaluation = pd.concat([_episodes("finetune", kind, s, env, level + 0.01 * s)
                             for s in range(7) for kind, env, level in (
                                 ("robust-l1", "mas-l1", 1.5), ("nominal", "mas-l1", 0.8),
                                 ("robust-l1", "nominal", 2.0), ("nominal", "nominal", 2.0))])
-    tests = page.robust_tests(evaluation, None).set_index(["kind", "environment"])
+    tests = arms.robust_tests(evaluation, None).set_index(["kind", "environment"])
     attacked = tests.loc[("robust-l1", "mas-l1")]
     assert attacked["p"] == pytest.approx(2 / 3432) and attacked["verdict"] == "holds: robust agent more robust"
     assert tests.loc[("robust-l1", "nominal"), "verdict"] == "no difference detected"
     # three seeds a side cannot reach p < 0.05 (smallest p 0.1): the episodes speak for these agents only
     few = evaluation[evaluation["seed"] < 3]
-    row = page.robust_tests(few, None).set_index(["kind", "environment"]).loc[("robust-l1", "mas-l1")]
+    row = arms.robust_tests(few, None).set_index(["kind", "environment"]).loc[("robust-l1", "mas-l1")]
     assert row["p"] == pytest.approx(0.1) and row["verdict"].startswith("cannot tell over seeds: these robust agents better")
 
 
 def test_best_snapshots_are_tested_against_their_controls_best_snapshots():
     import pandas as pd
 
-    from analysis import released as page
+    from analysis.released import arms
 
     # final agents: robust ahead of a collapsed control; best snapshots: the control ahead
     evaluation = pd.concat([_episodes(arm, kind, s, "mas-l1", level + 0.01 * s, snapshot=snapshot)
@@ -230,8 +230,8 @@ def test_best_snapshots_are_tested_against_their_controls_best_snapshots():
                                 ("best", "finetune", "robust-l1", 1.2), ("best", "finetune", "nominal", 1.5),
                                 ("final", "fitted", "robust-l1", 1.0), ("best", "fitted", "robust-l1", 1.2),
                                 ("final", "cal-x", "nominal", 0.5))])
-    final = page.robust_tests(evaluation, "x", "final").set_index(["arm", "kind", "environment"])
-    best = page.robust_tests(evaluation, "x", "best").set_index(["arm", "kind", "environment"])
+    final = arms.robust_tests(evaluation, "x", "final").set_index(["arm", "kind", "environment"])
+    best = arms.robust_tests(evaluation, "x", "best").set_index(["arm", "kind", "environment"])
     assert final.loc[("finetune", "robust-l1", "mas-l1"), "difference"] == pytest.approx(4.0)
     assert best.loc[("finetune", "robust-l1", "mas-l1"), "difference"] == pytest.approx(-0.3)
     assert set(best["snapshot"]) == {"best"} and set(final["snapshot"]) == {"final"}
@@ -243,7 +243,7 @@ def test_best_snapshots_are_tested_against_their_controls_best_snapshots():
 def test_training_curves_name_where_each_arm_peaks_and_where_it_ends():
     import pandas as pd
 
-    from analysis import released as page
+    from analysis.released import arms
 
     def run(arm, kind, seed, curve):
         return pd.DataFrame({"arm": arm, "kind": kind, "seed": seed, "episode": np.arange(1, len(curve) + 1),
@@ -254,7 +254,7 @@ def test_training_curves_name_where_each_arm_peaks_and_where_it_ends():
                       + [run("fitted", "robust-l1", s, np.full(200, 0.5)) for s in range(2)]
                       + [run("cal-x", "nominal", s, np.full(250, 1.5)) for s in range(2)]
                       + [run("cal-y", "nominal", 0, np.full(250, 9.0))])
-    table = page.curves_table(page.arm_curves(train, "x")).set_index(["arm", "kind"])
+    table = arms.curves_table(arms.arm_curves(train, "x")).set_index(["arm", "kind"])
     collapsed = table.loc[("fitted-paper-length", "nominal")]
     # the 100-episode window ending at episode 100..300 holds only the plateau: the first such is the peak
     assert collapsed["peak_level"] == pytest.approx(2.1) and collapsed["peak_episode"] == 100
