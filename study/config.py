@@ -344,6 +344,8 @@ class AdversaryConfig:
 
 TEST_ENV_SEED = 10_000
 """first environment seed of the test episodes: episode i of every evaluation is seed 10,000 + i"""
+FINGERPRINT_START_SEEDS = range(TEST_ENV_SEED, TEST_ENV_SEED + 100)
+"""environment seeds of the start states a fingerprint's V(s0) is averaged over (the evaluation's first 100)"""
 SELECT_ENV_SEED = 50_000
 """first environment seed of the selection episodes, on which every choice (a snapshot, a worst push) is
 made; the test episodes never use them"""

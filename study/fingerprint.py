@@ -10,17 +10,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from study.config import RunConfig
+from study.config import FINGERPRINT_START_SEEDS, RunConfig
 from study.envs import make_vector_env
-
-START_SEEDS = range(10_000, 10_100)
-"""environment seeds of the start states V(s0) is averaged over (the evaluation's first 100)"""
 
 
 def start_observations(config: RunConfig) -> np.ndarray:
     """(100, obs) first observations of the evaluation's environment seeds."""
-    envs = make_vector_env(config.env, len(START_SEEDS))
-    obs, _ = envs.reset(seed=list(START_SEEDS))
+    envs = make_vector_env(config.env, len(FINGERPRINT_START_SEEDS))
+    obs, _ = envs.reset(seed=list(FINGERPRINT_START_SEEDS))
     envs.close()
     return obs
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-from study.config import agent_name, job_eval_episodes
+from study.config import agent_name, get_profile, job_eval_episodes
 from study.receipts import best_snapshot, receipt
 
 PROFILE = "released"
@@ -71,6 +71,8 @@ FINETUNE_UPDATES = 294
 FINETUNE_SEEDS = (0, 1, 2)
 PAPER_LENGTH = "fitted-paper-length"
 """the arm trained for the paper's 15,000 episodes: hours per job (`make authors-paper-length`)"""
+PAPER_LENGTH_EPISODES = get_profile(PROFILE).train_episodes
+"""the paper's training length, the released profile's (15,000 episodes)"""
 PAPER_LENGTH_SELECT_EVERY = 50
 
 
@@ -136,7 +138,7 @@ def arms(fitted_setting: str | None = FITTED) -> list[Arm]:
             (*fitted, "--max-updates", str(RELEASED_UPDATES), *selecting), ("robust-l1", "robust-l2"),
             FINETUNE_SEEDS, select=True),
         Arm(PAPER_LENGTH, "the fitted recipe from scratch for the paper's 15,000 episodes (Algorithm 1 as written)",
-            (*fitted, "--episodes", "15000", "--select-every", str(PAPER_LENGTH_SELECT_EVERY)),
+            (*fitted, "--episodes", str(PAPER_LENGTH_EPISODES), "--select-every", str(PAPER_LENGTH_SELECT_EVERY)),
             ("nominal", "robust-l1", "robust-l2"), FINETUNE_SEEDS, select=True),
     ]
     return out
@@ -224,7 +226,6 @@ def make_rules(results: str = "results", size: str = "full") -> str:
     import shlex
 
     specs = job_specs(results, size)
-    smoke = size == "smoke"
     lines = ["# Generated from study/released.py by `python3 -m study.released`; do not edit.", ""]
     for spec in specs:
         lines += [f"{spec.train_receipt}: {spec.source} | $(RELEASED_STORE) $(NEED_PY)",

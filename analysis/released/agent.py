@@ -14,12 +14,12 @@ from analysis.paper import ZONES
 from analysis.released.common import PAPER_NOMINAL, _ci, _interval
 from analysis.table import cell_stats
 from study import released
-from study.config import EVAL_ENVIRONMENTS, Environment
+from study.config import EVAL_ENVIRONMENTS, TEST_ENV_SEED, AttackConfig, Environment, RunConfig
 
 def released_agent_table(evaluation: pd.DataFrame, study_eval: pd.DataFrame | None) -> pd.DataFrame:
     """Per environment: the released agent over its policy seeds x paired episodes (mean, std, CI over
     episodes, the range of the policy-seed means), the paper's nominal agent, and the study's nominal
-    agents (`results/paper`'s snapshot: mean, CI over its 7 seed means)."""
+    agents (`results/paper`'s snapshot: mean, CI over its seed means)."""
     agent = evaluation[(evaluation["arm"] == released.RELEASED) & (evaluation["snapshot"] == "final")]
     rows = []
     for i, environment in enumerate(e for e in EVAL_ENVIRONMENTS if e in set(agent["environment"])):
@@ -58,13 +58,15 @@ def plot_released_histograms(evaluation: pd.DataFrame) -> Figure:
         ax.set_title(f"{environment}: mean {values.mean():.2f}" + (f" (paper {paper:.2f})" if paper else ""), fontsize=9)
         ax.set_xlabel("return / 100")
     axes[0].set_ylabel("episodes")
-    fig.suptitle("The authors' released agent (7 policy seeds x 100 paired episodes)", fontsize=10)
+    policy_seeds = agent["policy_seed"].nunique()
+    per_seed = len(agent[agent["environment"] == environments[0]]) // policy_seeds
+    fig.suptitle(f"The authors' released agent ({policy_seeds} policy seeds x {per_seed} paired episodes)", fontsize=10)
     fig.tight_layout()
     return fig
 
 
 def attack_tests(evaluation: pd.DataFrame) -> pd.DataFrame:
-    """Does MAS hurt the released agent? Its 7 policy-seed means unattacked vs under mas-l1 / mas-l2
+    """Does MAS hurt the released agent? Its policy-seed means unattacked vs under mas-l1 / mas-l2
     (exact permutation test; one agent: the policy seeds resample its action noise only)."""
     agent = evaluation[(evaluation["arm"] == released.RELEASED) & (evaluation["snapshot"] == "final")]
     means = agent.groupby(["environment", "policy_seed"])["return_scaled"].mean()
@@ -79,11 +81,15 @@ def attack_tests(evaluation: pd.DataFrame) -> pd.DataFrame:
 
 
 def released_markdown(table: pd.DataFrame) -> list[str]:
+    first = table.iloc[0]
+    study = (f"The study's nominal agents: its {first.study_nominal_seeds} seeds of recipe `{RunConfig.recipe}`, as "
+             "results/paper/summary.md gives them (CI over seed means)." if "study_nominal_seeds" in table else "")
     lines = ["## The released agent, evaluated like the study's agents", "",
-             "7 action-sampling (policy) seeds x the study's 100 paired episodes per environment (environment "
-             "seed 10000 + i), sampled actions, budget 1. CI: 95% bootstrap over episodes; the policy seeds "
+             f"{first.policy_seeds} action-sampling (policy) seeds x the study's {first.episodes // first.policy_seeds} "
+             f"paired episodes per environment (environment seed {TEST_ENV_SEED} + i), sampled actions, budget "
+             f"{AttackConfig.budget:g}. CI: 95% bootstrap over episodes; the policy seeds "
              "only resample the action noise of one agent, so their range is not a spread over trained agents. "
-             "The study's nominal agents: its 7 seeds of recipe `authors-head`, as results/paper/summary.md gives them (CI over seed means).", "",
+             + study, "",
              "| environment | released agent: mean ± std | 95% CI | policy-seed means | paper's nominal agent "
              "| the study's nominal agents [CI] |", "|---|---|---|---|---|---|"]
     for row in table.itertuples():

@@ -128,7 +128,8 @@ def arms_markdown(arms: pd.DataFrame, tests: pd.DataFrame) -> list[str]:
              "`finetune`: the released agent trained on for as many updates again as it had, under MAS-l1 or MAS-l2, "
              "or without attack (the control for \"more training\"), from its weights, normaliser and Adam state. "
              "`fitted`: the fitted recipe from scratch for the released agent's length; its control is the "
-             "calibration's nominal agents of that setting. `fitted-paper-length`: the same for the paper's 15,000 "
+             "calibration's nominal agents of that setting. `fitted-paper-length`: the same for the paper's "
+             f"{released.PAPER_LENGTH_EPISODES:,} "
              "episodes, with its own nominal agents. Means of seed means, 95% CI over seeds.", "",
              "| arm | agent | snapshot | environment | seeds | mean [CI] | seed means |", "|---|---|---|---|---|---|---|"]
     for row in arms.itertuples():

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from study import released
+from study.config import FINGERPRINT_START_SEEDS, job_eval_episodes
 
 FINGERPRINTS = ("fingerprint_policy_std_0", "fingerprint_policy_std_1", "fingerprint_v_s0_raw",
                 "fingerprint_adam_sqrt_v_std_param_0", "fingerprint_adam_sqrt_v_std_param_1")
@@ -26,7 +27,7 @@ def _log_gap(value: float, reference: float) -> float:
 def calibration_table(runs: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFrame:
     """One row per setting (the released agent first): seed means of every fingerprint and of the
     returns unattacked and under mas-l1, and the gap to the released agent: the mean over the
-    seven of |log(value / released value)| (0: equal; 0.1: about 10% off)."""
+    FINGERPRINTS and RETURN_FINGERPRINTS of |log(value / released value)| (0: equal; 0.1: about 10% off)."""
     means = (evaluation[evaluation["snapshot"] == "final"]
              .groupby(["arm", "seed", "environment"])["return_scaled"].mean().unstack("environment"))
     rows = []
@@ -55,9 +56,11 @@ def calibration_markdown(table: pd.DataFrame) -> list[str]:
     lines = ["## Their recipe, calibrated against the released agent", "",
              f"Each setting trained as a nominal agent for the released agent's {released.RELEASED_UPDATES} updates "
              "(on top of `--recipe authors` with ChainerRL's normaliser eps 1e-2 and order, Adam eps 1e-5, rewards "
-             "unscaled), evaluated on 100 paired episodes unattacked and under mas-l1. Gap: the mean over the seven "
+             f"unscaled), evaluated on {job_eval_episodes(released.PROFILE)} paired episodes unattacked and under mas-l1. "
+             f"Gap: the mean over the {len(FINGERPRINTS) + len(RETURN_FINGERPRINTS)} "
              "numbers of |log(value / released value)|; a return of the wrong sign counts as 1,000 times off. "
-             "Std: the policy's; V(s0): the critic's mean over 100 start states, raw reward units; sqrt v: Adam's "
+             f"Std: the policy's; V(s0): the critic's mean over {len(FINGERPRINT_START_SEEDS)} start states, raw reward units; "
+             "sqrt v: Adam's "
              "uncorrected second moment of the std parameter.", "",
              "| setting | seeds | std main | std lateral | V(s0) | sqrt v main | sqrt v lateral | return nominal "
              "| return mas-l1 | gap |", "|---|---|---|---|---|---|---|---|---|---|"]

@@ -35,10 +35,10 @@ def findings_markdown(attacks: pd.DataFrame, tests: pd.DataFrame | None) -> list
     if tests is not None and not tests.empty:
         claims = {"finetune": "adversarial fine-tuning of the released agent makes it robust",
                   "fitted": "adversarial training with the fitted recipe (released agent's length) makes the agent robust",
-                  released.PAPER_LENGTH: "adversarial training with the fitted recipe (15,000 episodes) makes the agent robust"}
+                  released.PAPER_LENGTH: f"adversarial training with the fitted recipe ({released.PAPER_LENGTH_EPISODES:,} episodes) makes the agent robust"}
         keeps = {"finetune": "the fine-tuned robust agent keeps the released agent's nominal performance",
                  "fitted": "robust agents of the fitted recipe keep their nominal performance",
-                 released.PAPER_LENGTH: "robust agents of the fitted recipe (15,000 episodes) keep their nominal performance"}
+                 released.PAPER_LENGTH: f"robust agents of the fitted recipe ({released.PAPER_LENGTH_EPISODES:,} episodes) keep their nominal performance"}
         for row in tests.itertuples():
             norm = row.kind.removeprefix("robust-")
             attacked = row.environment != "nominal"

@@ -7,7 +7,7 @@ import pandas as pd
 
 from analysis.released.common import _seed_means
 from study import released
-from study.config import Environment
+from study.config import SELECT_ENV_SEED, TEST_ENV_SEED, Environment, RunConfig, job_eval_episodes
 
 def selection_table(runs: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFrame:
     """Per arm and kind with selection: the best snapshot's selection score (its few fixed episodes),
@@ -38,9 +38,10 @@ def selection_markdown(selection: pd.DataFrame) -> list[str]:
     if not selection.empty:
         lines += ["", "### Snapshot selection: what picking the best does to a number", "",
                   f"Every {released.SELECT_EVERY} updates ({released.PAPER_LENGTH_SELECT_EVERY} in "
-                  f"`{released.PAPER_LENGTH}`) the agent played 10 fixed episodes (environment seeds "
-                  "50000 + i) in the environment it trained in, and the best-scoring snapshot was kept. Fresh: the "
-                  "same snapshot, and the final agent, on the study's 100 paired episodes (seeds 10000 + i). "
+                  f"`{released.PAPER_LENGTH}`) the agent played {RunConfig.select_episodes} fixed episodes "
+                  f"(environment seeds {SELECT_ENV_SEED} + i) in the environment it trained in, and the best-scoring "
+                  "snapshot was kept. Fresh: the same snapshot, and the final agent, on the study's "
+                  f"{job_eval_episodes(released.PROFILE)} paired episodes (seeds {TEST_ENV_SEED} + i). "
                   "Inflation: selection score minus the picked snapshot's fresh score.", "",
                   "| arm | agent | environment | seeds | selection score | best snapshot, fresh | final agent, fresh "
                   "| inflation (min to max) | best - final | best at update |", "|---|---|---|---|---|---|---|---|---|---|"]
