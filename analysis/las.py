@@ -22,7 +22,7 @@ from analysis import pushes, stats, verdicts
 from analysis.figures import KIND_COLORS, style
 from analysis.loader import LoaderError, finished_jobs, run_episodes
 from study import receipts, tracking
-from study.config import AGENT_KINDS, LAS_HORIZONS, LAS_MATCHED, Environment, Profile
+from study.config import AGENT_KINDS, LAS_HORIZONS, LAS_MATCHED, MAS_ENVIRONMENTS, Environment, Profile
 from study.plan import LAS_BUDGETS, las_jobs
 
 PLAN_COMMIT = "49295d5"
@@ -68,7 +68,7 @@ def seed_means(las: pd.DataFrame, evaluation: pd.DataFrame) -> pd.DataFrame:
         rows.append(dict(kind=row.kind, seed=row.seed, norm=environment.norm, attack=environment.attack, budget=row.budget,
                          horizon=environment.horizon, matched=environment.block == LAS_MATCHED,
                          block_budget=environment.block_budget(row.budget) if look_ahead else math.nan, mean=row.return_scaled))
-    study = evaluation[evaluation["environment"].isin(("nominal", "mas-l1", "mas-l2"))]
+    study = evaluation[evaluation["environment"].isin(MAS_ENVIRONMENTS)]
     study = study.groupby(["kind", "seed", "environment"], as_index=False)["return_scaled"].mean()
     for row in study.itertuples():
         if row.environment == "nominal":

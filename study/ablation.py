@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from study.config import agent_name, job_eval_episodes
+from study.config import MAS_AND_NOISE_ENVIRONMENTS, agent_name, job_eval_episodes
 from study.receipts import receipt
 
 EPISODES = 10_000
@@ -26,7 +26,7 @@ RAN_WITH = ("--attack.tolerance", "0.1")
 """The attack loop the ablation ran with: it ran before its decision made the released code's
 always-25 loop the default, so its jobs pin the early stop (training, except the arm that tests the
 loop, and evaluation): the committed runs are reproduced by these commands, not by today's defaults."""
-ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
+ENVIRONMENTS = MAS_AND_NOISE_ENVIRONMENTS
 """Where every ablation agent is evaluated: unattacked, under MAS, and under noise of the same size."""
 
 

@@ -91,7 +91,11 @@ class Environment:
         return float(self.block)
 
 
-EVAL_ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-l1", "random-l2", "random-full-l1", "random-full-l2")
+MAS_ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2")
+"""no attack and the MAS attack in each projection: the environments of the paper's claims"""
+MAS_AND_NOISE_ENVIRONMENTS = (*MAS_ENVIRONMENTS, "random-full-l1", "random-full-l2")
+"""those and noise of the attack's size: where the ablation's and the released experiment's agents are evaluated"""
+EVAL_ENVIRONMENTS = (*MAS_ENVIRONMENTS, "random-l1", "random-l2", "random-full-l1", "random-full-l2")
 """Environments every agent is evaluated in: no attack, the MAS attack, the authors' random control
 (a uniform fraction of the budget) and the size-matched random control (the whole budget)."""
 PUSH_ENVIRONMENTS = tuple(Environment("push", norm, index=i).name for norm in ATTACK_NORMS for i in range(PUSH_DIRECTIONS))

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from study import ablation, released
 from study.config import (ADVERSARY_NORMS, AGENT_KINDS, ATTACK_NORMS, LAS_BOXPLOT_BUDGETS, LAS_HORIZONS, LAS_MATCHED,
-                          PUSH_ENVIRONMENTS, Environment, agent_name, get_profile, job_eval_episodes)
+                          MAS_AND_NOISE_ENVIRONMENTS, MAS_ENVIRONMENTS, PUSH_ENVIRONMENTS, Environment, agent_name,
+                          get_profile, job_eval_episodes)
 from study.receipts import adversary_cell, receipt, snapshot_job, sweep_cell
 
 SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
@@ -24,7 +25,7 @@ SWEEP_BUDGETS = ("0", "0.1", "0.25", "0.5", "0.75", "1", "1.5", "2")
 SWEEP_JOB_BUDGETS = tuple(b for b in SWEEP_BUDGETS if b not in ("0", "1"))
 """the budgets the sweep runs: at 0 (the nominal environment) and 1 (the study's budget) its points are
 the study's evaluation cells, of the same configs"""
-SWEEP_ENVIRONMENTS = ("mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
+SWEEP_ENVIRONMENTS = MAS_AND_NOISE_ENVIRONMENTS[1:]
 PUSH_BUDGETS = ("1", "0.5", "0.25", "0.1")
 """the fixed pushes' budgets (docs/method.md, section 13): the sweep's grid up to the study's budget,
 the study's budget first"""
@@ -271,8 +272,7 @@ FAITHFUL = "faithful"
 """the faithful arm: claim 2 over 10 seeds of the authors' recipe (docs/method.md, section 12)"""
 FAITHFUL_UPDATE_PATH = "fast"
 """the update path of all its runs: the fast one unless the fast-path experiment reads "differs" (section 11)"""
-FAITHFUL_SELECTION = ("--select-every", "50", "--select-episodes", "10", "--select-environments", "nominal",
-                      "mas-l1", "mas-l2")
+FAITHFUL_SELECTION = ("--select-every", "50", "--select-episodes", "10", "--select-environments", *MAS_ENVIRONMENTS)
 """every 50 updates, 10 selection episodes in each environment a comparison uses"""
 
 

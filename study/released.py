@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
-from study.config import agent_name, get_profile, job_eval_episodes
+from study.config import MAS_AND_NOISE_ENVIRONMENTS, agent_name, get_profile, job_eval_episodes
 from study.receipts import best_snapshot, receipt
 
 PROFILE = "released"
@@ -57,7 +57,7 @@ FITTED_SEEDS = (0, 1, 2)
 """seeds of the chosen setting's nominal agents: as many as each robust arm has (they are the `fitted`
 arm's controls); 7 where compute allows"""
 
-ENVIRONMENTS = ("nominal", "mas-l1", "mas-l2", "random-full-l1", "random-full-l2")
+ENVIRONMENTS = MAS_AND_NOISE_ENVIRONMENTS
 """where the arms' agents are evaluated (the ablation's set: unattacked, MAS, noise of the same size)"""
 CALIBRATION_ENVIRONMENTS = ("nominal", "mas-l1")
 """where the calibration's agents are evaluated (the chosen setting's in ENVIRONMENTS: they are the

@@ -14,7 +14,7 @@ from analysis.paper import ZONES
 from analysis.released.common import PAPER_NOMINAL, _ci, _interval
 from analysis.table import cell_stats
 from study import released
-from study.config import EVAL_ENVIRONMENTS, TEST_ENV_SEED, AttackConfig, Environment, RunConfig
+from study.config import EVAL_ENVIRONMENTS, MAS_ENVIRONMENTS, TEST_ENV_SEED, AttackConfig, Environment, RunConfig
 
 def released_agent_table(evaluation: pd.DataFrame, study_eval: pd.DataFrame | None) -> pd.DataFrame:
     """Per environment: the released agent over its policy seeds x paired episodes (mean, std, CI over
@@ -42,7 +42,7 @@ def released_agent_table(evaluation: pd.DataFrame, study_eval: pd.DataFrame | No
 def plot_released_histograms(evaluation: pd.DataFrame) -> Figure:
     """The released agent's scaled returns in the nominal, mas-l1 and mas-l2 environments (1 x 3)."""
     agent = evaluation[(evaluation["arm"] == released.RELEASED) & (evaluation["snapshot"] == "final")]
-    environments = [e for e in ("nominal", "mas-l1", "mas-l2") if e in set(agent["environment"])]
+    environments = [e for e in MAS_ENVIRONMENTS if e in set(agent["environment"])]
     fig = Figure(figsize=(3.6 * len(environments), 3.0))
     axes = fig.subplots(1, len(environments), sharey=True, squeeze=False)[0]
     bins = np.linspace(min(-3.0, agent["return_scaled"].min()), max(3.2, agent["return_scaled"].max()), 57)
