@@ -9,7 +9,8 @@ bits), whose speed-up they show, and with the fast update path (`--ppo.update-pa
 bits: study/fast_update.py), nominal and robust-l1 for the authors' agent, nominal and robust-l2 for
 the study's; and the learned adversary's training (study/adversary_training.py) with the shares of its
 time in the environments and in its victim's forward passes; and LAS's evaluation with the fast and the
-exact virtual copy (study/las.py) beside MAS's. Measurements are interleaved in several short rounds (raw,
+exact virtual copy (study/las.py) beside MAS's; and the machine's own speed per core before and after
+(`machine_probe`, also `python -m study bench --probe`, which measures nothing else). Measurements are interleaved in several short rounds (raw,
 nominal, robust-l1, robust-l2, nominal with autograd, authors, authors with autograd, raw, ...)
 so that a drift of the machine's speed hits every figure alike; each ratio is taken within a
 round and reported as its median and range over the rounds. Results are written to
@@ -34,6 +35,30 @@ from study.atomic import write_json_atomic
 
 class _Enough(Exception):
     pass
+
+
+def machine_probe(calls: int = 5000) -> dict[str, float]:
+    """CPU microseconds per call of the two operations the authors' recipe's update is made of: a
+    64 x 128 x 128 float32 product (numpy's BLAS on one thread, as study/fast_update.py pins it) and
+    a tanh over 64 x 128. CPU time, not wall time: a process that waits for a core does not count,
+    so the figure is the machine's speed per core while it runs (what the rest of the machine does to
+    the cache and the host to the virtual core), not a share of it."""
+    from threadpoolctl import threadpool_limits
+
+    rng = np.random.default_rng(0)
+    x, w = rng.standard_normal((64, 128), dtype=np.float32), rng.standard_normal((128, 128), dtype=np.float32)
+    out = np.empty((64, 128), dtype=np.float32)
+    probe = {}
+    with threadpool_limits(1, user_api="blas"):
+        for name, call in (("blas_64x128x128_us", lambda: np.dot(x, w.T, out=out)),
+                           ("tanh_64x128_us", lambda: np.tanh(x, out=out))):
+            for _ in range(calls // 10):  # warm
+                call()
+            start = time.process_time()
+            for _ in range(calls):
+                call()
+            probe[name] = round((time.process_time() - start) / calls * 1e6, 2)
+    return probe
 
 
 def raw_env_steps_per_s(config: RunConfig, steps: int, gymnasium: bool = False) -> float:
@@ -191,6 +216,7 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
                           f"least 1, got --steps {steps:,} --rounds {rounds}")
     gymnasium_step = dataclasses.replace(configs["nominal"], env=dataclasses.replace(
         configs["nominal"].env, lander_step="gymnasium"))
+    probes = [machine_probe()]  # the machine's speed per core, before and after (it drifts: docs/performance.md)
     measured: dict[str, list[float]] = {key: [] for key in ("raw", "raw_gymnasium_step", "raw_gymnasium", *configs)}
     outside_env = {key: [] for key in configs}  # steps per second of training's own time
     adversary: dict[str, list[float]] = {"whole": [], "env_share": [], "victim_share": []}
@@ -266,6 +292,8 @@ def run_bench(steps: int, results_dir: Path, rounds: int = 3) -> dict:
         "eval_las_exact_vs_fast_cost_short_episodes": _spread(
             [e / f for e, f in zip(evaluation["las_exact"], evaluation["las_fast"])]),
     }
+    probes.append(machine_probe())
+    numbers.update({f"machine_probe_{key}": _spread([probe[key] for probe in probes], 2) for key in probes[0]})
     path = Path(results_dir) / "bench.json"
     write_json_atomic(path, {**numbers, "num_envs": configs["nominal"].env.num_envs, "steps_per_measurement": steps,
                              "rounds": rounds, "machine": platform.machine(), "torch_threads": 1})

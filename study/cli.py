@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -175,6 +176,9 @@ def make_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="environment and training throughput, to results/bench.json")
     bench.add_argument("--steps", type=int, default=60_000, help="environment steps per measurement")
     bench.add_argument("--rounds", type=int, default=5, help="interleaved rounds of every measurement")
+    bench.add_argument("--probe", action="store_true",
+                       help="print the machine's speed per core (CPU microseconds of a 64 x 128 x 128 product and a "
+                            "tanh) and measure nothing else: a second, beside running jobs")
     common(bench)
     return parser
 
@@ -285,8 +289,11 @@ def main(argv: list[str] | None = None) -> int:
             print(report(args.profile, args.results_dir, one_line=args.line, part=part))
             return 0
         if args.command == "bench":
-            from study.bench import run_bench
+            from study.bench import machine_probe, run_bench
 
+            if args.probe:
+                print(json.dumps(machine_probe()))
+                return 0
             run_bench(args.steps, args.results_dir, args.rounds)
             return 0
     except (ConfigError, StoreError, ReceiptError) as error:
