@@ -248,9 +248,9 @@ def main(argv: list[str] | None = None) -> int:
                 configs += [dataclasses.replace(config, env_seed=SELECT_ENV_SEED, episodes=args.selection_episodes)
                             for config in configs]
             require_clean_tree(profile, args.allow_dirty)
-            from study.jobs import evaluation_job, run_evaluation
+            from study.jobs import EvaluationJob, run_evaluation
 
-            job = evaluation_job(args.stage, profile.name, configs, agent=args.agent, seed=args.seed, run_id=run_id)
+            job = EvaluationJob(profile.name, tuple(configs), args.stage, agent=args.agent, seed=args.seed, run_id=run_id)
             run_evaluation(job, args.results_dir, progress=not args.no_progress, command=command)
             return 0
         if args.command == "import-chainerrl":

@@ -201,13 +201,6 @@ class EvaluationJob:
         return name if self.snapshot == "final" else receipts.snapshot_job(name, self.snapshot)
 
 
-def evaluation_job(stage: str, profile: str, configs: list, *, agent: str | None = None, seed: int | None = None,
-                   run_id: str | None = None) -> EvaluationJob:
-    """`study evaluate`'s job: every config in `stage` (`evaluate`, or a stage of receipts.BUDGET_STAGES
-    at the one attack budget of `configs`, its receipt receipts/<stage>/<run>/b<budget>.json)."""
-    return EvaluationJob(profile, tuple(configs), stage, agent, seed, run_id)
-
-
 def run_evaluation(job: EvaluationJob, results_dir: Path, progress: bool = True, command: str | None = None) -> list[dict]:
     """Evaluate every agent of `job` in every environment of its configs; write and return the receipts."""
     from study.evaluate import evaluate
