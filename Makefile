@@ -281,10 +281,10 @@ endif
 # ---- The experiments of study/plan.py's EXPERIMENTS: one job list each, its make rules generated into
 # .make/, its own MLflow experiment and receipts under $(RESULTS)/<name>/; `make <name>-jobs` runs its
 # jobs (resumable), `make <name>` its jobs and then its page. EXPERIMENT_SIZE=smoke: the test size.
-ABLATION_SIZE ?= full
-EXPERIMENT_SIZE ?= $(ABLATION_SIZE)
+# ABLATION_SIZE and RELEASED_SIZE, older names, are EXPERIMENT_SIZE too.
+EXPERIMENT_SIZE ?= $(or $(ABLATION_SIZE),$(RELEASED_SIZE),full)
 EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
-EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%)
+EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-%
 ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
 include $(foreach e,$(EXPERIMENTS),.make/rules-$(e)-$(EXPERIMENT_SIZE).mk)
 endif
@@ -293,7 +293,9 @@ endif
 	@mkdir -p $(dir $@)
 	@$(PYTHON) -m study.plan experiment $* '$$(RESULTS)' $(EXPERIMENT_SIZE) > $@.tmp && mv $@.tmp $@
 
+# (store_needs: what an experiment needs before its store, where it says; an error stops make.)
 $(foreach e,$(EXPERIMENTS),$(RESULTS)/$(e)/store.json): $(RESULTS)/%/store.json: | $(NEED_PY)
+	@$(if $(store_needs),:)
 	@mkdir -p $(RESULTS)/$*/logs
 	@$(PY) -m study init-store --profile $* --results-dir $(RESULTS) > $(RESULTS)/$*/logs/init-store.log 2>&1 \
 	  || $(call show_failure,init-store,$(RESULTS)/$*/logs/init-store.log)
@@ -381,7 +383,7 @@ tracking-server: | $(NEED_PY) $(call EXTRAS,cluster) ## MLflow server on Postgre
 	$(PY) -m study.server --data-dir $(RESULTS)/tracking-server --port $(TRACKING_PORT) $(if $(filter 1,$(AUTH)),--auth) \
 	  $(if $(HOST),--host $(HOST))
 
-EXPORT_PROFILES := $(PROFILES) released $(EXPERIMENTS)
+EXPORT_PROFILES := $(PROFILES) $(EXPERIMENTS)
 
 export: | $(NEED_PY) ## copy PROFILE's finished runs into results/PROFILE/exported-runs/ (to commit; PROFILE=ablation too)
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
@@ -406,44 +408,34 @@ clean-profile: ## delete what git does not track under PROFILE's results and fig
 # ---- The authors' released agent (study/released.py; docs/method.md, "The authors' released agent"):
 # imported from the folder AUTHORS_AGENT names (their files are not ours to commit), evaluated like the
 # study's agents; their recipe calibrated against it; robust agents made from it and with that recipe.
+# One of the experiments above (its jobs: study/plan.py's released_jobs, in four parts, each a target).
 AUTHORS_AGENT ?=
-RELEASED_SIZE ?= full
 RR := $(RESULTS)/released
-RELEASED_STORE := $(RR)/store.json
-RELEASED_RULES := .make/rules-released-$(RELEASED_SIZE).mk
-
-ifneq ($(filter authors-% $(RR)/%,$(MAKECMDGOALS)),)
-include $(RELEASED_RULES)
-endif
-
-$(RELEASED_RULES): study/released.py study/receipts.py
-	@mkdir -p $(dir $@)
-	@$(PYTHON) -m study.released '$$(RESULTS)' $(RELEASED_SIZE) > $@.tmp && mv $@.tmp $@
-
+# The folder of the authors' files, where the import names it: without it the released jobs stop there.
+authors_agent = $(or $(AUTHORS_AGENT),$(error set AUTHORS_AGENT=<folder holding the authors' model.npz, \
+  obs_normalizer.npz, optimizer.npz> (docs/method.md): the released agent is imported first))
 # Every job of the released experiment starts from the imported agent: without it and without
 # AUTHORS_AGENT nothing is written, not even the store.
-$(RELEASED_STORE): | $(NEED_PY)
-	@test -n "$(AUTHORS_AGENT)$(wildcard $(RELEASED_AGENT_RECEIPT))" || { echo "set AUTHORS_AGENT=<folder holding the" \
-	  "authors' model.npz, obs_normalizer.npz, optimizer.npz> (docs/method.md): the released agent is imported first" >&2; exit 2; }
-	@mkdir -p $(RR)/logs
-	@$(PY) -m study init-store --profile released --results-dir $(RESULTS) > $(RR)/logs/init-store.log 2>&1 \
-	  || $(call show_failure,init-store,$(RR)/logs/init-store.log)
-	@echo '{"profile": "released"}' > $@.tmp && mv $@.tmp $@
+$(RR)/store.json: store_needs = $(if $(wildcard $(RELEASED_AGENT_RECEIPTS)),,$(authors_agent))
+RELEASED_OUTPUTS := $(RR)/released.md $(foreach t,eval_episodes train_episodes runs sections,$(RR)/$(t).parquet)
 
-
-authors-agent-jobs: $(RELEASED_AGENT_EVAL)
+authors-agent-jobs: $(RELEASED_AGENT_RECEIPTS)
 authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS)
-authors-robust-jobs: $(RELEASED_ARM_RECEIPTS)
+authors-robust-jobs: $(RELEASED_ROBUST_RECEIPTS)
 authors-paper-length-jobs: $(RELEASED_PAPER_LENGTH_RECEIPTS)
 
-# The page is rewritten from the store after the jobs (a few seconds): each part once all its jobs are in.
+# The page shows every part whose jobs are in: it is rewritten (a few seconds) when the analysis or a
+# receipt present is newer. A second make reads the receipts once the asked-for jobs wrote theirs.
+$(RELEASED_OUTPUTS) &: $(RELEASED_AGENT_RECEIPTS) $(wildcard $(RELEASED_RECEIPTS)) $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(RR)/logs
+	@echo "analysis released: log in $(RR)/logs/analysis.log"
+	@$(PY) -m analysis released --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(RR)/logs/analysis.log 2>&1 || $(call show_failure,analysis released,$(RR)/logs/analysis.log)
+
 authors-agent: authors-agent-jobs ## import the authors' released agent (AUTHORS_AGENT=<folder>), evaluate it, results/released/
 authors-calibration: authors-agent-jobs authors-calibration-jobs ## their recipe's open settings trained for the released agent's 294 updates
 authors-robust: authors-agent-jobs authors-robust-jobs ## robust agents from the released agent and with the fitted recipe, snapshot selection
 authors-paper-length: authors-agent-jobs authors-paper-length-jobs ## the fitted recipe for the paper's 15,000 episodes (hours per job)
-authors-agent authors-calibration authors-robust authors-paper-length: | $(NEED_PY)
-	@mkdir -p $(RR)/logs
-	@echo "analysis released: log in $(RR)/logs/analysis.log"
-	@$(PY) -m analysis released --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(RELEASED_SIZE) \
-	  --rebuild-snapshot > $(RR)/logs/analysis.log 2>&1 || $(call show_failure,analysis released,$(RR)/logs/analysis.log)
+authors-agent authors-calibration authors-robust authors-paper-length:
+	@$(MAKE) -s --no-print-directory $(RR)/released.md
 	@echo "done: $(RR)/released.md"

@@ -70,6 +70,9 @@ class Job:
     """the attack budget of a sweep, pushes, learned or las job, as its argv spells it"""
     adversary_seed: int | None = None
     """the adversary seed of a learned job"""
+    part: str = ""
+    """the part of an experiment the job belongs to, where its parts are make targets of their own (the
+    released experiment's agent, calibration, robust and paper-length: `make authors-<part>`)"""
 
 
 def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flags: str = "",
@@ -108,23 +111,29 @@ def ablation_jobs(results_dir: Path, size: str = "full", train_flags: str = "", 
     return jobs
 
 
+AUTHORS_AGENT = "@AUTHORS_AGENT@"
+"""placeholder in the released agent's import for the folder holding the authors' files, which make's
+AUTHORS_AGENT names (their repository has no licence: the files are never ours to commit)"""
+
+
 def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     """The released agent's import and evaluation, then every arm's training and evaluations
-    (study.released), as `make authors-...` runs them; a log is named as study.released's rules name it."""
+    (study.released), as `make authors-<part>` runs them; a job's log is logs/<arm/kind-seedN>.<label>.log."""
     root = Path(results_dir) / released.PROFILE
     log = lambda name, label: root / "logs" / f"{name}.{label}.log"  # noqa: E731
     agent = released.RELEASED_JOB
     agent_receipt = Path(released.released_receipt(str(results_dir)))
     jobs = [Job(agent, "nominal", "train", released.PROFILE, agent_receipt, log(agent, "import"),
-                released.import_argv()),
+                (*released.import_argv(), "--from", AUTHORS_AGENT), part="agent"),
             Job(agent, "nominal", "evaluate", released.PROFILE, Path(released.released_eval_receipt(str(results_dir))),
-                log(agent, "evaluate"), released.released_eval_argv(str(results_dir), size), needs=agent_receipt)]
+                log(agent, "evaluate"), released.released_eval_argv(str(results_dir), size), needs=agent_receipt,
+                part="agent")]
     for spec in released.job_specs(str(results_dir), size):
         jobs.append(Job(spec.name, spec.kind, "train", released.PROFILE, Path(spec.train_receipt), log(spec.name, "train"),
-                        spec.train_argv, needs=Path(spec.source) if spec.source else None))
+                        spec.train_argv, needs=Path(spec.source) if spec.source else None, part=spec.part))
         for eval_receipt, argv, label in zip(spec.eval_receipts, spec.eval_argvs, spec.eval_labels):
             jobs.append(Job(spec.name, spec.kind, "evaluate", released.PROFILE, Path(eval_receipt),
-                            log(spec.name, label), argv, needs=Path(spec.train_receipt)))
+                            log(spec.name, label), argv, needs=Path(spec.train_receipt), part=spec.part))
     return jobs
 
 
@@ -312,24 +321,35 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     return jobs
 
 
-EXPERIMENTS = {"ablation": ablation_jobs, FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs}
+EXPERIMENTS = {"ablation": ablation_jobs, FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs,
+               released.PROFILE: released_jobs}
 """experiments whose make rules `experiment_rules` writes (`python3 -m study.plan experiment NAME RESULTS SIZE`):
 each a function (results folder, size) -> its jobs"""
 
 
+def make_command(job: Job) -> str:
+    """A job's `python -m study` arguments as its make rule spells them: AUTHORS_AGENT as make's variable."""
+    return shlex.join(job.argv).replace(AUTHORS_AGENT, "$(authors_agent)")
+
+
 def experiment_rules(name: str, results: str, size: str = "full") -> str:
     """The make rules of an experiment of EXPERIMENTS: a rule per job (its receipt, after the receipt
-    it needs, the experiment's store first) run by the Makefile's `experiment_job`, and the list
-    <NAME>_RECEIPTS of every receipt (NAME upper-cased, '-' as '_')."""
+    it needs, the experiment's store first) run by the Makefile's `experiment_job`, the list
+    <NAME>_RECEIPTS of every receipt (NAME upper-cased, '-' as '_') and, where its jobs have parts,
+    <NAME>_<PART>_RECEIPTS of each part's."""
     jobs = EXPERIMENTS[name](Path(results), size)
     variable = name.upper().replace("-", "_")
-    user_flags = {"train": "$(TRAIN_FLAGS)", "evaluate": "$(EVAL_FLAGS)"}  # the user's extra flags, last
+    user_flags = {"train": " $(TRAIN_FLAGS)", "evaluate": " $(EVAL_FLAGS)"}  # the user's extra flags, last
+    parts = dict.fromkeys(job.part for job in jobs if job.part)
     lines = [f"# Generated from study/plan.py by `python3 -m study.plan experiment {name} {results} {size}`; do not edit.",
-             "", f"{variable}_RECEIPTS := " + " ".join(str(job.receipt) for job in jobs), ""]
+             "", f"{variable}_RECEIPTS := " + " ".join(str(job.receipt) for job in jobs)]
+    lines += [f"{variable}_{part.upper().replace('-', '_')}_RECEIPTS := "
+              + " ".join(str(job.receipt) for job in jobs if job.part == part) for part in parts]
+    lines.append("")
     for job in jobs:
         lines += [f"{job.receipt}: {job.needs or ''} | {Path(results) / name / 'store.json'} $(NEED_PY)",
                   f"\t$(call experiment_job,{job.stage} {job.name},{job.profile},{job.log},"
-                  f"{shlex.join(job.argv)} {user_flags[job.stage]})"]
+                  f"{make_command(job)}{user_flags.get(job.argv[0], '')})"]
     return "\n".join(lines) + "\n"
 
 
@@ -371,7 +391,7 @@ if __name__ == "__main__":
     if sys.argv[1:] == ["profiles"]:  # the study's own profiles (the other experiments have theirs)
         from study.config import PROFILES
 
-        print(" ".join(name for name, profile in PROFILES.items() if name not in ("ablation", "released", *EXPERIMENTS)))
+        print(" ".join(name for name in PROFILES if name not in EXPERIMENTS))
     elif sys.argv[1:] == ["experiments"]:
         print(" ".join(EXPERIMENTS))
     elif sys.argv[1:2] == ["experiment"]:

@@ -2,9 +2,10 @@
 it, and the robust agents made as their code would make them; profile `released`, its own
 MLflow experiment (docs/method.md, "The authors' released agent").
 
-This module is the one list of the experiment's jobs. Like study/ablation.py it uses only the
-standard library, so that make can turn it into rules before the virtual environment exists:
-`python3 -m study.released <results> <size>` prints them.
+This module is the experiment's arms and what their jobs run; study/plan.py's `released_jobs` is
+its job list, whose make rules `python3 -m study.plan experiment released <results> <size>` prints.
+Like study/ablation.py it uses only the standard library, so that make can do so before the virtual
+environment exists.
 """
 
 from __future__ import annotations
@@ -103,6 +104,8 @@ class Arm:
     name: str
     """run-name prefix and `study.variant` of its runs"""
     question: str
+    part: str
+    """the part of the experiment it is in, which `make authors-<part>` runs: calibration, robust, paper-length"""
     flags: tuple[str, ...]
     kinds: tuple[str, ...]
     seeds: tuple[int, ...]
@@ -121,8 +124,8 @@ def _calibration_seeds(name: str, fitted: str | None) -> tuple[int, ...]:
 
 def arms(fitted_setting: str | None = FITTED) -> list[Arm]:
     """The calibration's arms, then (once a setting is chosen) the robust arms with it."""
-    out = [Arm(f"cal-{name}", f"calibration: {name}", (*CHAINERRL, *combination_flags(name),
-                                                       "--max-updates", str(RELEASED_UPDATES)),
+    out = [Arm(f"cal-{name}", f"calibration: {name}", "calibration",
+               (*CHAINERRL, *combination_flags(name), "--max-updates", str(RELEASED_UPDATES)),
                ("nominal",), _calibration_seeds(name, fitted_setting),
                ENVIRONMENTS if name == fitted_setting else CALIBRATION_ENVIRONMENTS)
            for name in combinations(fitted_setting)]
@@ -131,13 +134,14 @@ def arms(fitted_setting: str | None = FITTED) -> list[Arm]:
     fitted = (*CHAINERRL, *combination_flags(fitted_setting))
     selecting = ("--select-every", str(SELECT_EVERY))
     out += [
-        Arm("finetune", "the released agent trained on, under MAS (robust) or without attack (the control)",
+        Arm("finetune", "the released agent trained on, under MAS (robust) or without attack (the control)", "robust",
             (*fitted, "--max-updates", str(FINETUNE_UPDATES), *selecting), ("nominal", "robust-l1", "robust-l2"),
             FINETUNE_SEEDS, from_released=True, select=True),
-        Arm("fitted", "the fitted recipe from scratch for the released agent's length",
+        Arm("fitted", "the fitted recipe from scratch for the released agent's length", "robust",
             (*fitted, "--max-updates", str(RELEASED_UPDATES), *selecting), ("robust-l1", "robust-l2"),
             FINETUNE_SEEDS, select=True),
         Arm(PAPER_LENGTH, "the fitted recipe from scratch for the paper's 15,000 episodes (Algorithm 1 as written)",
+            "paper-length",
             (*fitted, "--episodes", str(PAPER_LENGTH_EPISODES), "--select-every", str(PAPER_LENGTH_SELECT_EVERY)),
             ("nominal", "robust-l1", "robust-l2"), FINETUNE_SEEDS, select=True),
     ]
@@ -149,6 +153,8 @@ class JobSpec:
     name: str
     """arm/kind-seedN"""
     kind: str
+    part: str
+    """its arm's part"""
     train_receipt: str
     eval_receipts: tuple[str, ...]
     """final snapshot's; with selection, the best's after it"""
@@ -210,55 +216,7 @@ def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
                     evals.append((*evals[0], "--snapshot", "best"))
                     receipts.append(receipt(results, PROFILE, "evaluate", best_snapshot(name)))
                     labels.append("evaluate-best")
-                specs.append(JobSpec(name, kind, train, tuple(receipts),
+                specs.append(JobSpec(name, kind, a.part, train, tuple(receipts),
                                      released_receipt(results) if a.from_released else "", argv,
                                      tuple(evals), tuple(labels)))
     return specs
-
-
-def _log(results: str, name: str, label: str) -> str:
-    """A job's log, as study/plan.py's released_jobs names it: logs/<arm/kind-seedN>.<label>.log."""
-    return f"{results}/{PROFILE}/logs/{name}.{label}.log"
-
-
-def make_rules(results: str = "results", size: str = "full") -> str:
-    """The make rules of the experiment's jobs (receipts are the targets, as in the study)."""
-    import shlex
-
-    specs = job_specs(results, size)
-    lines = ["# Generated from study/released.py by `python3 -m study.released`; do not edit.", ""]
-    for spec in specs:
-        lines += [f"{spec.train_receipt}: {spec.source} | $(RELEASED_STORE) $(NEED_PY)",
-                  f"\t$(call experiment_job,{spec.name}.train,{PROFILE},{_log(results, spec.name, 'train')},"
-                  f"{shlex.join(spec.train_argv)})"]
-        for eval_receipt, argv, label in zip(spec.eval_receipts, spec.eval_argvs, spec.eval_labels):
-            lines += [f"{eval_receipt}: {spec.train_receipt} | $(RELEASED_STORE) $(NEED_PY)",
-                      f"\t$(call experiment_job,{spec.name}.{label},{PROFILE},{_log(results, spec.name, label)},"
-                      f"{shlex.join(argv)})"]
-        lines.append("")
-    calibration = [r for s in specs if s.name.startswith("cal-") for r in s.eval_receipts]
-    paper_length = [r for s in specs if s.name.startswith(f"{PAPER_LENGTH}/") for r in s.eval_receipts]
-    robust = [r for s in specs if not s.name.startswith(("cal-", f"{PAPER_LENGTH}/")) for r in s.eval_receipts]
-    released_eval = released_eval_argv(results, size)
-    lines += [f"{released_receipt(results)}: | $(RELEASED_STORE) $(NEED_PY)",
-              "\t@test -n \"$(AUTHORS_AGENT)\" || { echo \"set AUTHORS_AGENT=<folder holding the authors' model.npz, "
-              "obs_normalizer.npz, optimizer.npz> (docs/method.md)\" >&2; exit 2; }",
-              f"\t$(call experiment_job,{RELEASED_JOB}.import,{PROFILE},{_log(results, RELEASED_JOB, 'import')},"
-              f"{shlex.join(import_argv())} --from $(AUTHORS_AGENT))",
-              f"{released_eval_receipt(results)}: {released_receipt(results)} | $(RELEASED_STORE) $(NEED_PY)",
-              f"\t$(call experiment_job,{RELEASED_JOB}.evaluate,{PROFILE},{_log(results, RELEASED_JOB, 'evaluate')},"
-              f"{shlex.join(released_eval)})", ""]
-    lines += [f"RELEASED_AGENT_RECEIPT := {released_receipt(results)}",
-              f"RELEASED_AGENT_EVAL := {released_eval_receipt(results)}",
-              "RELEASED_CALIBRATION_RECEIPTS := " + " ".join(calibration),
-              "RELEASED_ARM_RECEIPTS := " + " ".join(robust),
-              "RELEASED_PAPER_LENGTH_RECEIPTS := " + " ".join(paper_length),
-              f"RELEASED_POLICY_SEEDS := {' '.join(map(str, RELEASED_POLICY_SEEDS))}",
-              f"RELEASED_EVAL_EPISODES := {job_eval_episodes(PROFILE, size)}", ""]
-    return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    import sys
-
-    print(make_rules(*sys.argv[1:3]))

@@ -30,13 +30,9 @@ budget sweep, the fixed pushes, the learned adversaries, LAS (study/plan.py's jo
 
 def jobs(profile: str, results_dir: Path, part: str = "study") -> list[Job]:
     if part != "study":
-        if profile in ("ablation", "released", *plan.EXPERIMENTS):
+        if profile in plan.EXPERIMENTS:
             raise ConfigError(f"--part {part}: the parts are of a study profile, not of {profile!r}")
         return PARTS[part](profile, results_dir)
-    if profile == "ablation":
-        return plan.ablation_jobs(results_dir)
-    if profile == "released":
-        return plan.released_jobs(results_dir)
     if profile in plan.EXPERIMENTS:
         return plan.EXPERIMENTS[profile](results_dir)
     return plan.study_jobs(profile, results_dir)
@@ -44,7 +40,7 @@ def jobs(profile: str, results_dir: Path, part: str = "study") -> list[Job]:
 
 def _arm(job: Job) -> str:
     """the arm of an ablation or released-agent job ('' in the study)"""
-    return job.name.split("/")[0] if job.profile in ("ablation", "released", *plan.EXPERIMENTS) else ""
+    return job.name.split("/")[0] if job.profile in plan.EXPERIMENTS else ""
 
 
 def _attacked(job: Job) -> bool:
@@ -92,7 +88,7 @@ def _scaled_committed_duration(job: Job, results_dir: Path) -> float | None:
     the profiles' episodes (training or evaluation): a rough guide, since later episodes are longer."""
     from study.config import get_profile
 
-    if job.profile in ("ablation", "released", SCALED_FROM, *plan.EXPERIMENTS):
+    if job.profile in (SCALED_FROM, *plan.EXPERIMENTS):
         return None
     relative = job.receipt.relative_to(receipts_root(str(results_dir), job.profile))
     seconds = _duration(job, Path(results_dir) / SCALED_FROM / "exported-runs" / "receipts" / relative)

@@ -25,7 +25,7 @@ def test_every_job_has_its_own_receipt_and_waits_for_the_training_it_reads(name)
             assert job.needs in trains and str(job.needs) in job.argv
     rules = subprocess.run([sys.executable, "-S", "-m", "study.plan", "experiment", name, "R", "full"],
                            capture_output=True, text=True, check=True).stdout
-    assert all(shlex.join(job.argv) in rules for job in jobs)
+    assert all(plan.make_command(job) in rules for job in jobs)
 
 
 def test_the_faithful_arm_is_the_planned_one():

@@ -145,10 +145,12 @@ def test_every_job_of_the_plan_parses_as_a_valid_config():
 
 
 def test_rules_are_generated_with_the_standard_library_alone():
-    out = subprocess.run([sys.executable, "-S", "-m", "study.released", "R", "smoke"], capture_output=True, text=True,
-                         check=True, cwd=released.__file__.rsplit("/study/", 1)[0]).stdout
+    out = subprocess.run([sys.executable, "-S", "-m", "study.plan", "experiment", "released", "R", "smoke"],
+                         capture_output=True, text=True, check=True, cwd=released.__file__.rsplit("/study/", 1)[0]).stdout
     assert "R/released/receipts/train/released/nominal-seed0.json:" in out
-    assert "RELEASED_CALIBRATION_RECEIPTS := R/released/receipts/evaluate/cal-" in out
+    assert "--from $(authors_agent))" in out  # the authors' files come from the folder the user names
+    for part in ("AGENT", "CALIBRATION", "ROBUST", "PAPER_LENGTH"):  # a receipt list per part, a make target each
+        assert f"RELEASED_{part}_RECEIPTS := R/released/receipts/train/" in out
     assert dataclasses.is_dataclass(released.Arm)
 
 
