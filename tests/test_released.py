@@ -265,3 +265,26 @@ def test_training_curves_name_where_each_arm_peaks_and_where_it_ends():
     # the fitted arm's nominal curve is its control's (setting x), not another calibration setting's
     assert table.loc[("fitted", "nominal"), "final_level"] == pytest.approx(1.5)
     assert table.loc[("fitted", "nominal"), "seeds"] == 2 and table.loc[("fitted", "robust-l1"), "episodes"] == 200
+
+
+def test_an_interval_is_seeded_by_its_cell_not_by_its_position_in_the_table():
+    """Each CI's bootstrap seed comes from the cell's names (stats.stable_seed): a cell's interval is the
+    same whether or not the cells before it are in the table."""
+    import pandas as pd
+
+    from analysis.released.agent import released_agent_table
+    from analysis.released.arms import arms_table
+
+    rng = np.random.default_rng(0)
+    def noisy(frame):
+        return frame.assign(return_scaled=frame["return_scaled"] + rng.normal(0, 0.5, len(frame)))
+    agent = pd.concat([noisy(_episodes(released.RELEASED, "nominal", 0, env, mean, policy_seed=p))
+                       for env, mean in (("nominal", 2.0), ("mas-l1", 0.8), ("mas-l2", 0.4)) for p in range(3)])
+    whole = released_agent_table(agent, None).set_index("environment")
+    part = released_agent_table(agent[agent["environment"] != "nominal"], None).set_index("environment")
+    pd.testing.assert_frame_equal(whole.loc[part.index], part)
+    arms = pd.concat([_episodes(arm, kind, seed, "mas-l1", 1.0 + 0.3 * seed + (arm == "fitted"))
+                      for arm in ("finetune", "fitted") for kind in ("nominal", "robust-l1") for seed in range(6)])
+    whole = arms_table(arms).set_index(["arm", "kind"])
+    part = arms_table(arms[arms["arm"] == "fitted"]).set_index(["arm", "kind"])
+    pd.testing.assert_frame_equal(whole.loc[part.index], part)

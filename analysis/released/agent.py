@@ -22,11 +22,11 @@ def released_agent_table(evaluation: pd.DataFrame, study_eval: pd.DataFrame | No
     agents (`results/paper`'s snapshot: mean, CI over its seed means)."""
     agent = evaluation[(evaluation["arm"] == released.RELEASED) & (evaluation["snapshot"] == "final")]
     rows = []
-    for i, environment in enumerate(e for e in EVAL_ENVIRONMENTS if e in set(agent["environment"])):
+    for environment in (e for e in EVAL_ENVIRONMENTS if e in set(agent["environment"])):
         cell = agent[agent["environment"] == environment]
         values = cell["return_scaled"].to_numpy()
         seed_means = cell.groupby("policy_seed")["return_scaled"].mean().to_numpy()
-        low, high = _interval(values, i)
+        low, high = _interval(values, stats.stable_seed("released", "episodes", environment))
         row = {"environment": environment, "episodes": len(values), "policy_seeds": len(seed_means),
                "mean": values.mean(), "std": values.std(ddof=1), "ci_low": low, "ci_high": high,
                "policy_seed_min": seed_means.min(), "policy_seed_max": seed_means.max(),

@@ -19,10 +19,10 @@ def arms_table(evaluation: pd.DataFrame) -> pd.DataFrame:
     rows = []
     cells = evaluation[~evaluation["arm"].str.startswith("cal-") & (evaluation["arm"] != released.RELEASED)]
     keys = cells[["arm", "kind", "snapshot"]].drop_duplicates().itertuples(index=False)
-    for i, (arm, kind, snapshot) in enumerate(sorted(keys, key=lambda k: (k[0], k[1], k[2] != "final"))):
+    for arm, kind, snapshot in sorted(keys, key=lambda k: (k[0], k[1], k[2] != "final")):
         for environment in [e for e in EVAL_ENVIRONMENTS if e in set(cells["environment"])]:
             means = _seed_means(evaluation, arm, kind, environment, snapshot).to_numpy()
-            low, high = _interval(means, 1000 + i)
+            low, high = _interval(means, stats.stable_seed("released", "seeds", arm, kind, snapshot, environment))
             rows.append({"arm": arm, "kind": kind, "snapshot": snapshot, "environment": environment,
                          "seeds": len(means), "mean": means.mean(), "ci_low": low, "ci_high": high,
                          "seed_means": " ".join(f"{m:.2f}" for m in means)})
