@@ -20,49 +20,33 @@ from matplotlib.figure import Figure
 from analysis import stats
 from analysis.figures import KIND_COLORS, convergence_curves, style
 from analysis.stats import stable_seed
-from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
-from study import ablation, receipts, tracking
-from study.config import Environment, agent_name
+from analysis.loader import evaluation_episodes, finished_jobs, training_episodes
+from study import ablation, plan, tracking
+from study.config import Environment, parse_agent_name
 from study.diagnostics import OUTCOMES, STEP_FEATURES
 
 TRAIN_FILE, EVAL_FILE = "train_episodes.parquet", "eval_episodes.parquet"
 N_RESAMPLES = 10_000
 
 
-def evaluated_jobs(results_dir: Path, size: str = "full") -> list[tuple[ablation.Arm, str, int]]:
-    """The jobs of the ablation whose evaluation receipt exists (for a preliminary look)."""
-    return [(a, kind, seed) for a, kind, seed in ablation.jobs(size)
-            if receipts.receipt_path(results_dir, "ablation", "evaluate", agent_name(kind, seed, a.name)).exists()]
-
-
 def load(results_dir: Path, size: str = "full", available_only: bool = False) -> dict[str, pd.DataFrame]:
-    """Every job of the ablation from the runs its receipts name; refuses, naming each missing job.
+    """Every job of the ablation (study.plan's ablation_jobs) from the runs its receipts name; refuses,
+    naming each missing job.
 
-    available_only: only the jobs evaluated so far (a preliminary look while the rest trains).
+    available_only: only the agents evaluated so far (a preliminary look while the rest trains).
     """
-    wanted = evaluated_jobs(results_dir, size) if available_only else ablation.jobs(size)
-    if not wanted:
-        raise MissingRunsError("no ablation job is evaluated yet; run `make ablation-jobs`")
-    missing = [agent_name(kind, seed, a.name) for a, kind, seed in wanted
-               if not receipts.receipt_path(results_dir, "ablation", "evaluate", agent_name(kind, seed, a.name)).exists()]
-    if missing:
-        raise MissingRunsError(f"{len(missing)} of {len(wanted)} ablation jobs are not evaluated yet: "
-                               + ", ".join(missing) + "; run `make ablation-jobs`")
+    jobs = finished_jobs(plan.ablation_jobs(Path(results_dir), size), lambda job: job.name, "ablation",
+                         "ablation-jobs", available_only)
     store = tracking.client(results_dir)
     train_parts, eval_parts = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for a, kind, seed in wanted:
-            name = agent_name(kind, seed, a.name)
-            trained = receipts.read_receipt(receipts.receipt_path(results_dir, "ablation", "train", name))
-            evaluated = receipts.read_receipt(receipts.receipt_path(results_dir, "ablation", "evaluate", name))
-            if evaluated["training_run_id"] != trained["run_id"]:
-                raise LoaderError(f"{name}: the evaluation receipt is of another training run "
-                                  f"({evaluated['training_run_id']}, trained {trained['run_id']}); rerun make")
-            frame = finished_run_episodes(store, trained["run_id"], tmp)
-            train_parts.append(frame.assign(arm=a.name, kind=kind, seed=seed))
-            for environment, cell in evaluated["environments"].items():
-                frame = finished_run_episodes(store, cell["run_id"], tmp)
-                eval_parts.append(frame.assign(arm=a.name, kind=kind, seed=seed, environment=environment))
+        for job in jobs:
+            arm, kind, seed = parse_agent_name(job.name)
+            if job.stage == "train":
+                train_parts.append(training_episodes(store, job, tmp).assign(arm=arm, kind=kind, seed=seed))
+                continue
+            for _, environment, frame in evaluation_episodes(store, job, tmp):
+                eval_parts.append(frame.assign(arm=arm, kind=kind, seed=seed, environment=environment))
     train = pd.concat(train_parts, ignore_index=True)
     keep = ["arm", "kind", "seed", "episode", "return_scaled", "length", *STEP_FEATURES, "outcome"]
     train = train[[c for c in keep if c in train.columns]]

@@ -154,7 +154,7 @@ def run_ablation(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     tables = {part: pd.read_parquet(path) for part, path in paths.items()}
     preliminary = ""
     if available:
-        done = ablation.evaluated_jobs(results_dir, size)
+        done = tables["eval"][["arm", "kind", "seed"]].drop_duplicates()
         preliminary = (f"{len(done)} of {len(study_ablation.jobs(size))} jobs of the ablation, those evaluated "
                        "so far (`python -m analysis ablation --available`); `make ablation` writes the full one "
                        "under results/ablation/.")

@@ -15,10 +15,9 @@ import numpy as np
 import pandas as pd
 
 from analysis import verdicts
-from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
+from analysis.loader import MissingRunsError, evaluation_episodes
 from study import plan, tracking
 from study.config import Environment
-from study.receipts import read_receipt
 
 PLAN_COMMIT = "e17d76d"
 """the commit that recorded this analysis (docs/method.md, section 12) before any run of the arm"""
@@ -116,11 +115,7 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
         for job in done:
-            trained, evaluation = read_receipt(job.needs), read_receipt(job.receipt)
-            if evaluation["training_run_id"] != trained["run_id"]:
-                raise LoaderError(f"{job.receipt} evaluates run {evaluation['training_run_id']}, not {trained['run_id']}")
-            for environment, entry in evaluation["environments"].items():
-                frame = finished_run_episodes(store, entry["run_id"], tmp)
+            for evaluation, environment, frame in evaluation_episodes(store, job, tmp):
                 parts.append(frame.assign(kind=job.kind, seed=job.seed, environment=environment,
                                           snapshot=evaluation.get("snapshot", "final"))
                              [["kind", "seed", "snapshot", "environment", "episode", "return_scaled"]])

@@ -14,10 +14,9 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from analysis import stats
-from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
+from analysis.loader import evaluation_episodes, finished_jobs, training_episodes
 from study import plan, tracking
 from study.config import parse_agent_name
-from study.receipts import read_receipt
 
 MARGIN = 0.1
 """the smallest difference in return / 100 that matters, fixed before the runs"""
@@ -35,43 +34,22 @@ WINDOW = 100
 # --------------------------------------------------------------------------- IO
 
 
-def _pairs(results_dir: Path, size: str) -> list[tuple[str, str, int, Path, Path]]:
-    """(path, kind, seed, training receipt, evaluation receipt) of every job, in the plan's order."""
-    jobs = plan.fast_path_jobs(results_dir, size)
-    trains = {job.name: job for job in jobs if job.stage == "train"}
-    out = []
-    for job in jobs:
-        if job.stage == "evaluate":
-            path, kind, seed = parse_agent_name(job.name)
-            out.append((path, kind, seed, trains[job.name].receipt, job.receipt))
-    return out
-
-
-def evaluated_jobs(results_dir: Path, size: str = "full") -> list[tuple]:
-    return [job for job in _pairs(results_dir, size) if job[4].exists()]
-
-
 def load(results_dir: Path, size: str = "full", available_only: bool = False) -> dict[str, pd.DataFrame]:
     """{'train': every run's training episodes, 'eval': every evaluation's episodes}, read from the
-    store through the jobs' receipts; refuses unless every job is evaluated (available_only: those that are)."""
-    jobs = _pairs(results_dir, size)
-    done = evaluated_jobs(results_dir, size)
-    if not done or (len(done) < len(jobs) and not available_only):
-        raise MissingRunsError(f"{len(done)} of the {len(jobs)} jobs of experiment {plan.FAST_PATH!r} are evaluated; "
-                               f"run `make {plan.FAST_PATH}-jobs` first (or look at those with --available)")
+    store through the jobs' receipts (study.plan's fast_path_jobs); refuses unless every job is evaluated
+    (available_only: the agents that are)."""
+    jobs = finished_jobs(plan.fast_path_jobs(Path(results_dir), size), lambda job: job.name,
+                         f"experiment {plan.FAST_PATH!r}", f"{plan.FAST_PATH}-jobs", available_only)
     store = tracking.client(results_dir)
     training, episodes = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for path, kind, seed, train_receipt, eval_receipt in done:
-            trained = read_receipt(train_receipt)
-            frame = finished_run_episodes(store, trained["run_id"], tmp)
-            training.append(frame.assign(path=path, kind=kind, seed=seed)[TRAIN_COLUMNS])
-            evaluation = read_receipt(eval_receipt)
-            if evaluation["training_run_id"] != trained["run_id"]:
-                raise LoaderError(f"{eval_receipt} evaluates run {evaluation['training_run_id']}, not the training "
-                                  f"run {trained['run_id']} of its job; rerun make")
-            for environment, entry in evaluation["environments"].items():
-                frame = finished_run_episodes(store, entry["run_id"], tmp)
+        for job in jobs:
+            path, kind, seed = parse_agent_name(job.name)
+            if job.stage == "train":
+                frame = training_episodes(store, job, tmp)
+                training.append(frame.assign(path=path, kind=kind, seed=seed)[TRAIN_COLUMNS])
+                continue
+            for _, environment, frame in evaluation_episodes(store, job, tmp):
                 episodes.append(frame.assign(path=path, kind=kind, seed=seed, environment=environment)[EVAL_COLUMNS])
     return {"train": pd.concat(training, ignore_index=True), "eval": pd.concat(episodes, ignore_index=True)}
 
@@ -194,6 +172,6 @@ def outputs(tables: dict[str, pd.DataFrame], results_dir: Path, size: str = "ful
     """{file name: table, page text or figure} of the experiment's page."""
     endpoints = seed_endpoints(tables["train"], tables["eval"])
     table = comparison_table(endpoints)
-    jobs = len(_pairs(results_dir, size))
+    jobs = sum(job.stage == "train" for job in plan.fast_path_jobs(Path(results_dir), size))
     return {"fast-path.md": markdown(tables, table, endpoints, jobs, preliminary), "fast-path.csv": table,
             "training-curves": plot_training_curves(training_curves(tables["train"]))}

@@ -20,8 +20,8 @@ from matplotlib.figure import Figure
 
 from analysis import pushes, stats, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, finished_jobs, run_episodes
-from study import receipts, tracking
+from analysis.loader import LoaderError, evaluation_episodes, finished_jobs
+from study import tracking
 from study.config import AGENT_KINDS, LAS_HORIZONS, LAS_MATCHED, MAS_ENVIRONMENTS, Environment, Profile
 from study.plan import LAS_BUDGETS, las_jobs
 
@@ -44,11 +44,9 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
         for job in jobs:
-            receipt = receipts.read_receipt(job.receipt)
-            for environment, entry in receipt["environments"].items():
+            for receipt, environment, frame in evaluation_episodes(store, job, tmp):
                 if "-s" in environment:
                     raise LoaderError(f"{job.receipt}: cell {environment} is not on the test episodes")
-                frame = run_episodes(store, entry["run_id"], tmp, f"{job.name} in {environment}")
                 parts.append(frame[["episode", "return_scaled"]].assign(
                     kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), environment=environment))
     frame = pd.concat(parts, ignore_index=True)

@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from analysis import pushes, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, finished_jobs, run_episodes
+from analysis.loader import LoaderError, evaluation_episodes, finished_jobs, run_episodes
 from study import receipts, tracking
 from study.config import AGENT_KINDS, SELECT_ENV_SEED, Environment, Profile
 from study.plan import LEARNED_CELLS, learned_jobs
@@ -52,13 +52,11 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
         for job in _complete_jobs(profile, results_dir, available_only):
-            receipt = receipts.read_receipt(job.receipt)
-            for cell, entry in receipt["environments"].items():
+            for receipt, cell, frame in evaluation_episodes(store, job, tmp):
                 environment, _, env_seed = cell.partition("-s")
                 if env_seed and int(env_seed) != SELECT_ENV_SEED:
                     raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
                 adversary = Environment.parse(environment)
-                frame = run_episodes(store, entry["run_id"], tmp, f"{job.name} in {cell}")
                 parts.append(frame[["episode", "return_scaled"]].assign(
                     kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=adversary.norm,
                     adversary=adversary.index, episodes="selection" if env_seed else "test"))

@@ -17,6 +17,11 @@ An evaluation cell only counts runs that evaluated the training run selected for
 (kind, seed); evaluations of a superseded training run are stale and do not fill the cell.
 Any missing or duplicate cell stops the loader with one error naming all of them.
 
+Receipts. Every other page (the sweep, the pushes, the learned adversaries, LAS, and each experiment of
+study.plan's EXPERIMENTS) reads the runs its jobs' receipts name, its jobs being study/plan.py's list:
+`finished_jobs` says which are done, `training_episodes` and `evaluation_episodes` read them (an
+evaluation only of the training run its job needs, every run FINISHED).
+
 Snapshot: `results/<profile>/train_episodes.parquet` and `eval_episodes.parquet`, written
 atomically. The figure and table steps read the snapshot and build it from the store only
 when it is missing; `python -m analysis snapshot` rebuilds it on demand.
@@ -27,6 +32,7 @@ from __future__ import annotations
 import io
 import sys
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +41,7 @@ import pandas as pd
 from study import tracked_run, tracking
 from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile, agent_name
 from study.atomic import write_bytes_atomic
+from study.receipts import read_receipt
 from study.tracking import StoreError
 
 TRAIN_FILE = "train_episodes.parquet"
@@ -298,6 +305,27 @@ def finished_run_episodes(store, run_id: str, tmp: str) -> pd.DataFrame:
     if run.info.status != "FINISHED":
         raise LoaderError(f"run {run_id} named by a receipt is {run.info.status}, not FINISHED")
     return run_episodes(store, run_id, tmp)
+
+
+def training_episodes(store, job, tmp: str) -> pd.DataFrame:
+    """The episodes of the FINISHED run a training job's receipt names (job: study.plan.Job)."""
+    return finished_run_episodes(store, read_receipt(job.receipt)["run_id"], tmp)
+
+
+def evaluation_episodes(store, job, tmp: str, cells: tuple[str, ...] = ()) -> Iterator[tuple[dict, str, pd.DataFrame]]:
+    """Receipt -> run -> episodes of one evaluation job (study.plan.Job), the one way a page reads an
+    evaluation: (its receipt, cell, that cell's episodes) per cell of the receipt (an environment, with
+    `-p<seed>` for a policy seed or `-s<seed>` for other episodes), or of `cells` only, in their order; each
+    from the FINISHED run the cell names. Refuses a receipt that evaluates another run than the one of the
+    training receipt the job needs, and a cell the receipt does not hold."""
+    receipt, trained = read_receipt(job.receipt), read_receipt(job.needs)
+    if receipt["training_run_id"] != trained["run_id"]:
+        raise LoaderError(f"{job.receipt} evaluates run {receipt['training_run_id']}, not the training run "
+                          f"{trained['run_id']} of its job; rerun make")
+    for cell in cells or receipt["environments"]:
+        if cell not in receipt["environments"]:
+            raise LoaderError(f"{job.receipt} has no cell {cell!r}; it has {', '.join(receipt['environments'])}")
+        yield receipt, cell, finished_run_episodes(store, receipt["environments"][cell]["run_id"], tmp)
 
 
 def _train_frame(store, selection: Selection, tmp: str) -> pd.DataFrame:

@@ -22,8 +22,8 @@ from matplotlib.figure import Figure
 
 from analysis import stats, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, finished_jobs, run_episodes
-from study import receipts, tracking
+from analysis.loader import LoaderError, evaluation_episodes, finished_jobs
+from study import tracking
 from study.config import AGENT_KINDS, PUSH_DIRECTIONS, SELECT_ENV_SEED, Environment, Profile
 from study.plan import PUSH_BUDGETS, pushes_jobs
 
@@ -57,12 +57,10 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
         for job in jobs:
-            receipt = receipts.read_receipt(job.receipt)
-            for cell, entry in receipt["environments"].items():
+            for receipt, cell, frame in evaluation_episodes(store, job, tmp):
                 environment, _, env_seed = cell.partition("-s")
                 if env_seed and int(env_seed) != SELECT_ENV_SEED:
                     raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
-                frame = run_episodes(store, entry["run_id"], tmp, f"{job.name} in {cell}")
                 push = Environment.parse(environment)
                 parts.append(frame[["episode", "return_scaled"]].assign(
                     kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=push.norm,

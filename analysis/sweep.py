@@ -20,10 +20,10 @@ from matplotlib.figure import Figure
 from analysis import stats
 from analysis.figures import KIND_COLORS, style
 from analysis.stats import stable_seed
-from analysis.loader import LoaderError, MissingRunsError, run_episodes
-from study import receipts, tracked_run, tracking
+from analysis.loader import LoaderError, MissingRunsError, evaluation_episodes
+from study import plan, tracked_run, tracking
 from study.config import AGENT_KINDS, Environment, Profile, agent_name
-from study.plan import SWEEP_BUDGETS, SWEEP_ENVIRONMENTS
+from study.plan import SWEEP_BUDGETS, SWEEP_ENVIRONMENTS, Job
 
 BUDGETS = tuple(float(budget) for budget in SWEEP_BUDGETS)
 """the sweep's budgets (study/plan.py's) as numbers"""
@@ -35,49 +35,44 @@ THRESHOLDS = (2.0, 1.0)
 SNAPSHOT = "sweep_episodes.parquet"
 
 
-def _cells(profile: Profile, results_dir: Path) -> dict[tuple, tuple[Path, tuple[str, ...]]]:
-    """{(kind, seed, budget): (receipt, its environments that are the point)} of every sweep point."""
-    def receipt(stage: str, name: str) -> Path:
-        return receipts.receipt_path(results_dir, profile.name, stage, name)
-
-    cells = {}
+def _points(profile: Profile, results_dir: Path) -> dict[tuple, tuple[Job, tuple[str, ...]]]:
+    """{(kind, seed, budget): (the job whose receipt holds the point, its environments that are the point)}
+    of every sweep point: at budgets 0 and 1 the study's evaluation (study.plan's `plan("sweep")` lists both)."""
+    jobs = plan.plan("sweep", profile.name, Path(results_dir))
+    evaluations = {(job.kind, job.seed): job for job in jobs if job.stage == "evaluate"}
+    sweeps = {(job.kind, job.seed, float(job.budget)): job for job in jobs if job.stage == "sweep"}
+    points = {}
     for kind in AGENT_KINDS:
         for seed in profile.seeds:
-            run = agent_name(kind, seed)
             for budget in BUDGETS:
                 if budget == 0:
-                    cells[(kind, seed, budget)] = (receipt("evaluate", run), ("nominal",))
+                    points[(kind, seed, budget)] = (evaluations[kind, seed], ("nominal",))
                 elif budget == STUDY_BUDGET:
-                    cells[(kind, seed, budget)] = (receipt("evaluate", run), SWEEP_ENVIRONMENTS)
+                    points[(kind, seed, budget)] = (evaluations[kind, seed], SWEEP_ENVIRONMENTS)
                 else:
-                    cells[(kind, seed, budget)] = (receipt("sweep", receipts.sweep_cell(run, budget)), SWEEP_ENVIRONMENTS)
-    return cells
+                    points[(kind, seed, budget)] = (sweeps[kind, seed, budget], SWEEP_ENVIRONMENTS)
+    return points
 
 
 def load(profile: Profile, results_dir: Path) -> pd.DataFrame:
     """Episodes of every sweep point of the profile, from the runs the receipts name."""
-    cells = _cells(profile, results_dir)
-    missing = [f"{agent_name(k, s)} at budget {b:g}" for (k, s, b), (path, _) in cells.items() if not path.exists()]
+    points = _points(profile, results_dir)
+    missing = [f"{agent_name(k, s)} at budget {b:g}" for (k, s, b), (job, _) in points.items() if not job.receipt.exists()]
     if missing:
-        raise MissingRunsError(f"{len(missing)} of {len(cells)} sweep points are missing: "
+        raise MissingRunsError(f"{len(missing)} of {len(points)} sweep points are missing: "
                                + ", ".join(missing[:12]) + (" ..." if len(missing) > 12 else "")
                                + f"; run `make sweep PROFILE={profile.name}` (budgets 0 and {STUDY_BUDGET:g} are "
                                "the study's evaluation)")
     store = tracking.client(results_dir)
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
-        for (kind, seed, budget), (path, environments) in cells.items():
-            receipt = receipts.read_receipt(path)
-            for environment in environments:
-                run_id = receipt["environments"][environment]["run_id"]
-                run = store.get_run(run_id)
-                if run.info.status != "FINISHED":
-                    raise LoaderError(f"sweep run {run_id} is {run.info.status}, not FINISHED")
-                tagged = run.data.tags.get(tracked_run.TAG_EVAL_BUDGET)
+        for (kind, seed, budget), (job, environments) in points.items():
+            for receipt, environment, frame in evaluation_episodes(store, job, tmp, environments):
+                tagged = store.get_run(receipt["environments"][environment]["run_id"]).data.tags.get(
+                    tracked_run.TAG_EVAL_BUDGET)
                 if environment != "nominal" and tagged is not None and float(tagged) != budget:
-                    raise LoaderError(f"{agent_name(kind, seed)} in {environment} ({path.name}) was evaluated at budget "
-                                      f"{tagged}, not the sweep's {budget:g}")
-                frame = run_episodes(store, run_id, tmp, f"{agent_name(kind, seed)} in {environment}")
+                    raise LoaderError(f"{agent_name(kind, seed)} in {environment} ({job.receipt.name}) was evaluated "
+                                      f"at budget {tagged}, not the sweep's {budget:g}")
                 parsed = Environment.parse(environment)
                 attack, norm = ("none", "") if parsed.attack == "nominal" else (parsed.attack, parsed.norm)
                 parts.append(frame[["episode", "env_seed", "return_scaled"]].assign(

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis.loader import LoaderError, MissingRunsError, finished_run_episodes
+from analysis.loader import LoaderError, MissingRunsError, evaluation_episodes, training_episodes
 from analysis.released.calibration import FINGERPRINTS
-from study import released, tracking
-from study.config import agent_name, parse_agent_name
+from study import plan, released, tracked_run, tracking
+from study.config import parse_agent_name
 from study.receipts import read_receipt
 
 SNAPSHOT_FILES = {"eval": "eval_episodes.parquet", "train": "train_episodes.parquet", "runs": "runs.parquet",
@@ -25,46 +25,27 @@ _CELL = re.compile(  # read back what study.jobs.evaluation_cell writes
     r"^(?P<environment>.+?)(?:-p(?P<policy_seed>\d+))?$")
 
 
-def _jobs(results_dir: Path, size: str) -> list[tuple[str, str, int, str, tuple[str, ...]]]:
-    """(arm, kind, seed, training receipt, evaluation receipts) of every job, the released agent first."""
-    results = str(results_dir)
-    jobs = [(released.RELEASED, "nominal", 0, released.released_receipt(results),
-             (released.released_eval_receipt(results),))]
-    for spec in released.job_specs(results, size):
-        arm, kind, seed = parse_agent_name(spec.name)
-        jobs.append((arm, kind, seed, spec.train_receipt, spec.eval_receipts))
-    return jobs
-
-
-SECTIONS = ("released agent", "calibration", "robust arms", "paper length")
-"""the page's parts, each written once all its jobs are evaluated (`make authors-agent`,
-`authors-calibration`, `authors-robust`)"""
-
-
-def _section(arm: str) -> str:
-    if arm == released.RELEASED:
-        return SECTIONS[0]
-    if arm == released.PAPER_LENGTH:
-        return SECTIONS[3]
-    return SECTIONS[1] if arm.startswith("cal-") else SECTIONS[2]
+SECTIONS = {"agent": "released agent", "calibration": "calibration", "robust": "robust arms",
+            "paper-length": "paper length"}
+"""the page's parts (study.plan's parts of the released jobs) by their names on the page, each written
+once all its jobs are evaluated (`make authors-<part>`)"""
 
 
 def load(results_dir: Path, size: str = "full", available_only: bool = False) -> dict[str, pd.DataFrame]:
     """{'eval': episodes of every evaluation, 'train': the training episodes of every trained run (the
     released agent has none here), 'runs': one row per training run with its metrics, 'sections':
-    each part's jobs and how many are evaluated}.
+    each part's agents and how many are evaluated}.
 
-    A part is loaded once every one of its jobs is evaluated (available_only: whatever is evaluated,
-    a preliminary look); refuses, naming what to run, when no part is."""
-    jobs = _jobs(results_dir, size)
-    evaluated = {job[:3]: all(Path(r).exists() for r in job[4]) for job in jobs}
-    sections = []
-    for name in SECTIONS:
-        part = [job for job in jobs if _section(job[0]) == name]
-        done = sum(evaluated[job[:3]] for job in part)
-        sections.append({"section": name, "jobs": len(part), "evaluated": done})
-    complete = {row["section"] for row in sections if row["jobs"] and row["evaluated"] == row["jobs"]}
-    wanted = [job for job in jobs if evaluated[job[:3]] and (available_only or _section(job[0]) in complete)]
+    A part is loaded once every one of its jobs (study.plan's released_jobs) is done (available_only:
+    every agent whose jobs are, a preliminary look); refuses, naming what to run, when no part is."""
+    jobs = plan.released_jobs(Path(results_dir), size)
+    agents = {}  # (part, name) -> whether every job of the agent is done
+    for job in jobs:
+        agents[job.part, job.name] = agents.get((job.part, job.name), True) and job.receipt.exists()
+    sections = [{"section": SECTIONS[part], "jobs": sum(p == part for p, _ in agents),
+                 "evaluated": sum(done for (p, _), done in agents.items() if p == part)} for part in SECTIONS]
+    complete = {part for part, row in zip(SECTIONS, sections) if row["jobs"] and row["evaluated"] == row["jobs"]}
+    wanted = [job for job in jobs if agents[job.part, job.name] and (available_only or job.part in complete)]
     if not wanted:
         raise MissingRunsError("no part of profile 'released' is evaluated yet: " + "; ".join(
             f"{row['section']} {row['evaluated']} of {row['jobs']} jobs" for row in sections)
@@ -72,30 +53,28 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     store = tracking.client(results_dir)
     runs, episodes, training = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for arm, kind, seed, train_receipt, eval_receipts in wanted:
-            trained = read_receipt(train_receipt)
-            run = store.get_run(trained["run_id"])
-            if run.info.status != "FINISHED":
-                raise LoaderError(f"{agent_name(kind, seed, arm)}: training run {trained['run_id']} is {run.info.status}")
-            if arm != released.RELEASED:
-                frame = finished_run_episodes(store, trained["run_id"], tmp)
-                training.append(frame.assign(arm=arm, kind=kind, seed=seed)[TRAIN_COLUMNS])
-            metrics = run.data.metrics
-            runs.append({"arm": arm, "kind": kind, "seed": seed, "run_id": trained["run_id"],
-                         **{key: metrics.get(key, math.nan) for key in
-                            (*FINGERPRINTS, "selection_best_return", "selection_best_update", "env_steps")}})
-            for path in eval_receipts:
-                receipt = read_receipt(path)
-                if receipt["training_run_id"] != trained["run_id"]:
-                    raise LoaderError(f"{path} evaluates run {receipt['training_run_id']}, not the training run "
-                                      f"{trained['run_id']} of its job; rerun make")
-                snapshot = receipt.get("snapshot", "final")
-                for cell, entry in receipt["environments"].items():
-                    match = _CELL.match(cell)
-                    frame = finished_run_episodes(store, entry["run_id"], tmp)
-                    episodes.append(frame.assign(arm=arm, kind=kind, seed=seed, snapshot=snapshot,
-                                                 environment=match["environment"],
-                                                 policy_seed=int(match["policy_seed"] or 0)))
+        for job in wanted:
+            arm, kind, seed = parse_agent_name(job.name)
+            if job.stage == "train":
+                trained = read_receipt(job.receipt)
+                run = store.get_run(trained["run_id"])
+                if run.info.status != "FINISHED":
+                    raise LoaderError(f"{job.name}: training run {trained['run_id']} is {run.info.status}")
+                if arm != released.RELEASED:
+                    frame = training_episodes(store, job, tmp)
+                    training.append(frame.assign(arm=arm, kind=kind, seed=seed)[TRAIN_COLUMNS])
+                metrics = run.data.metrics
+                # the run's id where it was made (an imported run's tag keeps it): the same from every store
+                runs.append({"arm": arm, "kind": kind, "seed": seed,
+                             "run_id": run.data.tags.get(tracked_run.TAG_ORIGINAL, run.info.run_id),
+                             **{key: metrics.get(key, math.nan) for key in
+                                (*FINGERPRINTS, "selection_best_return", "selection_best_update", "env_steps")}})
+                continue
+            for receipt, cell, frame in evaluation_episodes(store, job, tmp):
+                match = _CELL.match(cell)
+                episodes.append(frame.assign(arm=arm, kind=kind, seed=seed, snapshot=receipt.get("snapshot", "final"),
+                                             environment=match["environment"],
+                                             policy_seed=int(match["policy_seed"] or 0)))
     evaluation = pd.concat(episodes, ignore_index=True)
     evaluation = evaluation[[c for c in EVAL_COLUMNS if c in evaluation.columns]]
     train = pd.concat(training, ignore_index=True) if training else pd.DataFrame(columns=TRAIN_COLUMNS)
