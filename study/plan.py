@@ -1,8 +1,10 @@
 """The study's jobs as data: the command each runs, the receipt it writes, the job it waits for.
 
-This list is the study's shape in one place: make's rules for the study and the sweep are
-generated from it (`python3 -m study.plan RESULTS PROFILE`, standard library only, as the
-ablation's are from study/ablation.py), `make status` counts it and the Ray executor
+This list is the study's shape in one place: make's rules for the study and its parts (the sweep,
+the pushes, the learned adversaries, LAS) are generated from it (`python3 -m study.plan RESULTS
+PROFILE`, standard library only), and those of every experiment of EXPERIMENTS (the ablation, the
+fast path, the faithful arm, the released agent: `python3 -m study.plan experiment NAME RESULTS
+SIZE`); `make status` counts it, the analysis reads its receipts and the Ray executor
 (study/cluster.py) runs it. A job's command is `python -m study <argv> --results-dir R`; `needs`
 names the training receipt whose run the job reads, by `--train-receipt` or
 `--init-from-receipt` in its argv.

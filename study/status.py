@@ -100,6 +100,24 @@ def _scaled_committed_duration(job: Job, results_dir: Path) -> float | None:
     return seconds * ratio
 
 
+def _part_lines(profile: str, results_dir: Path, part: str, states: dict) -> list[str]:
+    """The breakdown by part: of an experiment whose jobs have parts (study.plan.Job.part), each part's
+    jobs done; of a study profile, each other part of PARTS (its jobs done; `--part` gives its stages)."""
+    if profile in plan.EXPERIMENTS:
+        parts = dict.fromkeys(job.part for job in states if job.part)
+        return [f"  part {name:13s} {sum(states[j] == 'done' for j in states if j.part == name):4d} of "
+                f"{sum(j.part == name for j in states):4d} jobs done" for name in parts]
+    if part != "study":
+        return []
+    lines = []
+    for name, part_jobs in PARTS.items():
+        if name != "study":
+            listed = part_jobs(profile, results_dir)
+            lines.append(f"  part {name:13s} {sum(job.receipt.exists() for job in listed):4d} of {len(listed):4d} "
+                         f"jobs done (PART={name}: its stages and time)")
+    return lines
+
+
 def committed_jobs(profile: str, results_dir: Path) -> int:
     """Jobs of the profile whose runs are committed (their receipts under exported-runs/): `make import` loads them."""
     return sum(_committed_duration(job, results_dir) is not None for job in jobs(profile, results_dir))
@@ -159,6 +177,7 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             if states[job] == "running":
                 expected = max(expected - (now - job.log.stat().st_ctime), 0.0)
             left += expected
+    lines += _part_lines(profile, results_dir, part, states)
     if any(states[job] != "done" for job in all_jobs):
         if unknown and not left:
             lines.append(f"  time left: unknown until a job of each stage has finished (none yet of {' and '.join(unknown)})")
@@ -178,5 +197,6 @@ def report(profile: str, results_dir: Path, cores: int | None = None, now: float
             lines.append(f"  time left: {bound} on {cores} cores (median duration of the finished jobs of each stage, "
                          "arm and kind" + "".join(f"; {note}" for note in notes) + ")")
     if one_line:
-        return lines[0] + ("; " + lines[-1].strip() if len(lines) > 3 and "time left" in lines[-1] else "")
+        left_line = [line.strip() for line in lines if line.startswith("  time left")]
+        return lines[0] + ("; " + left_line[0] if left_line else "")
     return "\n".join(lines)

@@ -1,6 +1,7 @@
 """make status on a smoke results folder: done, running (a log that just changed) and missing jobs, and the time left."""
 
 import json
+import re
 import os
 import time
 
@@ -108,6 +109,7 @@ def test_the_released_agents_jobs_and_an_arms_robust_job_timed_by_its_other_robu
     # no robust-l2 job of the paper-length arm finished: its robust-l1 jobs (7,000 s) time its 3
     # trainings, not the robust-l2 jobs of the short arms (60 s); 6 evaluations of 60 s
     assert len(left_out) == 9 and "time left: about 178 min on 2 cores" in text
+    assert re.search(r"part paper-length +18 of +27 jobs done", text) and "part calibration" in text  # make authors-*
 
 
 def test_a_part_of_the_study_and_a_learned_job_timed_by_its_adversary_and_its_evaluation(tmp_path, capsys):
