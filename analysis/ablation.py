@@ -11,7 +11,6 @@ are the ones their receipts name, read from the tracking store.
 from __future__ import annotations
 
 import math
-import tempfile
 from pathlib import Path
 
 import pandas as pd
@@ -20,9 +19,9 @@ from matplotlib.figure import Figure
 from analysis import stats
 from analysis.figures import KIND_COLORS, convergence_curves, style
 from analysis.stats import stable_seed
-from analysis.loader import evaluation_episodes, finished_jobs, training_episodes
-from study import ablation, plan, tracking
-from study.config import Environment, parse_agent_name
+from analysis.loader import agents_episodes, finished_jobs
+from study import ablation, plan
+from study.config import Environment
 from study.diagnostics import OUTCOMES, STEP_FEATURES
 
 TRAIN_FILE, EVAL_FILE = "train_episodes.parquet", "eval_episodes.parquet"
@@ -37,20 +36,9 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     """
     jobs = finished_jobs(plan.ablation_jobs(Path(results_dir), size), lambda job: job.name, "ablation",
                          "ablation-jobs", available_only)
-    store = tracking.client(results_dir)
-    train_parts, eval_parts = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for job in jobs:
-            arm, kind, seed = parse_agent_name(job.name)
-            if job.stage == "train":
-                train_parts.append(training_episodes(store, job, tmp).assign(arm=arm, kind=kind, seed=seed))
-                continue
-            for _, environment, frame in evaluation_episodes(store, job, tmp):
-                eval_parts.append(frame.assign(arm=arm, kind=kind, seed=seed, environment=environment))
-    train = pd.concat(train_parts, ignore_index=True)
+    train, evaluation = agents_episodes(results_dir, jobs)
     keep = ["arm", "kind", "seed", "episode", "return_scaled", "length", *STEP_FEATURES, "outcome"]
     train = train[[c for c in keep if c in train.columns]]
-    evaluation = pd.concat(eval_parts, ignore_index=True)
     keep = ["arm", "kind", "seed", "environment", "episode", "env_seed", "return_scaled", "length",
             "attack_delta_norm", *STEP_FEATURES, "outcome"]
     evaluation = evaluation[[c for c in keep if c in evaluation.columns]]

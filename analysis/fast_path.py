@@ -6,7 +6,6 @@ the final evaluation return in the kind's own environment and of the training cu
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +13,8 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from analysis import stats
-from analysis.loader import evaluation_episodes, finished_jobs, training_episodes
-from study import plan, tracking
-from study.config import parse_agent_name
+from analysis.loader import agents_episodes, finished_jobs
+from study import plan
 
 MARGIN = 0.1
 """the smallest difference in return / 100 that matters, fixed before the runs"""
@@ -40,18 +38,8 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     (available_only: the agents that are)."""
     jobs = finished_jobs(plan.fast_path_jobs(Path(results_dir), size), lambda job: job.name,
                          f"experiment {plan.FAST_PATH!r}", f"{plan.FAST_PATH}-jobs", available_only)
-    store = tracking.client(results_dir)
-    training, episodes = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for job in jobs:
-            path, kind, seed = parse_agent_name(job.name)
-            if job.stage == "train":
-                frame = training_episodes(store, job, tmp)
-                training.append(frame.assign(path=path, kind=kind, seed=seed)[TRAIN_COLUMNS])
-                continue
-            for _, environment, frame in evaluation_episodes(store, job, tmp):
-                episodes.append(frame.assign(path=path, kind=kind, seed=seed, environment=environment)[EVAL_COLUMNS])
-    return {"train": pd.concat(training, ignore_index=True), "eval": pd.concat(episodes, ignore_index=True)}
+    training, evaluation = agents_episodes(results_dir, jobs, arm="path")
+    return {"train": training[TRAIN_COLUMNS], "eval": evaluation[EVAL_COLUMNS]}
 
 
 # --------------------------------------------------------------------------- statistics

@@ -11,7 +11,6 @@ eval_episodes.parquet), on the same test episodes. IO: `load`; the rest is pure 
 from __future__ import annotations
 
 import math
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +19,7 @@ from matplotlib.figure import Figure
 
 from analysis import pushes, stats, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, evaluation_episodes, finished_jobs
-from study import tracking
+from analysis.loader import LoaderError, cells_episodes, finished_jobs
 from study.config import AGENT_KINDS, LAS_HORIZONS, LAS_MATCHED, MAS_ENVIRONMENTS, Environment, Profile
 from study.plan import LAS_BUDGETS, las_jobs
 
@@ -40,16 +38,13 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
     every job is done; available_only: the budgets whose every job is."""
     jobs = finished_jobs(las_jobs(profile.name, Path(results_dir)), lambda job: job.budget, "LAS",
                          f"las-jobs PROFILE={profile.name}", available_only)
-    store = tracking.client(results_dir)
-    parts = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for job in jobs:
-            for receipt, environment, frame in evaluation_episodes(store, job, tmp):
-                if "-s" in environment:
-                    raise LoaderError(f"{job.receipt}: cell {environment} is not on the test episodes")
-                parts.append(frame[["episode", "return_scaled"]].assign(
-                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), environment=environment))
-    frame = pd.concat(parts, ignore_index=True)
+
+    def columns(job, receipt: dict, environment: str) -> dict:
+        if "-s" in environment:
+            raise LoaderError(f"{job.receipt}: cell {environment} is not on the test episodes")
+        return dict(kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), environment=environment)
+
+    frame = cells_episodes(results_dir, jobs, columns)
     return frame[["kind", "seed", "budget", "environment", "episode", "return_scaled"]]
 
 

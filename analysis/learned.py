@@ -22,9 +22,9 @@ from matplotlib.figure import Figure
 
 from analysis import pushes, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, evaluation_episodes, finished_jobs, run_episodes
+from analysis.loader import cells_episodes, finished_jobs, run_episodes
 from study import receipts, tracking
-from study.config import AGENT_KINDS, SELECT_ENV_SEED, Environment, Profile
+from study.config import AGENT_KINDS, Profile
 from study.plan import LEARNED_CELLS, learned_jobs
 
 PLAN_COMMIT = "0da5963"
@@ -48,19 +48,13 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
     """Episodes of every agent under each of its adversaries, from the runs the jobs' receipts name:
     kind, seed, budget, norm, adversary (its seed), episodes ('test' or 'selection'), episode,
     return_scaled. Refuses unless every job is done; available_only: the budgets whose every job is."""
-    store = tracking.client(results_dir)
-    parts = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for job in _complete_jobs(profile, results_dir, available_only):
-            for receipt, cell, frame in evaluation_episodes(store, job, tmp):
-                environment, _, env_seed = cell.partition("-s")
-                if env_seed and int(env_seed) != SELECT_ENV_SEED:
-                    raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
-                adversary = Environment.parse(environment)
-                parts.append(frame[["episode", "return_scaled"]].assign(
-                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=adversary.norm,
-                    adversary=adversary.index, episodes="selection" if env_seed else "test"))
-    frame = pd.concat(parts, ignore_index=True)
+
+    def columns(job, receipt: dict, cell: str) -> dict:
+        adversary, episodes = pushes.test_or_selection(job, cell)
+        return dict(kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=adversary.norm,
+                    adversary=adversary.index, episodes=episodes)
+
+    frame = cells_episodes(results_dir, _complete_jobs(profile, results_dir, available_only), columns)
     return frame[["kind", "seed", "budget", "norm", "adversary", "episodes", "episode", "return_scaled"]]
 
 

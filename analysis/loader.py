@@ -39,7 +39,7 @@ from pathlib import Path
 import pandas as pd
 
 from study import tracked_run, tracking
-from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile, agent_name
+from study.config import AGENT_KINDS, EVAL_ENVIRONMENTS, Profile, agent_name, parse_agent_name
 from study.atomic import write_bytes_atomic
 from study.receipts import read_receipt
 from study.tracking import StoreError
@@ -310,6 +310,37 @@ def finished_run_episodes(store, run_id: str, tmp: str) -> pd.DataFrame:
 def training_episodes(store, job, tmp: str) -> pd.DataFrame:
     """The episodes of the FINISHED run a training job's receipt names (job: study.plan.Job)."""
     return finished_run_episodes(store, read_receipt(job.receipt)["run_id"], tmp)
+
+
+def agents_episodes(results_dir: Path, jobs: list, arm: str = "arm") -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The training and the evaluation episodes of a job list's agents (study.plan.Job, in the list's
+    order), each row with its agent's arm (the run name's prefix, in column `arm`), kind and seed, an
+    evaluation's also with its cell as `environment` (training_episodes, evaluation_episodes)."""
+    store = tracking.client(results_dir)
+    training, evaluations = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for job in jobs:
+            prefix, kind, seed = parse_agent_name(job.name)
+            agent = {arm: prefix, "kind": kind, "seed": seed}
+            if job.stage == "train":
+                training.append(training_episodes(store, job, tmp).assign(**agent))
+                continue
+            for _, cell, frame in evaluation_episodes(store, job, tmp):
+                evaluations.append(frame.assign(**agent, environment=cell))
+    return pd.concat(training, ignore_index=True), pd.concat(evaluations, ignore_index=True)
+
+
+def cells_episodes(results_dir: Path, jobs: list, columns) -> pd.DataFrame:
+    """Every cell's test episodes of a list of evaluation jobs (study.plan.Job, in the list's order):
+    episode, return_scaled and the columns `columns(job, receipt, cell)` names for that cell (a dict of
+    column -> value), one row an episode (evaluation_episodes)."""
+    store = tracking.client(results_dir)
+    parts = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for job in jobs:
+            for receipt, cell, frame in evaluation_episodes(store, job, tmp):
+                parts.append(frame[["episode", "return_scaled"]].assign(**columns(job, receipt, cell)))
+    return pd.concat(parts, ignore_index=True)
 
 
 def evaluation_episodes(store, job, tmp: str, cells: tuple[str, ...] = ()) -> Iterator[tuple[dict, str, pd.DataFrame]]:

@@ -13,7 +13,6 @@ the tidy tables.
 from __future__ import annotations
 
 import math
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +21,7 @@ from matplotlib.figure import Figure
 
 from analysis import stats, verdicts
 from analysis.figures import KIND_COLORS, style
-from analysis.loader import LoaderError, evaluation_episodes, finished_jobs
-from study import tracking
+from analysis.loader import LoaderError, cells_episodes, finished_jobs
 from study.config import AGENT_KINDS, PUSH_DIRECTIONS, SELECT_ENV_SEED, Environment, Profile
 from study.plan import PUSH_BUDGETS, pushes_jobs
 
@@ -47,25 +45,28 @@ def push_angle(direction: int) -> float:
     return 360.0 * direction / PUSH_DIRECTIONS
 
 
+def test_or_selection(job, cell: str) -> tuple[Environment, str]:
+    """A cell of a job's receipt (`push03-l1`, `push03-l1-s50000`) -> its environment and which
+    episodes it ran: 'test' (seeds TEST_ENV_SEED + i) or 'selection' (SELECT_ENV_SEED + i)."""
+    environment, _, env_seed = cell.partition("-s")
+    if env_seed and int(env_seed) != SELECT_ENV_SEED:
+        raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
+    return Environment.parse(environment), "selection" if env_seed else "test"
+
+
 def load(profile: Profile, results_dir: Path, available_only: bool = False) -> pd.DataFrame:
     """Episodes of every push of every agent and budget of the profile, from the runs the pushes'
     receipts name: kind, seed, budget, norm, direction, episodes ('test' or 'selection'), episode,
     return_scaled. Refuses unless every job is done; available_only: the budgets whose every job is."""
     jobs = finished_jobs(pushes_jobs(profile.name, Path(results_dir)), lambda job: job.budget, "pushes",
                          f"pushes-jobs PROFILE={profile.name}", available_only)
-    store = tracking.client(results_dir)
-    parts = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for job in jobs:
-            for receipt, cell, frame in evaluation_episodes(store, job, tmp):
-                environment, _, env_seed = cell.partition("-s")
-                if env_seed and int(env_seed) != SELECT_ENV_SEED:
-                    raise LoaderError(f"{job.receipt}: cell {cell} is neither the test nor the selection episodes")
-                push = Environment.parse(environment)
-                parts.append(frame[["episode", "return_scaled"]].assign(
-                    kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=push.norm,
-                    direction=push.index, episodes="selection" if env_seed else "test"))
-    frame = pd.concat(parts, ignore_index=True)
+
+    def columns(job, receipt: dict, cell: str) -> dict:
+        push, episodes = test_or_selection(job, cell)
+        return dict(kind=job.kind, seed=job.seed, budget=float(receipt["budget"]), norm=push.norm,
+                    direction=push.index, episodes=episodes)
+
+    frame = cells_episodes(results_dir, jobs, columns)
     return frame[["kind", "seed", "budget", "norm", "direction", "episodes", "episode", "return_scaled"]]
 
 
