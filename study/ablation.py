@@ -14,14 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from study.config import MAS_AND_NOISE_ENVIRONMENTS, agent_name, job_eval_episodes
+from study.config import MAS_AND_NOISE_ENVIRONMENTS, PROFILES, agent_name, job_eval_episodes
 from study.receipts import receipt
 
-EPISODES = 10_000
+EPISODES = PROFILES["ablation"].train_episodes
 """Training episodes of the deciding arms (the paper's l1 agents converge by about 4,500)."""
 SHORT_EPISODES = 5_000
 """Training episodes of the secondary arms."""
-SEEDS = (0, 1, 2)
+SEEDS = PROFILES["ablation"].seeds
 RAN_WITH = ("--attack.tolerance", "0.1")
 """The attack loop the ablation ran with: it ran before its decision made the released code's
 always-25 loop the default, so its jobs pin the early stop (training, except the arm that tests the

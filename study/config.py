@@ -404,7 +404,7 @@ PROFILES = {
     "smoke": Profile("smoke", 40, (0,), 4, committed=False, adversary_steps=3 * 4096),
     # The authors' released agent and the agents made from it or with their recipe (study/released.py).
     "released": Profile("released", 15_000, (0,), 100, committed=True),
-    # The ablation's arms set their own episodes and seeds (study/ablation.py); these are its defaults.
+    # The ablation's deciding arms' episodes and seeds (study/ablation.py reads them; its secondary arms run shorter).
     "ablation": Profile("ablation", 10_000, (0, 1, 2), 100, committed=True),
     # The fast update path against the reference, the quick profile's length (study/plan.py, FAST_PATH).
     "fast-path": Profile("fast-path", 3_000, (0, 1, 2, 3, 4), 100, committed=True),
