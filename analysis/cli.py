@@ -397,25 +397,8 @@ def run_sweep(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: b
     snapshot = Path(results_dir) / profile.name / sweep.SNAPSHOT
     if rebuild or not snapshot.exists():
         loader.write_parquet_atomic(sweep.load(profile, store_dir or results_dir), snapshot)
-    return [snapshot, *_write_products(sweep.outputs(pd.read_parquet(snapshot), profile.name, preliminary),
+    return [snapshot, *write_products(sweep.outputs(pd.read_parquet(snapshot), profile.name, preliminary),
                                        Path(results_dir) / profile.name, Path(figures_dir) / profile.name)]
-
-
-def _write_products(products: dict, tables_dir: Path, figures_dir: Path) -> list[Path]:
-    """Tables (DataFrames: csv), pages (str) and figures (png and pdf) of a page's `outputs`, each
-    rendered in memory first and then written atomically; the paths written."""
-    files: dict[Path, bytes] = {}
-    for name, product in products.items():
-        if isinstance(product, pd.DataFrame):
-            files[tables_dir / name] = csv_bytes(product)
-        elif isinstance(product, str):
-            files[tables_dir / name] = product.encode()
-        else:
-            for fmt in FIGURE_FORMATS:
-                files[figures_dir / f"{name}.{fmt}"] = render_figure(product, fmt)
-    for path, data in files.items():
-        write_bytes_atomic(path, data)
-    return list(files)
 
 
 def _page_folders(profile: Profile, results_dir: Path, figures_dir: Path, preliminary: Path | None) -> tuple[Path, Path]:
@@ -445,7 +428,7 @@ def run_pushes(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: 
     if available or rebuild or not snapshot.exists():
         loader.write_parquet_atomic(pushes.load(profile, results_dir, available_only=available), snapshot)
     products = pushes.outputs(pd.read_parquet(snapshot), pd.read_parquet(sweep_snapshot), profile.name)
-    return [snapshot, *_write_products(products, tables_dir, figures_out)]
+    return [snapshot, *write_products(products, tables_dir, figures_out)]
 
 
 LEARNED_AVAILABLE = Path("partial") / "learned-available"
@@ -470,7 +453,7 @@ def run_learned(profile: Profile, results_dir: Path, figures_dir: Path, rebuild:
         loader.write_parquet_atomic(learned.adversary_curves(profile, results_dir, available_only=available), curves)
     products = learned.outputs(pd.read_parquet(episodes), pd.read_parquet(curves), pd.read_parquet(needed[1]),
                                pd.read_parquet(needed[0]), profile.name, preliminary=available)
-    return [episodes, curves, *_write_products(products, tables_dir, figures_out)]
+    return [episodes, curves, *write_products(products, tables_dir, figures_out)]
 
 
 LAS_AVAILABLE = Path("partial") / "las-available"
@@ -497,7 +480,7 @@ def run_las(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: boo
         done = sorted(set(episodes["budget"]))
         preliminary = f"budgets {', '.join(f'{b:g}' for b in done)} of the plan's {', '.join(las.LAS_BUDGETS)}"
     products = las.outputs(episodes, pd.read_parquet(evaluation), profile.name, preliminary)
-    return [snapshot, *_write_products(products, tables_dir, figures_out)]
+    return [snapshot, *write_products(products, tables_dir, figures_out)]
 
 
 def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path,
