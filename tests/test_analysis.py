@@ -391,6 +391,40 @@ def test_the_committed_released_page_reruns_from_its_committed_snapshot_byte_for
     assert not (results / "mlflow.db").exists()
 
 
+PAGES_FROM_SNAPSHOTS = {
+    # command: (its folder, its committed snapshots, the other pages' snapshots it reads, its figures)
+    "ablation": ("ablation", (loader.TRAIN_FILE, loader.EVAL_FILE), (), ("training-curves.png",)),
+    "fast-path": ("fast-path", (loader.TRAIN_FILE, loader.EVAL_FILE), (), ("training-curves.png",)),
+    "pushes": ("paper", ("pushes_episodes.parquet",), ("paper/sweep_episodes.parquet",),
+               ("pushes-attacks.png", "pushes-directions.png")),
+}
+
+
+@pytest.mark.parametrize("command", sorted(PAGES_FROM_SNAPSHOTS))
+def test_a_committed_page_reruns_from_its_committed_snapshots_byte_for_byte(command, tmp_path):
+    """Every number of the page, its prose's included, comes from the data: rebuilt from the committed
+    snapshots alone (no store), the page, its tables and its figures are the committed ones exactly."""
+    folder, snapshots, others, figures = PAGES_FROM_SNAPSHOTS[command]
+    committed = COMMITTED.parent / folder
+    results = tmp_path / "results"
+    (results / folder).mkdir(parents=True)
+    for name in snapshots:
+        shutil.copy(committed / name, results / folder / name)
+    for name in others:
+        (results / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(COMMITTED.parent / name, results / name)
+    before = {p.name: p.read_bytes() for p in committed.iterdir() if p.suffix in (".md", ".csv") and p.name != "README.md"}
+    assert cli.main([command, "--results-dir", str(results), "--figures-dir", str(tmp_path / "figures")]) == 0
+    assert not (results / "mlflow.db").exists()
+    written = {name for name in before if (results / folder / name).exists()}
+    assert written, f"{command} wrote none of {sorted(before)}"
+    for name in sorted(written):
+        assert (results / folder / name).read_bytes() == before[name], name
+    for name in figures:
+        assert ((tmp_path / "figures" / folder / name).read_bytes()
+                == (COMMITTED.parents[1] / "paper_figures" / folder / name).read_bytes()), name
+
+
 def test_rollouts_animate_the_agents_the_receipts_name(store, tmp_path, capsys):
     figures = tmp_path / "figures"
     common = ["--profile", "smoke", "--results-dir", str(store), "--figures-dir", str(figures)]
