@@ -407,6 +407,11 @@ def _page_folders(profile: Profile, results_dir: Path, figures_dir: Path, prelim
     return Path(results_dir) / apart / profile.name, Path(figures_dir) / apart / profile.name
 
 
+def _named_figures(profile: Profile, preliminary: Path | None) -> str:
+    """The figures folder of a page as the page names it: under paper_figures/, as make writes it."""
+    return (Path("paper_figures") / (preliminary or Path()) / profile.name).as_posix()
+
+
 PUSHES_AVAILABLE = Path("partial") / "pushes-available"
 """where `analysis pushes --available` writes (under the results and the figures folders)"""
 
@@ -452,7 +457,8 @@ def run_learned(profile: Profile, results_dir: Path, figures_dir: Path, rebuild:
         loader.write_parquet_atomic(learned.load(profile, results_dir, available_only=available), episodes)
         loader.write_parquet_atomic(learned.adversary_curves(profile, results_dir, available_only=available), curves)
     products = learned.outputs(pd.read_parquet(episodes), pd.read_parquet(curves), pd.read_parquet(needed[1]),
-                               pd.read_parquet(needed[0]), profile.name, preliminary=available)
+                               pd.read_parquet(needed[0]), profile.name, preliminary=available,
+                               figures=_named_figures(profile, LEARNED_AVAILABLE if available else None))
     return [episodes, curves, *write_products(products, tables_dir, figures_out)]
 
 
@@ -479,7 +485,8 @@ def run_las(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: boo
     if available:
         done = sorted(set(episodes["budget"]))
         preliminary = f"budgets {', '.join(f'{b:g}' for b in done)} of the plan's {', '.join(las.LAS_BUDGETS)}"
-    products = las.outputs(episodes, pd.read_parquet(evaluation), profile.name, preliminary)
+    products = las.outputs(episodes, pd.read_parquet(evaluation), profile.name, preliminary,
+                           _named_figures(profile, LAS_AVAILABLE if available else None))
     return [snapshot, *write_products(products, tables_dir, figures_out)]
 
 

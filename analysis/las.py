@@ -188,8 +188,10 @@ def plot_attacks(table: pd.DataFrame) -> Figure:
     return fig
 
 
-def markdown(table: pd.DataFrame, claims: pd.DataFrame, profile: str, preliminary: str, agents: int, episodes: int) -> str:
-    """The page: the claims (primary first), then every agent kind under every setting."""
+def markdown(table: pd.DataFrame, claims: pd.DataFrame, profile: str, preliminary: str, agents: int, episodes: int,
+             figures: str) -> str:
+    """The page: the claims (primary first), then every agent kind under every setting; `figures` is the
+    folder its figure is written to, as the page names it."""
     lines = [f"> Preliminary: {preliminary} (`python -m analysis las --available`); "
              f"`make las-jobs PROFILE={profile}` runs the rest.", ""] if preliminary else []
     lines += [f"# LAS, the authors' look-ahead attack, beside MAS, profile `{profile}`", "",
@@ -198,7 +200,7 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, profile: str, preliminar
               "under LAS (study/las.py, the fast virtual copy) budget-matched to MAS at B = 1 (l2: block budget "
               "sqrt(H); l1: H) and at the block budgets of the authors' boxplot beside MAS at the same --budget; "
               "unattacked and MAS at B = 1 are the study's evaluation. Reward / 100; 95% t-intervals over seeds "
-              f"(over agents for LAS - MAS). Figure: `paper_figures/{profile}/las-attacks.png`.", "",
+              f"(over agents for LAS - MAS). Figure: `{figures}/las-attacks.png`.", "",
               "## Claims", "", "The primary rows are LAS matched to MAS at H = 10; every other row is a check.", "",
               "| claim | setting | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
               "|---|---|---|---|---|---|---|---|---|"]
@@ -217,12 +219,15 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, profile: str, preliminar
     return "\n".join(lines) + "\n"
 
 
-def outputs(las: pd.DataFrame, evaluation: pd.DataFrame, profile: str, preliminary: str = "") -> dict[str, object]:
-    """las.md, las.csv (the attack table), las_claims.csv and the attacks' figure."""
+def outputs(las: pd.DataFrame, evaluation: pd.DataFrame, profile: str, preliminary: str = "",
+            figures: str = "") -> dict[str, object]:
+    """las.md, las.csv (the attack table), las_claims.csv and the attacks' figure (written to `figures`,
+    as the page names it; paper_figures/<profile> by default)."""
     seeds = seed_means(las, evaluation)
     table = attack_table(seeds)
     claims = claims_table(seeds)
     episodes = int(las.groupby(["kind", "seed", "budget", "environment"]).size().max())
     agents = len(las[["kind", "seed"]].drop_duplicates())
-    return {"las.md": markdown(table, claims, profile, preliminary, agents, episodes), "las.csv": table,
+    return {"las.md": markdown(table, claims, profile, preliminary, agents, episodes,
+                               figures or f"paper_figures/{profile}"), "las.csv": table,
             "las_claims.csv": claims, "las-attacks": plot_attacks(table)}

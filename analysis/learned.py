@@ -166,9 +166,10 @@ def plot_curves(curves: pd.DataFrame) -> Figure:
 
 
 def markdown(table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, versus: pd.DataFrame,
-             curves: pd.DataFrame, primary: float, profile: str, preliminary: bool, episodes_per_agent: int) -> str:
+             curves: pd.DataFrame, primary: float, profile: str, preliminary: bool, episodes_per_agent: int,
+             figures: str) -> str:
     """The page: the claims under the strongest attack, the attack table, which attack is the strongest,
-    how far the adversaries got in training."""
+    how far the adversaries got in training; `figures` is the folder its figure is written to, as the page names it."""
     agents = strongest[["kind", "seed"]].drop_duplicates()
     budgets = sorted(set(strongest["budget"]))
     present = curves.groupby("budget")["adversary"].unique()
@@ -185,7 +186,7 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame,
               "(analysis/pushes.py). Per agent, the learned attack is its adversary with the lowest selection mean, "
               "and the strongest attack is the lower, on the selection episodes, of that and the worst push; "
               f"every endpoint is the mean over the {test_episodes} test episodes. Reward / 100; 95% t-intervals over seeds. "
-              f"Figure: `paper_figures/{profile}/learned-curves.png`.", "",
+              f"Figure: `{figures}/learned-curves.png`.", "",
               f"Primary budget, by the rule of section 13 applied to the strongest attack: "
               f"{'none' if math.isnan(primary) else f'{primary:g}'}.", "",
               "## Claims under the strongest attack", "", *pushes.claims_markdown(claims)]
@@ -214,8 +215,9 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame,
 
 
 def outputs(learned_episodes: pd.DataFrame, curves: pd.DataFrame, push_episodes: pd.DataFrame, sweep: pd.DataFrame,
-            profile: str, preliminary: bool = False) -> dict[str, object]:
-    """learned.md, learned.csv (the attack table), learned_claims.csv, and the curves' figure."""
+            profile: str, preliminary: bool = False, figures: str = "") -> dict[str, object]:
+    """learned.md, learned.csv (the attack table), learned_claims.csv, and the curves' figure (written to
+    `figures`, as the page names it; paper_figures/<profile> by default)."""
     worst = pushes.worst_pushes(pushes.direction_means(push_episodes))
     learned = best_adversaries(learned_episodes)
     strongest = strongest_attacks(worst[worst["budget"].isin(set(learned["budget"]))], learned)
@@ -226,5 +228,6 @@ def outputs(learned_episodes: pd.DataFrame, curves: pd.DataFrame, push_episodes:
     versus = learned_versus_push(seeds)
     test_episodes = learned_episodes[learned_episodes["episodes"] == "test"].groupby(
         ["kind", "seed", "budget", "norm", "adversary"]).size().max()
-    return {"learned.md": markdown(table, claims, strongest, versus, curves, primary, profile, preliminary, test_episodes),
+    return {"learned.md": markdown(table, claims, strongest, versus, curves, primary, profile, preliminary, test_episodes,
+                                         figures or f"paper_figures/{profile}"),
             "learned.csv": table, "learned_claims.csv": claims, "learned-curves": plot_curves(curves)}
