@@ -7,7 +7,6 @@ that matters, SESOI. Pure functions over a table of seed means; `load` is the IO
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,8 +14,8 @@ import numpy as np
 import pandas as pd
 
 from analysis import verdicts
-from analysis.loader import MissingRunsError, evaluation_episodes
-from study import plan, tracking
+from analysis.loader import MissingRunsError, cells_episodes
+from study import plan
 from study.config import Environment
 
 PLAN_COMMIT = "e17d76d"
@@ -111,15 +110,12 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
     if not done or (len(done) < len(jobs) and not available_only):
         raise MissingRunsError(f"{len(done)} of the {len(jobs)} evaluations of experiment {plan.FAITHFUL!r} are done; "
                                f"run `make {plan.FAITHFUL}-jobs` first (or look at those with --available)")
-    store = tracking.client(results_dir)
-    parts = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for job in done:
-            for evaluation, environment, frame in evaluation_episodes(store, job, tmp):
-                parts.append(frame.assign(kind=job.kind, seed=job.seed, environment=environment,
-                                          snapshot=evaluation.get("snapshot", "final"))
-                             [["kind", "seed", "snapshot", "environment", "episode", "return_scaled"]])
-    return pd.concat(parts, ignore_index=True)
+
+    def columns(job, receipt: dict, environment: str) -> dict:
+        return dict(kind=job.kind, seed=job.seed, environment=environment, snapshot=receipt.get("snapshot", "final"))
+
+    frame = cells_episodes(results_dir, done, columns)
+    return frame[["kind", "seed", "snapshot", "environment", "episode", "return_scaled"]]
 
 
 SNAPSHOT_FILES = {"eval": "eval_episodes.parquet"}
