@@ -293,9 +293,10 @@ endif
 	@mkdir -p $(dir $@)
 	@$(PYTHON) -m study.plan experiment $* '$$(RESULTS)' $(EXPERIMENT_SIZE) > $@.tmp && mv $@.tmp $@
 
-# (store_needs: what an experiment needs before its store, where it says; an error stops make.)
+# (store_needs: a shell check of what an experiment needs before its store, where it says; run, not
+# expanded into an error, so that `make -n` still prints the jobs.)
 $(foreach e,$(EXPERIMENTS),$(RESULTS)/$(e)/store.json): $(RESULTS)/%/store.json: | $(NEED_PY)
-	@$(if $(store_needs),:)
+	@$(or $(store_needs),:)
 	@mkdir -p $(RESULTS)/$*/logs
 	@$(PY) -m study init-store --profile $* --results-dir $(RESULTS) > $(RESULTS)/$*/logs/init-store.log 2>&1 \
 	  || $(call show_failure,init-store,$(RESULTS)/$*/logs/init-store.log)
@@ -416,7 +417,8 @@ authors_agent = $(or $(AUTHORS_AGENT),$(error set AUTHORS_AGENT=<folder holding 
   obs_normalizer.npz, optimizer.npz> (docs/method.md): the released agent is imported first))
 # Every job of the released experiment starts from the imported agent: without it and without
 # AUTHORS_AGENT nothing is written, not even the store.
-$(RR)/store.json: store_needs = $(if $(wildcard $(RELEASED_AGENT_RECEIPTS)),,$(authors_agent))
+$(RR)/store.json: store_needs = $(if $(AUTHORS_AGENT)$(wildcard $(RELEASED_AGENT_RECEIPTS)),:,{ echo "set AUTHORS_AGENT=<folder \
+  holding the authors' model.npz, obs_normalizer.npz, optimizer.npz> (docs/method.md): the released agent is imported first" >&2; exit 2; })
 RELEASED_OUTPUTS := $(RR)/released.md $(foreach t,eval_episodes train_episodes runs sections,$(RR)/$(t).parquet)
 
 authors-agent-jobs: $(RELEASED_AGENT_RECEIPTS)
@@ -439,3 +441,8 @@ authors-paper-length: authors-agent-jobs authors-paper-length-jobs ## the fitted
 authors-agent authors-calibration authors-robust authors-paper-length:
 	@$(MAKE) -s --no-print-directory $(RR)/released.md
 	@echo "done: $(RR)/released.md"
+
+# A page's outputs are written atomically by the analysis, and a refusal leaves them as they were:
+# make never deletes them on an error (a grouped target's other files would go, committed or not).
+.PRECIOUS: $(TABLES) $(FIGURE_FILES) $(SNAPSHOT) $(SWEEP_OUTPUTS) $(PUSHES_OUTPUTS) $(LEARNED_OUTPUTS) $(LAS_OUTPUTS) \
+  $(ABLATION_OUTPUTS) $(FAST_PATH_OUTPUTS) $(FAITHFUL_OUTPUTS) $(RELEASED_OUTPUTS)
