@@ -331,7 +331,8 @@ def agents_episodes(results_dir: Path, jobs: list, arm: str = "arm") -> tuple[pd
 
 
 def cells_episodes(results_dir: Path, jobs: list, columns) -> pd.DataFrame:
-    """Every cell's test episodes of a list of evaluation jobs (study.plan.Job, in the list's order):
+    """Every cell's episodes (test and selection cells alike) of a list of evaluation jobs (study.plan.Job,
+    in the list's order):
     episode, return_scaled and the columns `columns(job, receipt, cell)` names for that cell (a dict of
     column -> value), one row an episode (evaluation_episodes)."""
     store = tracking.client(results_dir)
