@@ -74,7 +74,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs \
-        fast-path fast-path-jobs faithful faithful-jobs \
+        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs \
         tracking-server
@@ -284,7 +284,7 @@ endif
 # ABLATION_SIZE and RELEASED_SIZE, older names, are EXPERIMENT_SIZE too.
 EXPERIMENT_SIZE ?= $(or $(ABLATION_SIZE),$(RELEASED_SIZE),full)
 EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
-EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-%
+EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs
 ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
 include $(foreach e,$(EXPERIMENTS),.make/rules-$(e)-$(EXPERIMENT_SIZE).mk)
 endif
@@ -349,12 +349,12 @@ $(FAST_PATH_OUTPUTS) &: $(FAST_PATH_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 fast-path: $(FAST_PATH_OUTPUTS) ## does --ppo.update-path fast learn as the reference does? results/fast-path/fast-path.md
 	@echo "done: $(FP)/fast-path.md"
 
-faithful-jobs: $(FAITHFUL_RECEIPTS) ## the faithful arm: 3 kinds x 10 seeds of the authors' recipe, 15,000 episodes, scored snapshots (hours; resumable)
+faithful-jobs: $(FAITHFUL_ARM_RECEIPTS) ## the faithful arm: 3 kinds x 10 seeds of the authors' recipe, 15,000 episodes, scored snapshots (hours; resumable)
 
 FA := $(RESULTS)/faithful
 FAITHFUL_OUTPUTS := $(FA)/faithful.md $(FA)/faithful.csv $(FA)/eval_episodes.parquet
 
-$(FAITHFUL_OUTPUTS) &: $(FAITHFUL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
+$(FAITHFUL_OUTPUTS) &: $(FAITHFUL_ARM_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 	@mkdir -p $(FA)/logs
 	@echo "analysis faithful: log in $(FA)/logs/analysis.log"
 	@$(PY) -m analysis faithful --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
@@ -362,6 +362,21 @@ $(FAITHFUL_OUTPUTS) &: $(FAITHFUL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)
 
 faithful: $(FAITHFUL_OUTPUTS) ## claim 2 over agents: the faithful arm's page, results/faithful/faithful.md
 	@echo "done: $(FA)/faithful.md"
+
+faithful-pushes-jobs: $(FAITHFUL_PUSHES_RECEIPTS) ## the faithful agents' claim-2 snapshots under 16 fixed pushes and MAS at 4 budgets (resumable)
+
+FAITHFUL_PUSHES_OUTPUTS := $(FA)/pushes.md $(FA)/pushes.csv $(FA)/pushes_claims.csv $(FA)/pushes_directions.csv \
+  $(FA)/pushes_episodes.parquet $(FIGURES)/faithful/pushes-attacks.png $(FIGURES)/faithful/pushes-attacks.pdf \
+  $(FIGURES)/faithful/pushes-directions.png $(FIGURES)/faithful/pushes-directions.pdf
+
+$(FAITHFUL_PUSHES_OUTPUTS) &: $(FAITHFUL_PUSHES_RECEIPTS) $(FA)/eval_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(FA)/logs
+	@echo "analysis faithful-pushes: log in $(FA)/logs/analysis-pushes.log"
+	@$(PY) -m analysis faithful-pushes --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(FA)/logs/analysis-pushes.log 2>&1 || $(call show_failure,analysis faithful-pushes,$(FA)/logs/analysis-pushes.log)
+
+faithful-pushes: $(FAITHFUL_PUSHES_OUTPUTS) ## are claim 2's robust agents robust to the worst push? results/faithful/pushes.md
+	@echo "done: $(FA)/pushes.md"
 endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names
@@ -445,4 +460,4 @@ authors-agent authors-calibration authors-robust authors-paper-length:
 # A page's outputs are written atomically by the analysis, and a refusal leaves them as they were:
 # make never deletes them on an error (a grouped target's other files would go, committed or not).
 .PRECIOUS: $(TABLES) $(FIGURE_FILES) $(SNAPSHOT) $(SWEEP_OUTPUTS) $(PUSHES_OUTPUTS) $(LEARNED_OUTPUTS) $(LAS_OUTPUTS) \
-  $(ABLATION_OUTPUTS) $(FAST_PATH_OUTPUTS) $(FAITHFUL_OUTPUTS) $(RELEASED_OUTPUTS)
+  $(ABLATION_OUTPUTS) $(FAST_PATH_OUTPUTS) $(FAITHFUL_OUTPUTS) $(FAITHFUL_PUSHES_OUTPUTS) $(RELEASED_OUTPUTS)

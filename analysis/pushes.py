@@ -208,10 +208,9 @@ def direction_table(means: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def plot_attacks(table: pd.DataFrame) -> Figure:
+def plot_attacks(table: pd.DataFrame, attacks: tuple[str, ...] = ("mas", "worst-push", "random-full")) -> Figure:
     """Mean return against budget under each attack, a line per agent kind with its 95% interval;
-    a panel per (attack, norm): MAS, the worst push and the random control side by side."""
-    attacks = ("mas", "worst-push", "random-full")
+    a panel per (attack, norm): MAS, the worst push and the random control side by side (`attacks`)."""
     with style():
         fig = Figure(figsize=(10.0, 6.0))
         axes = fig.subplots(len(NORMS), len(attacks), sharex=True, sharey=True, squeeze=False)

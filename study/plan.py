@@ -74,7 +74,8 @@ class Job:
     """the adversary seed of a learned job"""
     part: str = ""
     """the part of an experiment the job belongs to, where its parts are make targets of their own (the
-    released experiment's agent, calibration, robust and paper-length: `make authors-<part>`)"""
+    released experiment's agent, calibration, robust and paper-length: `make authors-<part>`; the faithful
+    arm's trainings with their evaluations, `arm`, and its agents under the pushes, `pushes`)"""
 
 
 def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flags: str = "",
@@ -295,9 +296,23 @@ def faithful_snapshots(kind: str) -> tuple[str, ...]:
     return ("final", f"best-in-mas-{kind.removeprefix('robust-')}", "best-in-nominal")
 
 
+FAITHFUL_PUSH_BUDGETS = ("0.25", "1", "0.5", "0.1")
+"""the faithful agents' pushes budgets (docs/method.md, section 13): PUSH_BUDGETS, the primary budget of the
+study's agents first, then the study's budget"""
+
+
+def faithful_push_victims(kind: str) -> tuple[tuple[str, str], ...]:
+    """(snapshot, norm) of an agent of the faithful arm under the pushes: the snapshot claim 2's primary rule
+    (`matched`) judges in each ball the agent is compared in, under that ball's pushes."""
+    norms = ATTACK_NORMS if kind == "nominal" else (kind.removeprefix("robust-"),)
+    return tuple((f"best-in-{Environment('mas', norm).name}", norm) for norm in norms)
+
+
 def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     """3 kinds x the profile's seeds of the fitted authors' recipe for 15,000 episodes, scored every 50
-    updates, each picked snapshot evaluated in the study's 7 environments; seed by seed."""
+    updates, each picked snapshot evaluated in the study's 7 environments; seed by seed (part `arm`).
+    Then the snapshots of faithful_push_victims under the 16 pushes of their norm and MAS at each budget
+    of FAITHFUL_PUSH_BUDGETS, budget by budget (part `pushes`)."""
     if size not in released.SIZES:
         raise SystemExit(f"unknown size {size!r}; known: {', '.join(released.SIZES)}")
     profile = get_profile(FAITHFUL)
@@ -313,13 +328,26 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
             train_receipt = Path(receipt(str(results_dir), FAITHFUL, "train", name))
             argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAITHFUL, *recipe, *selection)
             jobs.append(Job(name, kind, "train", FAITHFUL, train_receipt, root / "logs" / f"{name}.train.log", argv,
-                            episodes=profile.train_episodes, seed=seed))
+                            episodes=profile.train_episodes, seed=seed, part="arm"))
             for snapshot in faithful_snapshots(kind):
                 job = name if snapshot == "final" else snapshot_job(name, snapshot)
                 argv = ("evaluate", "--profile", FAITHFUL, "--train-receipt", str(train_receipt),
                         "--episodes", str(job_eval_episodes(FAITHFUL, size)), "--snapshot", snapshot)
                 jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
-                                root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt, seed=seed))
+                                root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt, seed=seed, part="arm"))
+    trains = [job for job in jobs if job.stage == "train"]
+    for budget in FAITHFUL_PUSH_BUDGETS[:1] if smoke else FAITHFUL_PUSH_BUDGETS:
+        for train in trains:
+            for snapshot, norm in faithful_push_victims(train.kind):
+                pushes = [environment for environment in PUSH_ENVIRONMENTS if Environment.parse(environment).norm == norm]
+                argv = ("evaluate", "--profile", FAITHFUL, "--train-receipt", str(train.receipt), "--stage", "pushes",
+                        "--snapshot", snapshot, "--attack.budget", budget, "--environments", Environment("mas", norm).name,
+                        *pushes, "--episodes", str(job_eval_episodes(FAITHFUL, size)),
+                        "--selection-episodes", str(2 if smoke else PUSH_SELECTION_EPISODES))
+                job = snapshot_job(sweep_cell(train.name, budget), snapshot)
+                jobs.append(Job(train.name, train.kind, "pushes", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "pushes", job)),
+                                root / "logs" / "pushes" / f"{job.replace('/', '-')}.log", argv, needs=train.receipt,
+                                seed=train.seed, budget=budget, part="pushes"))
     return jobs
 
 

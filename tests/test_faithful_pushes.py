@@ -1,0 +1,97 @@
+"""The faithful agents under the fixed pushes (docs/method.md, section 13): each agent pushed at the
+snapshot claim 2 judges in that ball, its worst push chosen on the selection episodes, its unattacked
+cell the same snapshot's evaluation; and the faithful experiment end to end at smoke size, trainings,
+evaluations, pushes and both pages, from a real store."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from analysis import faithful_pushes
+from analysis.cli import main as analysis_main
+from study import plan
+from study.cli import main
+from study.config import PUSH_DIRECTIONS, Environment
+
+DIRTY_OK = "--allow-dirty"
+"""the faithful profile is committed: its jobs refuse an uncommitted tree, and a test runs on whatever tree it has"""
+
+
+def test_each_agent_is_pushed_at_the_snapshot_claim_2_judges_in_that_ball():
+    jobs = [job for job in plan.faithful_jobs(Path("R")) if job.stage == "pushes"]
+    assert len(jobs) == len(plan.FAITHFUL_PUSH_BUDGETS) * 10 * (2 + 1 + 1)
+    assert {job.part for job in jobs} == {"pushes"} and jobs[0].budget == "0.25"
+    for job in jobs:
+        argv = list(job.argv)
+        snapshot = argv[argv.index("--snapshot") + 1]
+        environments = argv[argv.index("--environments") + 1:argv.index("--episodes")]
+        norm = Environment.parse(environments[0]).norm
+        assert environments[0] == f"mas-{norm}" and snapshot == f"best-in-mas-{norm}"
+        assert environments[1:] == [Environment("push", norm, index=i).name for i in range(PUSH_DIRECTIONS)]
+        assert snapshot in plan.faithful_snapshots(job.kind)  # so its unattacked cell is evaluated
+        assert job.kind == "nominal" or job.kind == f"robust-{norm}"
+        assert job.needs == Path("R/faithful/receipts/train") / f"{job.name}.json"
+    seen = {(job.name, job.budget, snapshot) for job in jobs for snapshot in [job.argv[job.argv.index("--snapshot") + 1]]}
+    assert len(seen) == len(jobs)
+
+
+def _episodes(worst_on_selection: int, worst_on_test: int) -> pd.DataFrame:
+    """Two nominal and two robust-l1 agents at B 0.25, l1: every push returns 1, except the two named."""
+    rows = []
+    for kind in ("nominal", "robust-l1"):
+        for seed in (0, 1):
+            for direction in range(PUSH_DIRECTIONS):
+                for episodes, count in (("test", 4), ("selection", 2)):
+                    value = 1.0 - (3.0 if direction == worst_on_selection and episodes == "selection" else 0.0) \
+                        - (5.0 if direction == worst_on_test and episodes == "test" else 0.0)
+                    rows += [dict(kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=0.25, norm="l1", attack="push",
+                                  direction=direction, episodes=episodes, episode=i, return_scaled=value + seed)
+                             for i in range(count)]
+            rows += [dict(kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=0.25, norm="l1", attack="mas",
+                          direction=-1, episodes="test", episode=i, return_scaled=0.5) for i in range(4)]
+            rows += [dict(kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=np.nan, norm="l1", attack="none",
+                          direction=-1, episodes="test", episode=i, return_scaled=2.0 + seed) for i in range(4)]
+    return pd.DataFrame(rows)[faithful_pushes.COLUMNS]
+
+
+def test_the_worst_push_is_chosen_on_the_selection_episodes_and_reported_on_the_test_ones():
+    _, seeds = faithful_pushes.tables(_episodes(worst_on_selection=3, worst_on_test=5))
+    worst = seeds[seeds["attack"] == "worst-push"].set_index(["kind", "seed"])["mean"]
+    assert (worst == [1.0, 2.0, 1.0, 2.0]).all()  # direction 3's test mean, not direction 5's -4
+    unattacked = seeds[seeds["attack"] == "none"]
+    assert set(unattacked["budget"]) == {0.25} and (unattacked.set_index("seed")["mean"] == [2.0, 3.0, 2.0, 3.0]).all()
+    assert (seeds[seeds["attack"] == "mas"]["mean"] == 0.5).all()
+
+
+def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
+    results, figures = tmp_path / "results", tmp_path / "figures"
+    pending = plan.faithful_jobs(results, "smoke")
+    while pending:
+        ready = [job for job in pending if job.needs is None or job.needs.exists()]
+        assert ready, [job.name for job in pending]
+        for job in ready:
+            assert main([*job.argv, DIRTY_OK, "--results-dir", str(results), "--no-progress"]) == 0, job.receipt
+            pending.remove(job)
+    for page in ("faithful", "faithful-pushes"):
+        assert analysis_main([page, "--results-dir", str(results), "--figures-dir", str(figures), "--size", "smoke",
+                              "--rebuild-snapshot"]) == 0, page
+    episodes = pd.read_parquet(results / "faithful" / faithful_pushes.SNAPSHOT)
+    evaluation = pd.read_parquet(results / "faithful" / "eval_episodes.parquet")
+    victims = [(kind, snapshot, norm) for kind in ("nominal", "robust-l1", "robust-l2")
+               for snapshot, norm in plan.faithful_push_victims(kind)]
+    for kind, snapshot, norm in victims:  # the unattacked cell is the same snapshot's evaluation, episode for episode
+        none = episodes[(episodes["kind"] == kind) & (episodes["attack"] == "none") & (episodes["norm"] == norm)]
+        same = evaluation[(evaluation["kind"] == kind) & (evaluation["snapshot"] == snapshot)
+                          & (evaluation["environment"] == "nominal")]
+        assert set(none["snapshot"]) == {snapshot} and len(none) > 0
+        assert none["return_scaled"].tolist() == same["return_scaled"].tolist()
+        pushed = episodes[(episodes["kind"] == kind) & (episodes["attack"] == "push") & (episodes["norm"] == norm)]
+        assert set(pushed["episodes"]) == {"test", "selection"} and pushed["direction"].nunique() == PUSH_DIRECTIONS
+    claims = pd.read_csv(results / "faithful" / "pushes_claims.csv")
+    assert len(claims) == 3 * 2 and set(claims["budget"]) == {float(plan.FAITHFUL_PUSH_BUDGETS[0])}
+    page = (results / "faithful" / "pushes.md").read_text()
+    assert faithful_pushes.PLAN_COMMIT in page and "robust agents are robust to the threat model" in page
+    assert (figures / "faithful" / "pushes-directions.png").exists()
