@@ -76,7 +76,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs \
         fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
-        authors-robust-jobs authors-paper-length-jobs \
+        authors-robust-jobs authors-paper-length-jobs authors-pushes authors-pushes-jobs \
         tracking-server
 
 help: ## this list
@@ -440,10 +440,12 @@ authors-agent-jobs: $(RELEASED_AGENT_RECEIPTS)
 authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS)
 authors-robust-jobs: $(RELEASED_ROBUST_RECEIPTS)
 authors-paper-length-jobs: $(RELEASED_PAPER_LENGTH_RECEIPTS)
+authors-pushes-jobs: $(RELEASED_PUSHES_RECEIPTS) ## the released agent and the paper-length arm (final, best) under 32 fixed pushes and MAS at 4 budgets
 
 # The page shows every part whose jobs are in: it is rewritten (a few seconds) when the analysis or a
 # receipt present is newer. A second make reads the receipts once the asked-for jobs wrote theirs.
-$(RELEASED_OUTPUTS) &: $(RELEASED_AGENT_RECEIPTS) $(wildcard $(RELEASED_RECEIPTS)) $(ANALYSIS_CODE) | $(NEED_PY)
+$(RELEASED_OUTPUTS) &: $(RELEASED_AGENT_RECEIPTS) $(wildcard $(RELEASED_CALIBRATION_RECEIPTS) $(RELEASED_ROBUST_RECEIPTS) \
+  $(RELEASED_PAPER_LENGTH_RECEIPTS)) $(ANALYSIS_CODE) | $(NEED_PY)
 	@mkdir -p $(RR)/logs
 	@echo "analysis released: log in $(RR)/logs/analysis.log"
 	@$(PY) -m analysis released --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
@@ -457,7 +459,20 @@ authors-agent authors-calibration authors-robust authors-paper-length:
 	@$(MAKE) -s --no-print-directory $(RR)/released.md
 	@echo "done: $(RR)/released.md"
 
+RELEASED_PUSHES_OUTPUTS := $(RR)/pushes.md $(RR)/pushes.csv $(RR)/pushes_claims.csv $(RR)/pushes_directions.csv \
+  $(RR)/pushes_episodes.parquet $(foreach f,pushes-attacks pushes-directions,$(FIGURES)/released/$(f).png $(FIGURES)/released/$(f).pdf)
+
+$(RELEASED_PUSHES_OUTPUTS) &: $(RELEASED_PUSHES_RECEIPTS) $(RR)/eval_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(RR)/logs
+	@echo "analysis released-pushes: log in $(RR)/logs/analysis-pushes.log"
+	@$(PY) -m analysis released-pushes --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(RR)/logs/analysis-pushes.log 2>&1 || $(call show_failure,analysis released-pushes,$(RR)/logs/analysis-pushes.log)
+
+authors-pushes: $(RELEASED_PUSHES_OUTPUTS) ## is the released agent fragile to a push, do the paper-length arm's robust agents keep their lean? results/released/pushes.md
+	@echo "done: $(RR)/pushes.md"
+
 # A page's outputs are written atomically by the analysis, and a refusal leaves them as they were:
 # make never deletes them on an error (a grouped target's other files would go, committed or not).
 .PRECIOUS: $(TABLES) $(FIGURE_FILES) $(SNAPSHOT) $(SWEEP_OUTPUTS) $(PUSHES_OUTPUTS) $(LEARNED_OUTPUTS) $(LAS_OUTPUTS) \
-  $(ABLATION_OUTPUTS) $(FAST_PATH_OUTPUTS) $(FAITHFUL_OUTPUTS) $(FAITHFUL_PUSHES_OUTPUTS) $(RELEASED_OUTPUTS)
+  $(ABLATION_OUTPUTS) $(FAST_PATH_OUTPUTS) $(FAITHFUL_OUTPUTS) $(FAITHFUL_PUSHES_OUTPUTS) $(RELEASED_OUTPUTS) \
+  $(RELEASED_PUSHES_OUTPUTS)

@@ -32,6 +32,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
   faithful-pushes results/faithful/pushes.{md,csv}, pushes_claims.csv, pushes_directions.csv,
                pushes_episodes.parquet, <figures>/faithful/pushes-attacks.{png,pdf}, pushes-directions.{png,pdf}
                (claim 2's agents under the fixed pushes)
+  released-pushes the same under results/released/ and <figures>/released/ (the released agent and the
+               paper-length arm under the fixed pushes)
 """
 
 from __future__ import annotations
@@ -134,7 +136,9 @@ def make_parser() -> argparse.ArgumentParser:
                          ("fast-path", "does the fast update path learn as the reference does (docs/method.md, section 11)"),
                          ("faithful", "claim 2 over 10 seeds of the authors' recipe (docs/method.md, section 12)"),
                          ("faithful-pushes", "claim 2's agents under the fixed pushes: robust to the worst push of the "
-                          "ball? (docs/method.md, section 13)")):
+                          "ball? (docs/method.md, section 13)"),
+                         ("released-pushes", "the authors' released agent and the paper-length arm under the fixed "
+                          "pushes (docs/method.md, section 13)")):
         sub = commands.add_parser(name, help=helped)
         sub.add_argument("--size", default="full", choices=("full", "smoke"), help=f"the {name} experiment's size (default: full)")
         _common(sub, profile=False, rebuild="rebuild the snapshot from the store", available=name)
@@ -213,21 +217,26 @@ def run_faithful(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     return [path] + write_products(products, root, Path(figures_dir) / root.relative_to(results_dir))
 
 
-def run_faithful_pushes(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
-    """The faithful agents' pushes page, from its snapshot (built from the store when missing or asked
-    for); available: the jobs done so far, written apart under partial/."""
-    from analysis import faithful_pushes
-    from study.plan import FAITHFUL
+def run_snapshot_pushes(command: str):
+    """The page runner of an experiment's agents under the pushes (analysis.snapshot_pushes.PAGES[command]): from
+    its snapshot (built from the store when missing or asked for); available: the jobs done so far, apart under
+    partial/<command>/."""
+    from analysis import snapshot_pushes
 
-    # the complete page beside the arm's own page; a preliminary one apart, under its command's name
-    apart = Path(f"partial/{FAITHFUL}-pushes") if available else Path(FAITHFUL)
-    root = Path(results_dir) / apart
-    path = root / faithful_pushes.SNAPSHOT
-    if available or rebuild or not path.exists():
-        loader.write_parquet_atomic(faithful_pushes.load(results_dir, size, available_only=available), path)
-    preliminary = f"the jobs done so far (`python -m analysis {FAITHFUL}-pushes --available`)" if available else ""
-    products = faithful_pushes.outputs(pd.read_parquet(path), (Path("paper_figures") / apart).as_posix(), preliminary)
-    return [path] + write_products(products, root, Path(figures_dir) / apart)
+    page = snapshot_pushes.PAGES[command]
+
+    def run(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
+        apart = Path("partial") / command if available else Path(page.experiment)
+        root = Path(results_dir) / apart
+        path = root / snapshot_pushes.SNAPSHOT
+        if available or rebuild or not path.exists():
+            loader.write_parquet_atomic(snapshot_pushes.load(page, results_dir, size, available_only=available), path)
+        preliminary = f"the jobs done so far (`python -m analysis {command} --available`)" if available else ""
+        products = snapshot_pushes.outputs(page, pd.read_parquet(path), (Path("paper_figures") / apart).as_posix(),
+                                           preliminary)
+        return [path] + write_products(products, root, Path(figures_dir) / apart)
+
+    return run
 
 
 def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
@@ -582,8 +591,9 @@ def main(argv: list[str] | None = None) -> int:
                                      args.figures_dir, args.variant, args.learned_budget):
                 print(path)
             return 0
-        experiment_pages = {"released": run_released, "faithful": run_faithful, "faithful-pushes": run_faithful_pushes,
-                            "fast-path": run_fast_path, "ablation": run_ablation}
+        experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,
+                            "ablation": run_ablation, "faithful-pushes": run_snapshot_pushes("faithful-pushes"),
+                            "released-pushes": run_snapshot_pushes("released-pushes")}
         if args.command in experiment_pages:
             for path in experiment_pages[args.command](args.results_dir, args.figures_dir, args.size,
                                                        args.rebuild_snapshot, args.available):

@@ -1,17 +1,20 @@
-"""Are the agents claim 2 calls robust robust to the worst push of the same ball? The faithful arm's
-agents under the fixed pushes (docs/method.md, section 13, "The faithful arm's agents under the
-pushes", planned before the runs at commit PLAN_COMMIT).
+"""An experiment's agents under the fixed pushes, at the snapshots its own analysis judges: the faithful
+arm's claim-2 snapshots (are the agents claim 2 calls robust robust to the worst push of the same
+ball?) and the released experiment's agents (is the authors' own agent fragile to a push, and do the
+paper-length arm's robust agents keep their lean under the worst push?). docs/method.md, section 13,
+planned before the runs at each page's PLAN_COMMIT.
 
-Each agent of the faithful arm is read at the snapshot claim 2's primary rule judges in the lp ball
-(study.plan.faithful_push_victims) under the 16 lp pushes and MAS-lp at each budget, on the test and
-the selection episodes; its unattacked cell is the faithful evaluation of the same snapshot. The worst
-push, the primary budget's rule, the claims and their verdicts are analysis/pushes.py's, over these
-agents. IO: `load`; the rest is pure over its table.
+Each job (study.plan.snapshot_pushes_jobs) evaluates one snapshot of one agent under MAS and the 16
+pushes of each of its norms, on the test and the selection episodes; its unattacked cell is the
+experiment's own evaluation of the same snapshot. Within each group of agents, the worst push, the
+primary budget's rule, the claims and their verdicts are analysis/pushes.py's. IO: `load`; the rest is
+pure over its table.
 """
 
 from __future__ import annotations
 
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -19,67 +22,110 @@ import pandas as pd
 from analysis import pushes
 from analysis.loader import MissingRunsError, cells_episodes, evaluation_episodes
 from study import plan, tracking
-from study.config import AGENT_KINDS, Environment
+from study.config import AGENT_KINDS, Environment, parse_agent_name
 
-PLAN_COMMIT = "7867369"
-"""the commit that recorded this analysis (docs/method.md, section 13) before any of its runs"""
+
+@dataclass(frozen=True)
+class Page:
+    """One experiment's pushes page: what it reads and how it names its groups."""
+
+    experiment: str
+    """the experiment of study.plan.EXPERIMENTS whose part `pushes` it reads"""
+    command: str
+    """`python -m analysis <command>`"""
+    make_jobs: str
+    """the make target that runs its jobs"""
+    plan_commit: str
+    """the commit that recorded its analysis (docs/method.md, section 13) before any of its runs"""
+    title: str
+    reads: str
+    """what a snapshot is, in the page's words"""
+    group_by_snapshot: bool
+    """groups are arm and snapshot (the released experiment's), or the arm alone (the faithful arm's snapshot
+    is the one claim 2 judges in each ball, so it differs by norm within one group)"""
+
+
+PAGES = {
+    "faithful-pushes": Page(
+        plan.FAITHFUL, "faithful-pushes", "faithful-pushes-jobs", "7867369",
+        "Claim 2's agents under the fixed pushes: the faithful arm",
+        "Each agent is read at the snapshot claim 2's primary rule judges in the lp ball (`best-in-mas-lp`), under "
+        "the 16 lp pushes and MAS-lp.", group_by_snapshot=False),
+    "released-pushes": Page(
+        "released", "released-pushes", "authors-pushes-jobs", "49c1ed6",
+        "The authors' released agent and the paper-length arm under the fixed pushes",
+        "The released agent (one agent, policy seed 0) and the `fitted-paper-length` arm's agents at their final "
+        "weights and at their `best` snapshots (a robust agent picked under its own attack, a nominal one "
+        "unattacked: asymmetric), each under MAS and all 32 pushes; the released agent's rows are one agent's, "
+        "without a test over agents.", group_by_snapshot=True),
+}
 SNAPSHOT = "pushes_episodes.parquet"
 ATTACKS = ("none", "mas", "worst-push")
 """the columns of its attack table: unattacked, MAS, the worst push (no random control is run)"""
-COLUMNS = ["kind", "seed", "snapshot", "budget", "norm", "attack", "direction", "episodes", "episode", "return_scaled"]
+COLUMNS = ["group", "kind", "seed", "snapshot", "budget", "norm", "attack", "direction", "episodes", "episode",
+           "return_scaled"]
 
 
-def pushes_jobs(results_dir: Path, size: str = "full") -> list:
-    return [job for job in plan.faithful_jobs(Path(results_dir), size) if job.stage == "pushes"]
+def _argument(job, flag: str, default: str = "") -> str:
+    argv = list(job.argv)
+    return argv[argv.index(flag) + 1] if flag in argv else default
 
 
-def load(results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
-    """Every episode of the faithful agents' pushes jobs and of their snapshots' unattacked evaluations,
-    read from the store through the receipts: COLUMNS, attack 'push', 'mas' or 'none' (budget NaN),
-    direction -1 where it is not a push. Refuses unless every job is done (available_only: those that are)."""
-    jobs = pushes_jobs(results_dir, size)
-    done = [job for job in jobs if job.receipt.exists()]
-    if not done or (len(done) < len(jobs) and not available_only):
-        raise MissingRunsError(f"{len(done)} of the {len(jobs)} pushes jobs of experiment {plan.FAITHFUL!r} are done; "
-                               f"run `make {plan.FAITHFUL}-pushes-jobs` first (or look at those with --available)")
+def _group(page: Page, job, snapshot: str) -> str:
+    arm = parse_agent_name(job.name)[0] or page.experiment
+    return f"{arm}, {snapshot}" if page.group_by_snapshot else arm
+
+
+def load(page: Page, results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
+    """Every episode of the page's pushes jobs and of their snapshots' unattacked evaluations, read from the
+    store through the receipts: COLUMNS, attack 'push', 'mas' or 'none' (budget NaN), direction -1 where it is
+    not a push. Refuses unless every job is done (available_only: those that are)."""
+    jobs = plan.EXPERIMENTS[page.experiment](Path(results_dir), size)
+    pushed = [job for job in jobs if job.stage == "pushes"]
+    done = [job for job in pushed if job.receipt.exists()]
+    if not done or (len(done) < len(pushed) and not available_only):
+        raise MissingRunsError(f"{len(done)} of the {len(pushed)} pushes jobs of experiment {page.experiment!r} are "
+                               f"done; run `make {page.make_jobs}` first (or look at those with --available)")
+
+    def agent(job, snapshot: str) -> dict:
+        _, kind, seed = parse_agent_name(job.name)
+        return dict(group=_group(page, job, snapshot), kind=kind, seed=seed, snapshot=snapshot)
 
     def columns(job, receipt: dict, cell: str) -> dict:
         environment, episodes = pushes.test_or_selection(job, cell)
-        return dict(kind=job.kind, seed=job.seed, snapshot=receipt["snapshot"], budget=float(receipt["budget"]),
+        return dict(**agent(job, receipt.get("snapshot", "final")), budget=float(receipt["budget"]),
                     norm=environment.norm, attack=environment.attack,
                     direction=environment.index if environment.attack == "push" else -1, episodes=episodes)
 
     frames = [cells_episodes(results_dir, done, columns)]
-    evaluations = {(job.name, job.receipt.stem): job for job in plan.faithful_jobs(Path(results_dir), size)
-                   if job.stage == "evaluate"}  # a snapshot's evaluation receipt is evaluate/<agent>/<snapshot>.json
+    # a snapshot's unattacked cell: the experiment's evaluation of the same training run and snapshot
+    evaluations = {(_argument(job, "--train-receipt"), _argument(job, "--snapshot", "final")): job
+                   for job in jobs if job.stage == "evaluate"}
     store = tracking.client(results_dir)
     with tempfile.TemporaryDirectory() as tmp:
-        for name, kind, seed, snapshot, norm in sorted(set(map(_victim, done))):
-            evaluation = evaluations[(name, snapshot)]
+        victims = {(str(job.needs), _argument(job, "--snapshot", "final")): job for job in done}
+        for (train_receipt, snapshot), job in sorted(victims.items()):
+            evaluation = evaluations[(train_receipt, snapshot)]
             if not evaluation.receipt.exists():
-                raise MissingRunsError(f"{evaluation.receipt} is missing: the unattacked cell of {name} at {snapshot}; "
-                                       f"run `make {plan.FAITHFUL}-jobs` first")
+                raise MissingRunsError(f"{evaluation.receipt} is missing: the unattacked cell of {job.name} at "
+                                       f"{snapshot}; run its evaluation first")
+            norms = sorted({Environment.parse(environment).norm for environment in
+                            job.argv[job.argv.index("--environments") + 1:job.argv.index("--episodes")]})
             for _, _, frame in evaluation_episodes(store, evaluation, tmp, cells=("nominal",)):
-                frames.append(frame[["episode", "return_scaled"]].assign(
-                    kind=kind, seed=seed, snapshot=snapshot, budget=float("nan"), norm=norm, attack="none",
-                    direction=-1, episodes="test"))
+                for norm in norms:  # the unattacked point beside each ball the agent is pushed in
+                    frames.append(frame[["episode", "return_scaled"]].assign(
+                        **agent(job, snapshot), budget=float("nan"), norm=norm, attack="none", direction=-1,
+                        episodes="test"))
     frame = pd.concat(frames, ignore_index=True)[COLUMNS]
-    return frame.sort_values(["kind", "seed", "norm", "attack", "budget", "direction", "episodes", "episode"],
+    return frame.sort_values(["group", "kind", "seed", "norm", "attack", "budget", "direction", "episodes", "episode"],
                              kind="stable").reset_index(drop=True)
 
 
-def _victim(job) -> tuple[str, str, int, str, str]:
-    """(agent, kind, seed, snapshot, norm) of a pushes job, from its argv (its first environment is MAS)."""
-    argv = list(job.argv)
-    mas = Environment.parse(argv[argv.index("--environments") + 1])
-    return job.name, job.kind, job.seed, argv[argv.index("--snapshot") + 1], mas.norm
-
-
 def tables(episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """load's table -> (direction_means of analysis/pushes.py, its seed table: one row per (kind, seed,
-    budget, norm, attack of ATTACKS), the agent's mean over the test episodes)."""
+    """load's table of one group -> (direction_means of analysis/pushes.py, its seed table: one row per
+    (kind, seed, budget, norm, attack of ATTACKS), the agent's mean over the test episodes)."""
     pushed = episodes[episodes["attack"] == "push"]
-    means = pushes.direction_means(pushed.drop(columns=["snapshot", "attack"]))
+    means = pushes.direction_means(pushed.drop(columns=["group", "snapshot", "attack"]))
     worst = pushes.worst_pushes(means)
     test = episodes[episodes["episodes"] == "test"]
     mas = test[test["attack"] == "mas"].groupby(["kind", "seed", "budget", "norm"], as_index=False)["return_scaled"].mean()
@@ -91,42 +137,53 @@ def tables(episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     return means, pushes.seed_table(worst, reference)
 
 
-def outputs(episodes: pd.DataFrame, figures: str = "paper_figures/faithful", preliminary: str = "") -> dict[str, object]:
-    """pushes.md, pushes.csv (the attack table), pushes_claims.csv, pushes_directions.csv and both figures."""
-    means, seeds = tables(episodes)
-    worst = pushes.worst_pushes(means)
-    table = pushes.attack_table(seeds)
-    primary = pushes.primary_budget(worst)
-    claims = pushes.claims_table(seeds, primary)
-    directions = pushes.direction_table(means)
-    return {"pushes.md": markdown(table, claims, worst, primary, figures, preliminary), "pushes.csv": table,
-            "pushes_claims.csv": claims, "pushes_directions.csv": directions,
-            "pushes-attacks": pushes.plot_attacks(table, ATTACKS[1:]), "pushes-directions": pushes.plot_directions(directions)}
+def outputs(page: Page, episodes: pd.DataFrame, figures: str, preliminary: str = "") -> dict[str, object]:
+    """pushes.md, pushes.csv (the attack table), pushes_claims.csv, pushes_directions.csv (each with its
+    group) and both figures (the first group's); `figures` names their folder on the page."""
+    parts = {"table": [], "claims": [], "directions": [], "worst": [], "primary": {}}
+    for group, part in episodes.groupby("group", sort=False):
+        means, seeds = tables(part)
+        worst = pushes.worst_pushes(means)
+        primary = pushes.primary_budget(worst)
+        parts["table"].append(pushes.attack_table(seeds).assign(group=group))
+        parts["claims"].append(pushes.claims_table(seeds, primary).assign(group=group))
+        parts["directions"].append(pushes.direction_table(means).assign(group=group))
+        parts["worst"].append(worst.assign(group=group))
+        parts["primary"][group] = primary
+    table, claims, directions, worst = (pd.concat(parts[name], ignore_index=True)
+                                        for name in ("table", "claims", "directions", "worst"))
+    first = table["group"].iloc[0]
+    front = lambda frame: frame[["group", *(c for c in frame.columns if c != "group")]]  # noqa: E731
+    return {"pushes.md": markdown(page, table, claims, worst, parts["primary"], figures, preliminary),
+            "pushes.csv": front(table), "pushes_claims.csv": front(claims), "pushes_directions.csv": front(directions),
+            "pushes-attacks": pushes.plot_attacks(table[table["group"] == first], ATTACKS[1:]),
+            "pushes-directions": pushes.plot_directions(directions[directions["group"] == first])}
 
 
-def markdown(table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, primary: float, figures: str,
-             preliminary: str = "") -> str:
-    """The page: what it reads, the claims at the primary budget and beside it, the attack table; `figures`
-    names the folder of its figures."""
-    counts = worst.groupby(["budget", "norm", "kind"]).size()
-    lines = ["# Claim 2's agents under the fixed pushes: the faithful arm", ""]
+def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, primary: dict[str, float],
+             figures: str, preliminary: str = "") -> str:
+    """The page: what it reads, then per group its agents, its primary budget, its claims and its attack table."""
+    lines = [f"# {page.title}", ""]
     if preliminary:
         lines += [f"**Preliminary:** {preliminary}", ""]
-    lines += [f"The analysis of docs/method.md, section 13 (\"The faithful arm's agents under the pushes\"), fixed at "
-              f"commit {PLAN_COMMIT} before its first run. Each agent is read at the snapshot claim 2's primary rule "
-              "judges in the lp ball (`best-in-mas-lp`), under the 16 lp pushes and MAS-lp; its worst push is chosen "
-              "on 20 selection episodes and reported on the 100 test episodes; unattacked is the same snapshot's "
-              "evaluation. Reward / 100; 95% t-intervals over seeds; p after Holm over l1 and l2. Figures: "
-              f"`{figures}/pushes-attacks.png`, `{figures}/pushes-directions.png`.", "",
-              "Agents per budget and norm: " + "; ".join(
-                  f"B = {budget:g}, {norm}: " + ", ".join(f"{kind} {int(counts.get((budget, norm, kind), 0))}"
-                                                         for kind in AGENT_KINDS if (budget, norm, kind) in counts)
-                  for budget, norm in dict.fromkeys((b, n) for b, n, _ in counts.index)) + ".", "",
-              f"Primary budget, by the rule of section 13: {'none' if pd.isna(primary) else f'{primary:g}'}.", "",
-              "## Claims", "", *pushes.claims_markdown(claims), "",
-              "## Every agent kind under every attack of the budget", "",
-              "| budget | norm | agent | unattacked | MAS | worst push |", "|---|---|---|---|---|---|"]
-    for (budget, norm, kind), part in table.groupby(["budget", "norm", "kind"], sort=False):
-        cells = {row.attack: pushes.format_interval(row) for row in part.itertuples()}
-        lines.append(f"| {budget:g} | {norm} | {kind} | " + " | ".join(cells.get(a, "") for a in ATTACKS) + " |")
-    return "\n".join(lines) + "\n"
+    lines += [f"The analysis of docs/method.md, section 13, fixed at commit {page.plan_commit} before its first run. "
+              f"{page.reads} An agent's worst push is chosen on 20 selection episodes and reported on the 100 test "
+              "episodes; unattacked is the same snapshot's evaluation. Reward / 100; 95% t-intervals over seeds; p "
+              f"after Holm over l1 and l2. Figures (the first group's): `{figures}/pushes-attacks.png`, "
+              f"`{figures}/pushes-directions.png`.", ""]
+    for group, part in worst.groupby("group", sort=False):
+        counts = part.groupby(["budget", "norm", "kind"]).size()
+        chosen = primary[group]
+        lines += [f"## {group}", "", "Agents per budget and norm: " + "; ".join(
+                      f"B = {budget:g}, {norm}: " + ", ".join(f"{kind} {int(counts[(budget, norm, kind)])}"
+                                                             for kind in AGENT_KINDS if (budget, norm, kind) in counts)
+                      for budget, norm in dict.fromkeys((b, n) for b, n, _ in counts.index)) + ".", "",
+                  f"Primary budget, by the rule of section 13: {'none' if pd.isna(chosen) else f'{chosen:g}'}.", "",
+                  *pushes.claims_markdown(claims[claims["group"] == group]), "",
+                  "| budget | norm | agent | unattacked | MAS | worst push |", "|---|---|---|---|---|---|"]
+        rows = table[table["group"] == group]
+        for (budget, norm, kind), cells in rows.groupby(["budget", "norm", "kind"], sort=False):
+            text = {row.attack: pushes.format_interval(row) for row in cells.itertuples()}
+            lines.append(f"| {budget:g} | {norm} | {kind} | " + " | ".join(text.get(a, "") for a in ATTACKS) + " |")
+        lines.append("")
+    return "\n".join(lines)

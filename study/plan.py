@@ -137,7 +137,9 @@ def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
         for eval_receipt, argv, label in zip(spec.eval_receipts, spec.eval_argvs, spec.eval_labels):
             jobs.append(Job(spec.name, spec.kind, "evaluate", released.PROFILE, Path(eval_receipt),
                             log(spec.name, label), argv, needs=Path(spec.train_receipt), part=spec.part))
-    return jobs
+    trains = {job.name: job for job in jobs if job.stage == "train"}
+    victims = [(trains[name], snapshot, ATTACK_NORMS) for name, snapshot in released.push_victims(str(results_dir), size)]
+    return jobs + snapshot_pushes_jobs(released.PROFILE, root, victims, size)
 
 
 def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:
@@ -296,9 +298,32 @@ def faithful_snapshots(kind: str) -> tuple[str, ...]:
     return ("final", f"best-in-mas-{kind.removeprefix('robust-')}", "best-in-nominal")
 
 
-FAITHFUL_PUSH_BUDGETS = ("0.25", "1", "0.5", "0.1")
-"""the faithful agents' pushes budgets (docs/method.md, section 13): PUSH_BUDGETS, the primary budget of the
-study's agents first, then the study's budget"""
+EXPERIMENT_PUSH_BUDGETS = ("0.25", "1", "0.5", "0.1")
+"""the pushes budgets of an experiment's agents (the faithful arm's, the released experiment's; docs/method.md,
+section 13): PUSH_BUDGETS, the primary budget of the study's agents first, then the study's budget"""
+
+
+def snapshot_pushes_jobs(profile: str, root: Path, victims: list[tuple[Job, str, tuple[str, ...]]],
+                         size: str = "full") -> list[Job]:
+    """Part `pushes` of an experiment: each victim (its training job, the snapshot, the norms) under MAS and
+    the 16 pushes of each of its norms at every budget of EXPERIMENT_PUSH_BUDGETS (the first at smoke size),
+    on the test and the selection episodes; budget by budget (docs/method.md, section 13)."""
+    smoke = size == "smoke"
+    jobs = []
+    for budget in EXPERIMENT_PUSH_BUDGETS[:1] if smoke else EXPERIMENT_PUSH_BUDGETS:
+        for train, snapshot, norms in victims:
+            environments = [*(Environment("mas", norm).name for norm in norms),
+                            *(e for e in PUSH_ENVIRONMENTS if Environment.parse(e).norm in norms)]
+            argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--stage", "pushes",
+                    "--snapshot", snapshot, "--attack.budget", budget, "--environments", *environments,
+                    "--episodes", str(job_eval_episodes(profile, size)),
+                    "--selection-episodes", str(2 if smoke else PUSH_SELECTION_EPISODES))
+            cell = sweep_cell(train.name, budget)
+            job = cell if snapshot == "final" else snapshot_job(cell, snapshot)
+            jobs.append(Job(train.name, train.kind, "pushes", profile, Path(receipt(str(root.parent), profile, "pushes", job)),
+                            root / "logs" / "pushes" / f"{job.replace('/', '-')}.log", argv, needs=train.receipt,
+                            seed=train.seed, budget=budget, part="pushes"))
+    return jobs
 
 
 def faithful_push_victims(kind: str) -> tuple[tuple[str, str], ...]:
@@ -311,8 +336,8 @@ def faithful_push_victims(kind: str) -> tuple[tuple[str, str], ...]:
 def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     """3 kinds x the profile's seeds of the fitted authors' recipe for 15,000 episodes, scored every 50
     updates, each picked snapshot evaluated in the study's 7 environments; seed by seed (part `arm`).
-    Then the snapshots of faithful_push_victims under the 16 pushes of their norm and MAS at each budget
-    of FAITHFUL_PUSH_BUDGETS, budget by budget (part `pushes`)."""
+    Then the snapshots of faithful_push_victims under the 16 pushes of their norm and MAS (part `pushes`,
+    snapshot_pushes_jobs)."""
     if size not in released.SIZES:
         raise SystemExit(f"unknown size {size!r}; known: {', '.join(released.SIZES)}")
     profile = get_profile(FAITHFUL)
@@ -335,20 +360,9 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
                         "--episodes", str(job_eval_episodes(FAITHFUL, size)), "--snapshot", snapshot)
                 jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
                                 root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt, seed=seed, part="arm"))
-    trains = [job for job in jobs if job.stage == "train"]
-    for budget in FAITHFUL_PUSH_BUDGETS[:1] if smoke else FAITHFUL_PUSH_BUDGETS:
-        for train in trains:
-            for snapshot, norm in faithful_push_victims(train.kind):
-                pushes = [environment for environment in PUSH_ENVIRONMENTS if Environment.parse(environment).norm == norm]
-                argv = ("evaluate", "--profile", FAITHFUL, "--train-receipt", str(train.receipt), "--stage", "pushes",
-                        "--snapshot", snapshot, "--attack.budget", budget, "--environments", Environment("mas", norm).name,
-                        *pushes, "--episodes", str(job_eval_episodes(FAITHFUL, size)),
-                        "--selection-episodes", str(2 if smoke else PUSH_SELECTION_EPISODES))
-                job = snapshot_job(sweep_cell(train.name, budget), snapshot)
-                jobs.append(Job(train.name, train.kind, "pushes", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "pushes", job)),
-                                root / "logs" / "pushes" / f"{job.replace('/', '-')}.log", argv, needs=train.receipt,
-                                seed=train.seed, budget=budget, part="pushes"))
-    return jobs
+    victims = [(train, snapshot, (norm,)) for train in jobs if train.stage == "train"
+               for snapshot, norm in faithful_push_victims(train.kind)]
+    return jobs + snapshot_pushes_jobs(FAITHFUL, root, victims, size)
 
 
 EXPERIMENTS = {"ablation": ablation_jobs, FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs,

@@ -189,6 +189,13 @@ def import_argv() -> tuple[str, ...]:
             *CHAINERRL, *ONE_ENV, "--max-updates", str(RELEASED_UPDATES))
 
 
+def push_victims(results: str = "results", size: str = "full") -> list[tuple[str, str]]:
+    """(agent, snapshot) of the released experiment under the fixed pushes (docs/method.md, section 13): the
+    released agent, then the paper-length arm's agents at their final weights and at their best snapshots."""
+    arm = [spec.name for spec in job_specs(results, size) if spec.part == "paper-length"]
+    return [(RELEASED_JOB, "final"), *((name, snapshot) for snapshot in ("final", "best") for name in arm)]
+
+
 def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
     """The experiment's training jobs with their evaluations, calibration first."""
     if size not in SIZES:

@@ -1,7 +1,8 @@
-"""The faithful agents under the fixed pushes (docs/method.md, section 13): each agent pushed at the
-snapshot claim 2 judges in that ball, its worst push chosen on the selection episodes, its unattacked
-cell the same snapshot's evaluation; and the faithful experiment end to end at smoke size, trainings,
-evaluations, pushes and both pages, from a real store."""
+"""An experiment's agents under the fixed pushes (docs/method.md, section 13): each faithful agent pushed
+at the snapshot claim 2 judges in that ball, the released agent and the paper-length arm at their final
+and best snapshots, the worst push chosen on the selection episodes, the unattacked cell the same
+snapshot's evaluation; and the faithful experiment end to end at smoke size, trainings, evaluations,
+pushes and both pages, from a real store."""
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis import faithful_pushes
+from analysis import snapshot_pushes
 from analysis.cli import main as analysis_main
-from study import plan
+from study import plan, released
 from study.cli import main
 from study.config import PUSH_DIRECTIONS, Environment
 
@@ -22,7 +23,7 @@ DIRTY_OK = "--allow-dirty"
 
 def test_each_agent_is_pushed_at_the_snapshot_claim_2_judges_in_that_ball():
     jobs = [job for job in plan.faithful_jobs(Path("R")) if job.stage == "pushes"]
-    assert len(jobs) == len(plan.FAITHFUL_PUSH_BUDGETS) * 10 * (2 + 1 + 1)
+    assert len(jobs) == len(plan.EXPERIMENT_PUSH_BUDGETS) * 10 * (2 + 1 + 1)
     assert {job.part for job in jobs} == {"pushes"} and jobs[0].budget == "0.25"
     for job in jobs:
         argv = list(job.argv)
@@ -30,12 +31,27 @@ def test_each_agent_is_pushed_at_the_snapshot_claim_2_judges_in_that_ball():
         environments = argv[argv.index("--environments") + 1:argv.index("--episodes")]
         norm = Environment.parse(environments[0]).norm
         assert environments[0] == f"mas-{norm}" and snapshot == f"best-in-mas-{norm}"
-        assert environments[1:] == [Environment("push", norm, index=i).name for i in range(PUSH_DIRECTIONS)]
+        assert list(environments[1:]) == [Environment("push", norm, index=i).name for i in range(PUSH_DIRECTIONS)]
         assert snapshot in plan.faithful_snapshots(job.kind)  # so its unattacked cell is evaluated
         assert job.kind == "nominal" or job.kind == f"robust-{norm}"
         assert job.needs == Path("R/faithful/receipts/train") / f"{job.name}.json"
     seen = {(job.name, job.budget, snapshot) for job in jobs for snapshot in [job.argv[job.argv.index("--snapshot") + 1]]}
     assert len(seen) == len(jobs)
+
+
+def test_the_released_agent_and_the_paper_length_arm_are_pushed_at_their_final_and_best_snapshots():
+    jobs = [job for job in plan.released_jobs(Path("R")) if job.stage == "pushes"]
+    victims = {(job.name, job.argv[job.argv.index("--snapshot") + 1]) for job in jobs}
+    arm = {f"{released.PAPER_LENGTH}/{kind}-seed{seed}" for kind in ("nominal", "robust-l1", "robust-l2") for seed in range(3)}
+    assert victims == {(released.RELEASED_JOB, "final")} | {(name, s) for name in arm for s in ("final", "best")}
+    assert len(jobs) == len(victims) * len(plan.EXPERIMENT_PUSH_BUDGETS) and {job.part for job in jobs} == {"pushes"}
+    evaluated = {(job.argv[job.argv.index("--train-receipt") + 1],
+                  job.argv[job.argv.index("--snapshot") + 1] if "--snapshot" in job.argv else "final")
+                 for job in plan.released_jobs(Path("R")) if job.stage == "evaluate"}
+    for job in jobs:  # every snapshot pushed has its unattacked evaluation, and both balls' pushes
+        environments = job.argv[job.argv.index("--environments") + 1:job.argv.index("--episodes")]
+        assert (str(job.needs), job.argv[job.argv.index("--snapshot") + 1]) in evaluated
+        assert list(environments[:2]) == ["mas-l1", "mas-l2"] and len(environments) == 2 + 2 * PUSH_DIRECTIONS
 
 
 def _episodes(worst_on_selection: int, worst_on_test: int) -> pd.DataFrame:
@@ -47,18 +63,18 @@ def _episodes(worst_on_selection: int, worst_on_test: int) -> pd.DataFrame:
                 for episodes, count in (("test", 4), ("selection", 2)):
                     value = 1.0 - (3.0 if direction == worst_on_selection and episodes == "selection" else 0.0) \
                         - (5.0 if direction == worst_on_test and episodes == "test" else 0.0)
-                    rows += [dict(kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=0.25, norm="l1", attack="push",
+                    rows += [dict(group="faithful", kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=0.25, norm="l1", attack="push",
                                   direction=direction, episodes=episodes, episode=i, return_scaled=value + seed)
                              for i in range(count)]
-            rows += [dict(kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=0.25, norm="l1", attack="mas",
+            rows += [dict(group="faithful", kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=0.25, norm="l1", attack="mas",
                           direction=-1, episodes="test", episode=i, return_scaled=0.5) for i in range(4)]
-            rows += [dict(kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=np.nan, norm="l1", attack="none",
+            rows += [dict(group="faithful", kind=kind, seed=seed, snapshot="best-in-mas-l1", budget=np.nan, norm="l1", attack="none",
                           direction=-1, episodes="test", episode=i, return_scaled=2.0 + seed) for i in range(4)]
-    return pd.DataFrame(rows)[faithful_pushes.COLUMNS]
+    return pd.DataFrame(rows)[snapshot_pushes.COLUMNS]
 
 
 def test_the_worst_push_is_chosen_on_the_selection_episodes_and_reported_on_the_test_ones():
-    _, seeds = faithful_pushes.tables(_episodes(worst_on_selection=3, worst_on_test=5))
+    _, seeds = snapshot_pushes.tables(_episodes(worst_on_selection=3, worst_on_test=5))
     worst = seeds[seeds["attack"] == "worst-push"].set_index(["kind", "seed"])["mean"]
     assert (worst == [1.0, 2.0, 1.0, 2.0]).all()  # direction 3's test mean, not direction 5's -4
     unattacked = seeds[seeds["attack"] == "none"]
@@ -78,7 +94,7 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
     for page in ("faithful", "faithful-pushes"):
         assert analysis_main([page, "--results-dir", str(results), "--figures-dir", str(figures), "--size", "smoke",
                               "--rebuild-snapshot"]) == 0, page
-    episodes = pd.read_parquet(results / "faithful" / faithful_pushes.SNAPSHOT)
+    episodes = pd.read_parquet(results / "faithful" / snapshot_pushes.SNAPSHOT)
     evaluation = pd.read_parquet(results / "faithful" / "eval_episodes.parquet")
     victims = [(kind, snapshot, norm) for kind in ("nominal", "robust-l1", "robust-l2")
                for snapshot, norm in plan.faithful_push_victims(kind)]
@@ -91,7 +107,7 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
         pushed = episodes[(episodes["kind"] == kind) & (episodes["attack"] == "push") & (episodes["norm"] == norm)]
         assert set(pushed["episodes"]) == {"test", "selection"} and pushed["direction"].nunique() == PUSH_DIRECTIONS
     claims = pd.read_csv(results / "faithful" / "pushes_claims.csv")
-    assert len(claims) == 3 * 2 and set(claims["budget"]) == {float(plan.FAITHFUL_PUSH_BUDGETS[0])}
+    assert len(claims) == 3 * 2 and set(claims["budget"]) == {float(plan.EXPERIMENT_PUSH_BUDGETS[0])}
     page = (results / "faithful" / "pushes.md").read_text()
-    assert faithful_pushes.PLAN_COMMIT in page and "robust agents are robust to the threat model" in page
+    assert snapshot_pushes.PAGES["faithful-pushes"].plan_commit in page and "robust agents are robust to the threat model" in page
     assert (figures / "faithful" / "pushes-directions.png").exists()

@@ -38,7 +38,7 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False) ->
 
     A part is loaded once every one of its jobs (study.plan's released_jobs) is done (available_only:
     every agent whose jobs are, a preliminary look); refuses, naming what to run, when no part is."""
-    jobs = plan.released_jobs(Path(results_dir), size)
+    jobs = [job for job in plan.released_jobs(Path(results_dir), size) if job.part in SECTIONS]  # not its pushes' page
     agents = {}  # (part, name) -> whether every job of the agent is done
     for job in jobs:
         agents[job.part, job.name] = agents.get((job.part, job.name), True) and job.receipt.exists()
