@@ -74,9 +74,9 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs \
-        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs \
+        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
-        authors-robust-jobs authors-paper-length-jobs authors-pushes authors-pushes-jobs \
+        authors-robust-jobs authors-paper-length-jobs authors-pushes authors-pushes-jobs authors-las authors-las-jobs \
         tracking-server
 
 help: ## this list
@@ -284,7 +284,7 @@ endif
 # ABLATION_SIZE and RELEASED_SIZE, older names, are EXPERIMENT_SIZE too.
 EXPERIMENT_SIZE ?= $(or $(ABLATION_SIZE),$(RELEASED_SIZE),full)
 EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
-EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs
+EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs
 ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
 include $(foreach e,$(EXPERIMENTS),.make/rules-$(e)-$(EXPERIMENT_SIZE).mk)
 endif
@@ -377,6 +377,20 @@ $(FAITHFUL_PUSHES_OUTPUTS) &: $(FAITHFUL_PUSHES_RECEIPTS) $(FA)/eval_episodes.pa
 
 faithful-pushes: $(FAITHFUL_PUSHES_OUTPUTS) ## are claim 2's robust agents robust to the worst push? results/faithful/pushes.md
 	@echo "done: $(FA)/pushes.md"
+
+faithful-las-jobs: $(FAITHFUL_LAS_RECEIPTS) ## the faithful agents' claim-2 snapshots under LAS matched to MAS at B = 1 (resumable)
+
+FAITHFUL_LAS_OUTPUTS := $(FA)/las.md $(FA)/las.csv $(FA)/las_claims.csv $(FA)/las_episodes.parquet \
+  $(FIGURES)/faithful/las-attacks.png $(FIGURES)/faithful/las-attacks.pdf
+
+$(FAITHFUL_LAS_OUTPUTS) &: $(FAITHFUL_LAS_RECEIPTS) $(FA)/eval_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(FA)/logs
+	@echo "analysis faithful-las: log in $(FA)/logs/analysis-las.log"
+	@$(PY) -m analysis faithful-las --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(FA)/logs/analysis-las.log 2>&1 || $(call show_failure,analysis faithful-las,$(FA)/logs/analysis-las.log)
+
+faithful-las: $(FAITHFUL_LAS_OUTPUTS) ## claim 2's agents under LAS: results/faithful/las.md
+	@echo "done: $(FA)/las.md"
 endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names
@@ -440,6 +454,7 @@ authors-agent-jobs: $(RELEASED_AGENT_RECEIPTS)
 authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS)
 authors-robust-jobs: $(RELEASED_ROBUST_RECEIPTS)
 authors-paper-length-jobs: $(RELEASED_PAPER_LENGTH_RECEIPTS)
+authors-las-jobs: $(RELEASED_LAS_RECEIPTS) ## the released agent and the paper-length arm's best snapshots under LAS at 4 budgets
 authors-pushes-jobs: $(RELEASED_PUSHES_RECEIPTS) ## the released agent and the paper-length arm (final, best) under 32 fixed pushes and MAS at 4 budgets
 
 # The page shows every part whose jobs are in: it is rewritten (a few seconds) when the analysis or a
@@ -468,11 +483,23 @@ $(RELEASED_PUSHES_OUTPUTS) &: $(RELEASED_PUSHES_RECEIPTS) $(RR)/eval_episodes.pa
 	@$(PY) -m analysis released-pushes --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
 	  --rebuild-snapshot > $(RR)/logs/analysis-pushes.log 2>&1 || $(call show_failure,analysis released-pushes,$(RR)/logs/analysis-pushes.log)
 
+RELEASED_LAS_OUTPUTS := $(RR)/las.md $(RR)/las.csv $(RR)/las_claims.csv $(RR)/las_episodes.parquet \
+  $(FIGURES)/released/las-attacks.png $(FIGURES)/released/las-attacks.pdf
+
+$(RELEASED_LAS_OUTPUTS) &: $(RELEASED_LAS_RECEIPTS) $(RR)/eval_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(RR)/logs
+	@echo "analysis released-las: log in $(RR)/logs/analysis-las.log"
+	@$(PY) -m analysis released-las --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(RR)/logs/analysis-las.log 2>&1 || $(call show_failure,analysis released-las,$(RR)/logs/analysis-las.log)
+
+authors-las: $(RELEASED_LAS_OUTPUTS) ## the released agent and the paper-length arm's best snapshots under LAS: results/released/las.md
+	@echo "done: $(RR)/las.md"
+
 authors-pushes: $(RELEASED_PUSHES_OUTPUTS) ## is the released agent fragile to a push, do the paper-length arm's robust agents keep their lean? results/released/pushes.md
 	@echo "done: $(RR)/pushes.md"
 
 # A page's outputs are written atomically by the analysis, and a refusal leaves them as they were:
 # make never deletes them on an error (a grouped target's other files would go, committed or not).
 .PRECIOUS: $(TABLES) $(FIGURE_FILES) $(SNAPSHOT) $(SWEEP_OUTPUTS) $(PUSHES_OUTPUTS) $(LEARNED_OUTPUTS) $(LAS_OUTPUTS) \
-  $(ABLATION_OUTPUTS) $(FAST_PATH_OUTPUTS) $(FAITHFUL_OUTPUTS) $(FAITHFUL_PUSHES_OUTPUTS) $(RELEASED_OUTPUTS) \
-  $(RELEASED_PUSHES_OUTPUTS)
+  $(ABLATION_OUTPUTS) $(FAST_PATH_OUTPUTS) $(FAITHFUL_OUTPUTS) $(FAITHFUL_PUSHES_OUTPUTS) $(FAITHFUL_LAS_OUTPUTS) \
+  $(RELEASED_OUTPUTS) $(RELEASED_PUSHES_OUTPUTS) $(RELEASED_LAS_OUTPUTS)

@@ -34,6 +34,10 @@ without writing anything. Reruns on the same runs give byte-identical files.
                (claim 2's agents under the fixed pushes)
   released-pushes the same under results/released/ and <figures>/released/ (the released agent and the
                paper-length arm under the fixed pushes)
+  faithful-las results/faithful/las.{md,csv}, las_claims.csv, las_episodes.parquet,
+               <figures>/faithful/las-attacks.{png,pdf} (claim 2's agents under LAS)
+  released-las the same under results/released/ and <figures>/released/ (the released agent and the
+               paper-length arm's best snapshots under LAS)
 """
 
 from __future__ import annotations
@@ -138,7 +142,10 @@ def make_parser() -> argparse.ArgumentParser:
                          ("faithful-pushes", "claim 2's agents under the fixed pushes: robust to the worst push of the "
                           "ball? (docs/method.md, section 13)"),
                          ("released-pushes", "the authors' released agent and the paper-length arm under the fixed "
-                          "pushes (docs/method.md, section 13)")):
+                          "pushes (docs/method.md, section 13)"),
+                         ("faithful-las", "claim 2's agents under LAS matched to MAS (docs/method.md, section 14)"),
+                         ("released-las", "the authors' released agent and the paper-length arm's best snapshots under "
+                          "LAS (docs/method.md, section 14)")):
         sub = commands.add_parser(name, help=helped)
         sub.add_argument("--size", default="full", choices=("full", "smoke"), help=f"the {name} experiment's size (default: full)")
         _common(sub, profile=False, rebuild="rebuild the snapshot from the store", available=name)
@@ -217,26 +224,32 @@ def run_faithful(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     return [path] + write_products(products, root, Path(figures_dir) / root.relative_to(results_dir))
 
 
-def run_snapshot_pushes(command: str):
-    """The page runner of an experiment's agents under the pushes (analysis.snapshot_pushes.PAGES[command]): from
-    its snapshot (built from the store when missing or asked for); available: the jobs done so far, apart under
-    partial/<command>/."""
-    from analysis import snapshot_pushes
+def run_snapshot_page(module: str, command: str):
+    """The page runner of an experiment's agents under an attack at their snapshots (analysis.snapshot_pushes,
+    analysis.snapshot_las: the module's PAGES[command]): from its snapshot (built from the store when missing or
+    asked for); available: the jobs done so far, apart under partial/<command>/."""
+    import importlib
 
-    page = snapshot_pushes.PAGES[command]
+    page_module = importlib.import_module(f"analysis.{module}")
+    page = page_module.PAGES[command]
 
     def run(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
         apart = Path("partial") / command if available else Path(page.experiment)
         root = Path(results_dir) / apart
-        path = root / snapshot_pushes.SNAPSHOT
+        path = root / page_module.SNAPSHOT
         if available or rebuild or not path.exists():
-            loader.write_parquet_atomic(snapshot_pushes.load(page, results_dir, size, available_only=available), path)
+            loader.write_parquet_atomic(page_module.load(page, results_dir, size, available_only=available), path)
         preliminary = f"the jobs done so far (`python -m analysis {command} --available`)" if available else ""
-        products = snapshot_pushes.outputs(page, pd.read_parquet(path), (Path("paper_figures") / apart).as_posix(),
-                                           preliminary)
+        products = page_module.outputs(page, pd.read_parquet(path), (Path("paper_figures") / apart).as_posix(),
+                                       preliminary)
         return [path] + write_products(products, root, Path(figures_dir) / apart)
 
     return run
+
+
+SNAPSHOT_PAGES = {"faithful-pushes": "snapshot_pushes", "released-pushes": "snapshot_pushes",
+                  "faithful-las": "snapshot_las", "released-las": "snapshot_las"}
+"""the pages of an experiment's agents under an attack at their snapshots, and the module of each"""
 
 
 def run_released(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
@@ -592,8 +605,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(path)
             return 0
         experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,
-                            "ablation": run_ablation, "faithful-pushes": run_snapshot_pushes("faithful-pushes"),
-                            "released-pushes": run_snapshot_pushes("released-pushes")}
+                            "ablation": run_ablation,
+                            **{name: run_snapshot_page(module, name) for name, module in SNAPSHOT_PAGES.items()}}
         if args.command in experiment_pages:
             for path in experiment_pages[args.command](args.results_dir, args.figures_dir, args.size,
                                                        args.rebuild_snapshot, args.available):

@@ -14,6 +14,7 @@ pure over its table.
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,56 +67,79 @@ COLUMNS = ["group", "kind", "seed", "snapshot", "budget", "norm", "attack", "dir
            "return_scaled"]
 
 
-def _argument(job, flag: str, default: str = "") -> str:
+def argument(job, flag: str, default: str = "") -> str:
+    """The value of `flag` in a job's argv (`default` where it is absent)."""
     argv = list(job.argv)
     return argv[argv.index(flag) + 1] if flag in argv else default
 
 
-def _group(page: Page, job, snapshot: str) -> str:
+def group_name(page: Page, job, snapshot: str) -> str:
+    """The group of a job's agent on a page: its arm (the experiment's name for an agent of no arm), and its
+    snapshot where the page groups by it."""
     arm = parse_agent_name(job.name)[0] or page.experiment
     return f"{arm}, {snapshot}" if page.group_by_snapshot else arm
+
+
+def done_jobs(page: Page, stage: str, results_dir: Path, size: str, available_only: bool) -> tuple[list, list]:
+    """(every job of the page's experiment, its jobs of `stage` whose receipts exist); refuses unless every one
+    of that stage is done (available_only: unless one is)."""
+    jobs = plan.EXPERIMENTS[page.experiment](Path(results_dir), size)
+    staged = [job for job in jobs if job.stage == stage]
+    done = [job for job in staged if job.receipt.exists()]
+    if not done or (len(done) < len(staged) and not available_only):
+        raise MissingRunsError(f"{len(done)} of the {len(staged)} {stage} jobs of experiment {page.experiment!r} are "
+                               f"done; run `make {page.make_jobs}` first (or look at those with --available)")
+    return jobs, done
+
+
+def agent_columns(page: Page, job, snapshot: str) -> dict:
+    """group, kind, seed and snapshot of a job's agent."""
+    _, kind, seed = parse_agent_name(job.name)
+    return dict(group=group_name(page, job, snapshot), kind=kind, seed=seed, snapshot=snapshot)
+
+
+def job_norms(job) -> list[str]:
+    """The balls of a job's attacked environments."""
+    environments = job.argv[job.argv.index("--environments") + 1:job.argv.index("--episodes")]
+    return sorted({Environment.parse(environment).norm for environment in environments} - {""})
+
+
+def snapshot_evaluations(jobs: list, done: list, results_dir: Path, cells) -> Iterator[tuple[object, str, str, pd.DataFrame]]:
+    """(an attack job, its snapshot, cell, episodes) of the experiment's own evaluation of each attacked agent at
+    the same snapshot (the same test episodes), once per agent and snapshot, for the cells `cells(job)` names;
+    refuses where that evaluation is missing."""
+    evaluations = {(argument(job, "--train-receipt"), argument(job, "--snapshot", "final")): job
+                   for job in jobs if job.stage == "evaluate"}
+    victims = {(str(job.needs), argument(job, "--snapshot", "final")): job for job in done}
+    store = tracking.client(results_dir)
+    with tempfile.TemporaryDirectory() as tmp:
+        for (train_receipt, snapshot), job in sorted(victims.items()):
+            evaluation = evaluations[(train_receipt, snapshot)]
+            if not evaluation.receipt.exists():
+                raise MissingRunsError(f"{evaluation.receipt} is missing: the evaluation of {job.name} at {snapshot} "
+                                       "that its attacks are read beside; run it first")
+            for _, cell, frame in evaluation_episodes(store, evaluation, tmp, cells=tuple(cells(job))):
+                yield job, snapshot, cell, frame
 
 
 def load(page: Page, results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
     """Every episode of the page's pushes jobs and of their snapshots' unattacked evaluations, read from the
     store through the receipts: COLUMNS, attack 'push', 'mas' or 'none' (budget NaN), direction -1 where it is
     not a push. Refuses unless every job is done (available_only: those that are)."""
-    jobs = plan.EXPERIMENTS[page.experiment](Path(results_dir), size)
-    pushed = [job for job in jobs if job.stage == "pushes"]
-    done = [job for job in pushed if job.receipt.exists()]
-    if not done or (len(done) < len(pushed) and not available_only):
-        raise MissingRunsError(f"{len(done)} of the {len(pushed)} pushes jobs of experiment {page.experiment!r} are "
-                               f"done; run `make {page.make_jobs}` first (or look at those with --available)")
-
-    def agent(job, snapshot: str) -> dict:
-        _, kind, seed = parse_agent_name(job.name)
-        return dict(group=_group(page, job, snapshot), kind=kind, seed=seed, snapshot=snapshot)
+    jobs, done = done_jobs(page, "pushes", results_dir, size, available_only)
 
     def columns(job, receipt: dict, cell: str) -> dict:
         environment, episodes = pushes.test_or_selection(job, cell)
-        return dict(**agent(job, receipt.get("snapshot", "final")), budget=float(receipt["budget"]),
+        return dict(**agent_columns(page, job, receipt.get("snapshot", "final")), budget=float(receipt["budget"]),
                     norm=environment.norm, attack=environment.attack,
                     direction=environment.index if environment.attack == "push" else -1, episodes=episodes)
 
     frames = [cells_episodes(results_dir, done, columns)]
-    # a snapshot's unattacked cell: the experiment's evaluation of the same training run and snapshot
-    evaluations = {(_argument(job, "--train-receipt"), _argument(job, "--snapshot", "final")): job
-                   for job in jobs if job.stage == "evaluate"}
-    store = tracking.client(results_dir)
-    with tempfile.TemporaryDirectory() as tmp:
-        victims = {(str(job.needs), _argument(job, "--snapshot", "final")): job for job in done}
-        for (train_receipt, snapshot), job in sorted(victims.items()):
-            evaluation = evaluations[(train_receipt, snapshot)]
-            if not evaluation.receipt.exists():
-                raise MissingRunsError(f"{evaluation.receipt} is missing: the unattacked cell of {job.name} at "
-                                       f"{snapshot}; run its evaluation first")
-            norms = sorted({Environment.parse(environment).norm for environment in
-                            job.argv[job.argv.index("--environments") + 1:job.argv.index("--episodes")]})
-            for _, _, frame in evaluation_episodes(store, evaluation, tmp, cells=("nominal",)):
-                for norm in norms:  # the unattacked point beside each ball the agent is pushed in
-                    frames.append(frame[["episode", "return_scaled"]].assign(
-                        **agent(job, snapshot), budget=float("nan"), norm=norm, attack="none", direction=-1,
-                        episodes="test"))
+    for job, snapshot, _, frame in snapshot_evaluations(jobs, done, results_dir, lambda job: ("nominal",)):
+        for norm in job_norms(job):  # the unattacked point beside each ball the agent is pushed in
+            frames.append(frame[["episode", "return_scaled"]].assign(
+                **agent_columns(page, job, snapshot), budget=float("nan"), norm=norm, attack="none", direction=-1,
+                episodes="test"))
     frame = pd.concat(frames, ignore_index=True)[COLUMNS]
     return frame.sort_values(["group", "kind", "seed", "norm", "attack", "budget", "direction", "episodes", "episode"],
                              kind="stable").reset_index(drop=True)

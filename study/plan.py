@@ -75,7 +75,8 @@ class Job:
     part: str = ""
     """the part of an experiment the job belongs to, where its parts are make targets of their own (the
     released experiment's agent, calibration, robust and paper-length: `make authors-<part>`; the faithful
-    arm's trainings with their evaluations, `arm`, and its agents under the pushes, `pushes`)"""
+    arm's trainings with their evaluations, `arm`; an experiment's agents under the pushes, `pushes`, and under
+    LAS, `las`)"""
 
 
 def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flags: str = "",
@@ -138,8 +139,9 @@ def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
             jobs.append(Job(spec.name, spec.kind, "evaluate", released.PROFILE, Path(eval_receipt),
                             log(spec.name, label), argv, needs=Path(spec.train_receipt), part=spec.part))
     trains = {job.name: job for job in jobs if job.stage == "train"}
-    victims = [(trains[name], snapshot, ATTACK_NORMS) for name, snapshot in released.push_victims(str(results_dir), size)]
-    return jobs + snapshot_pushes_jobs(released.PROFILE, root, victims, size)
+    victim = lambda names: [(trains[name], snapshot, ATTACK_NORMS) for name, snapshot in names]  # noqa: E731
+    return (jobs + snapshot_pushes_jobs(released.PROFILE, root, victim(released.push_victims(str(results_dir), size)), size)
+            + snapshot_las_jobs(released.PROFILE, root, victim(released.las_victims(str(results_dir), size)), size=size))
 
 
 def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:
@@ -326,9 +328,33 @@ def snapshot_pushes_jobs(profile: str, root: Path, victims: list[tuple[Job, str,
     return jobs
 
 
-def faithful_push_victims(kind: str) -> tuple[tuple[str, str], ...]:
-    """(snapshot, norm) of an agent of the faithful arm under the pushes: the snapshot claim 2's primary rule
-    (`matched`) judges in each ball the agent is compared in, under that ball's pushes."""
+def snapshot_las_jobs(profile: str, root: Path, victims: list[tuple[Job, str, tuple[str, ...]]],
+                      budgets: tuple[str, ...] = LAS_BUDGETS, size: str = "full") -> list[Job]:
+    """Part `las` of an experiment: each victim (its training job, the snapshot, the norms) in the environments
+    of las_environments of its norms at each of `budgets` (the first at smoke size), on the test episodes;
+    budget by budget (docs/method.md, section 14)."""
+    jobs = []
+    for budget in budgets[:1] if size == "smoke" else budgets:
+        for train, snapshot, norms in victims:
+            environments = [e for e in las_environments(budget) if Environment.parse(e).norm in norms]
+            argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--stage", "las",
+                    "--snapshot", snapshot, "--attack.budget", budget, "--environments", *environments,
+                    "--episodes", str(job_eval_episodes(profile, size)))
+            cell = sweep_cell(train.name, budget)
+            job = cell if snapshot == "final" else snapshot_job(cell, snapshot)
+            jobs.append(Job(train.name, train.kind, "las", profile, Path(receipt(str(root.parent), profile, "las", job)),
+                            root / "logs" / "las" / f"{job.replace('/', '-')}.log", argv, needs=train.receipt,
+                            seed=train.seed, budget=budget, part="las"))
+    return jobs
+
+
+FAITHFUL_LAS_BUDGETS = LAS_BUDGETS[:1]
+"""the faithful agents under LAS at the study's budget only, budget-matched to MAS (docs/method.md, section 14)"""
+
+
+def faithful_victims(kind: str) -> tuple[tuple[str, str], ...]:
+    """(snapshot, norm) of an agent of the faithful arm under the pushes and LAS: the snapshot claim 2's primary
+    rule (`matched`) judges in each ball the agent is compared in, under that ball's attacks."""
     norms = ATTACK_NORMS if kind == "nominal" else (kind.removeprefix("robust-"),)
     return tuple((f"best-in-{Environment('mas', norm).name}", norm) for norm in norms)
 
@@ -336,8 +362,8 @@ def faithful_push_victims(kind: str) -> tuple[tuple[str, str], ...]:
 def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     """3 kinds x the profile's seeds of the fitted authors' recipe for 15,000 episodes, scored every 50
     updates, each picked snapshot evaluated in the study's 7 environments; seed by seed (part `arm`).
-    Then the snapshots of faithful_push_victims under the 16 pushes of their norm and MAS (part `pushes`,
-    snapshot_pushes_jobs)."""
+    Then the snapshots of faithful_victims under the 16 pushes of their norm and MAS (part `pushes`,
+    snapshot_pushes_jobs) and under LAS (part `las`, snapshot_las_jobs)."""
     if size not in released.SIZES:
         raise SystemExit(f"unknown size {size!r}; known: {', '.join(released.SIZES)}")
     profile = get_profile(FAITHFUL)
@@ -361,8 +387,9 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
                 jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
                                 root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt, seed=seed, part="arm"))
     victims = [(train, snapshot, (norm,)) for train in jobs if train.stage == "train"
-               for snapshot, norm in faithful_push_victims(train.kind)]
-    return jobs + snapshot_pushes_jobs(FAITHFUL, root, victims, size)
+               for snapshot, norm in faithful_victims(train.kind)]
+    return (jobs + snapshot_pushes_jobs(FAITHFUL, root, victims, size)
+            + snapshot_las_jobs(FAITHFUL, root, victims, FAITHFUL_LAS_BUDGETS, size))
 
 
 EXPERIMENTS = {"ablation": ablation_jobs, FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs,

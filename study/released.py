@@ -196,6 +196,12 @@ def push_victims(results: str = "results", size: str = "full") -> list[tuple[str
     return [(RELEASED_JOB, "final"), *((name, snapshot) for snapshot in ("final", "best") for name in arm)]
 
 
+def las_victims(results: str = "results", size: str = "full") -> list[tuple[str, str]]:
+    """(agent, snapshot) of the released experiment under LAS (docs/method.md, section 14): the released
+    agent, then the paper-length arm's agents at their best snapshots."""
+    return [victim for victim in push_victims(results, size) if victim[0] == RELEASED_JOB or victim[1] == "best"]
+
+
 def job_specs(results: str = "results", size: str = "full") -> list[JobSpec]:
     """The experiment's training jobs with their evaluations, calibration first."""
     if size not in SIZES:

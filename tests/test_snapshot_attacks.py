@@ -1,8 +1,8 @@
-"""An experiment's agents under the fixed pushes (docs/method.md, section 13): each faithful agent pushed
-at the snapshot claim 2 judges in that ball, the released agent and the paper-length arm at their final
-and best snapshots, the worst push chosen on the selection episodes, the unattacked cell the same
-snapshot's evaluation; and the faithful experiment end to end at smoke size, trainings, evaluations,
-pushes and both pages, from a real store."""
+"""An experiment's agents under the fixed pushes and LAS (docs/method.md, sections 13 and 14): each faithful
+agent attacked at the snapshot claim 2 judges in that ball, the released agent and the paper-length arm at
+their final and best snapshots, the worst push chosen on the selection episodes, the unattacked and MAS
+cells the same snapshot's evaluation; and the faithful experiment end to end at smoke size, trainings,
+evaluations, pushes, LAS and its three pages, from a real store."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis import snapshot_pushes
+from analysis import snapshot_las, snapshot_pushes
 from analysis.cli import main as analysis_main
 from study import plan, released
 from study.cli import main
@@ -54,6 +54,25 @@ def test_the_released_agent_and_the_paper_length_arm_are_pushed_at_their_final_a
         assert list(environments[:2]) == ["mas-l1", "mas-l2"] and len(environments) == 2 + 2 * PUSH_DIRECTIONS
 
 
+def test_las_reads_the_released_best_snapshots_at_every_budget_and_the_faithful_ones_matched_at_one():
+    faithful = [job for job in plan.faithful_jobs(Path("R")) if job.stage == "las"]
+    assert len(faithful) == 40 and {job.budget for job in faithful} == {"1"} and {job.part for job in faithful} == {"las"}
+    for job in faithful:
+        snapshot = job.argv[job.argv.index("--snapshot") + 1]
+        norm = snapshot.removeprefix("best-in-mas-")
+        assert job.argv[job.argv.index("--environments") + 1:job.argv.index("--episodes")] == (
+            f"las-h5-matched-{norm}", f"las-h10-matched-{norm}")
+    jobs = plan.released_jobs(Path("R"))
+    released_las = [job for job in jobs if job.stage == "las"]
+    victims = {(job.name, job.argv[job.argv.index("--snapshot") + 1]) for job in released_las}
+    assert victims == set(released.las_victims("R")) and len(victims) == 10
+    assert {job.budget for job in released_las} == set(plan.LAS_BUDGETS) and len(released_las) == 10 * len(plan.LAS_BUDGETS)
+    evaluated = {(job.argv[job.argv.index("--train-receipt") + 1],
+                  job.argv[job.argv.index("--snapshot") + 1] if "--snapshot" in job.argv else "final")
+                 for job in jobs if job.stage == "evaluate"}
+    assert all((str(job.needs), job.argv[job.argv.index("--snapshot") + 1]) in evaluated for job in released_las)
+
+
 def _episodes(worst_on_selection: int, worst_on_test: int) -> pd.DataFrame:
     """Two nominal and two robust-l1 agents at B 0.25, l1: every push returns 1, except the two named."""
     rows = []
@@ -91,13 +110,13 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
         for job in ready:
             assert main([*job.argv, DIRTY_OK, "--results-dir", str(results), "--no-progress"]) == 0, job.receipt
             pending.remove(job)
-    for page in ("faithful", "faithful-pushes"):
+    for page in ("faithful", "faithful-pushes", "faithful-las"):
         assert analysis_main([page, "--results-dir", str(results), "--figures-dir", str(figures), "--size", "smoke",
                               "--rebuild-snapshot"]) == 0, page
     episodes = pd.read_parquet(results / "faithful" / snapshot_pushes.SNAPSHOT)
     evaluation = pd.read_parquet(results / "faithful" / "eval_episodes.parquet")
     victims = [(kind, snapshot, norm) for kind in ("nominal", "robust-l1", "robust-l2")
-               for snapshot, norm in plan.faithful_push_victims(kind)]
+               for snapshot, norm in plan.faithful_victims(kind)]
     for kind, snapshot, norm in victims:  # the unattacked cell is the same snapshot's evaluation, episode for episode
         none = episodes[(episodes["kind"] == kind) & (episodes["attack"] == "none") & (episodes["norm"] == norm)]
         same = evaluation[(evaluation["kind"] == kind) & (evaluation["snapshot"] == snapshot)
@@ -111,3 +130,14 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
     page = (results / "faithful" / "pushes.md").read_text()
     assert snapshot_pushes.PAGES["faithful-pushes"].plan_commit in page and "robust agents are robust to the threat model" in page
     assert (figures / "faithful" / "pushes-directions.png").exists()
+    attacked = pd.read_parquet(results / "faithful" / snapshot_las.SNAPSHOT)
+    for kind, snapshot, norm in victims:  # unattacked and MAS beside LAS: the same snapshot's evaluation
+        for environment in ("nominal", f"mas-{norm}"):
+            cell = attacked[(attacked["kind"] == kind) & (attacked["norm"] == norm) & (attacked["environment"] == environment)]
+            same = evaluation[(evaluation["kind"] == kind) & (evaluation["snapshot"] == snapshot)
+                              & (evaluation["environment"] == environment)]
+            assert set(cell["source"]) == {"evaluation"} and cell["return_scaled"].tolist() == same["return_scaled"].tolist()
+    las_claims = pd.read_csv(results / "faithful" / "las_claims.csv")
+    assert set(las_claims["setting"]) == {"LAS H=5 matched to B=1", "LAS H=10 matched to B=1"}
+    assert las_claims["primary"].sum() == 3 * 2  # matched at H = 10: three claims, two norms
+    assert snapshot_las.PLAN_COMMIT in (results / "faithful" / "las.md").read_text()
