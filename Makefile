@@ -74,9 +74,9 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs \
-        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs \
+        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
-        authors-robust-jobs authors-paper-length-jobs authors-pushes authors-pushes-jobs authors-las authors-las-jobs \
+        authors-robust-jobs authors-paper-length-jobs authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned-jobs \
         tracking-server
 
 help: ## this list
@@ -284,7 +284,7 @@ endif
 # ABLATION_SIZE and RELEASED_SIZE, older names, are EXPERIMENT_SIZE too.
 EXPERIMENT_SIZE ?= $(or $(ABLATION_SIZE),$(RELEASED_SIZE),full)
 EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
-EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs
+EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned-jobs
 ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
 include $(foreach e,$(EXPERIMENTS),.make/rules-$(e)-$(EXPERIMENT_SIZE).mk)
 endif
@@ -391,6 +391,8 @@ $(FAITHFUL_LAS_OUTPUTS) &: $(FAITHFUL_LAS_RECEIPTS) $(FA)/eval_episodes.parquet 
 
 faithful-las: $(FAITHFUL_LAS_OUTPUTS) ## claim 2's agents under LAS: results/faithful/las.md
 	@echo "done: $(FA)/las.md"
+
+faithful-learned-jobs: $(FAITHFUL_LEARNED_RECEIPTS) ## learned adversaries against the faithful agents' claim-2 snapshots, B = 0.25, 3 seeds (hours; resumable)
 endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names
@@ -454,6 +456,7 @@ authors-agent-jobs: $(RELEASED_AGENT_RECEIPTS)
 authors-calibration-jobs: $(RELEASED_CALIBRATION_RECEIPTS)
 authors-robust-jobs: $(RELEASED_ROBUST_RECEIPTS)
 authors-paper-length-jobs: $(RELEASED_PAPER_LENGTH_RECEIPTS)
+authors-learned-jobs: $(RELEASED_LEARNED_RECEIPTS) ## learned adversaries against the released agent and the paper-length arm (final, best), B = 0.25
 authors-las-jobs: $(RELEASED_LAS_RECEIPTS) ## the released agent and the paper-length arm's best snapshots under LAS at 4 budgets
 authors-pushes-jobs: $(RELEASED_PUSHES_RECEIPTS) ## the released agent and the paper-length arm (final, best) under 32 fixed pushes and MAS at 4 budgets
 

@@ -45,17 +45,25 @@ def adversary_job(config: AdversaryConfig, results_dir: Path, *, eval_episodes: 
     this config), evaluate its victim under it, and return the evaluation's receipt (the job's target)."""
     victim = victim_run(config, results_dir)
     job = receipts.adversary_cell(victim.info.run_name, config.budget, config.norm, config.seed)
-    trained = receipts.receipt_path(results_dir, config.profile, STAGE, job)
+    trained = receipts.receipt_path(results_dir, config.profile, STAGE, adversary_job_name(victim.info.run_name, config))
     adversary = _finished_adversary(trained, config, results_dir) or train_job(config, victim, results_dir, progress, command)
     attack = AttackConfig(budget=config.budget)
-    cells = [EvalConfig(environment=config.environment, episodes=eval_episodes, attack=attack),
+    snapshot = config.victim_snapshot  # the evaluation's receipt name ends in it, as the adversary's does
+    cells = [EvalConfig(environment=config.environment, episodes=eval_episodes, attack=attack, snapshot=snapshot),
              EvalConfig(environment=config.environment, episodes=selection_episodes, env_seed=SELECT_ENV_SEED,
-                        attack=attack)]
+                        attack=attack, snapshot=snapshot)]
     evaluation, = run_evaluation(EvaluationJob(config.profile, tuple(cells), "learned", run_id=victim.info.run_id,
                                                receipt_name=job,
                                                receipt_fields=(("adversary_run_id", adversary["run_id"]),)),
                                  results_dir, progress, command)
     return evaluation
+
+
+def adversary_job_name(victim: str, config: AdversaryConfig) -> str:
+    """The job name of an adversary (its receipt's, under receipts/adversary/): the victim's adversary cell, then
+    its snapshot where it is not the final one (`nominal-seed0/b0.25-l1-a0/best-in-mas-l1`)."""
+    cell = receipts.adversary_cell(victim, config.budget, config.norm, config.seed)
+    return cell if config.victim_snapshot == "final" else receipts.snapshot_job(cell, config.victim_snapshot)
 
 
 def _finished_adversary(path: Path, config: AdversaryConfig, results_dir: Path) -> dict | None:
@@ -83,11 +91,11 @@ def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool
         tracked_run.TAG_AGENT: victim_tags[tracked_run.TAG_AGENT], tracked_run.TAG_SEED: victim_tags[tracked_run.TAG_SEED],
         tracked_run.TAG_TRAINING_RUN: victim.info.run_id, tracked_run.TAG_PARENT: victim.info.run_id,
         tracked_run.TAG_ENVIRONMENT: config.environment, tracked_run.TAG_EVAL_BUDGET: str(float(config.budget)),
-        "study.adversary_seed": str(config.seed),
+        "study.adversary_seed": str(config.seed), tracked_run.TAG_SNAPSHOT: config.victim_snapshot,
     })
-    earlier = tracking.finished_runs(config.profile, STAGE, results_dir, training_run_id=victim.info.run_id,
-                                     environment=config.environment, eval_budget=str(float(config.budget)))
-    name = f"{victim_name}/{config.run_name}"
+    earlier = trained_agent.adversaries_of(config.profile, victim.info.run_id, config.environment, config.budget,
+                                           config.victim_snapshot, results_dir)
+    name = f"{victim_name}/{config.run_name}" + ("" if config.victim_snapshot == "final" else f"-{config.victim_snapshot}")
     with tracked_run.TrackedRun(store, experiment_id, name, tags) as run:
         tracked_run.supersede(store, earlier, run.run_id)  # left by an earlier attempt of this job
         tracked_run.log_config(run, config)
@@ -98,7 +106,8 @@ def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool
                               "attack_delta_norm": e.attack_delta_norm} for e in new], [e.episode for e in new])
             bar.update([e.victim_return for e in new], env_steps)
 
-        result = train_adversary(config, trained_agent.load_agent(victim.info.run_id, results_dir), on_episodes)
+        victim_agent = trained_agent.load_agent(victim.info.run_id, results_dir, config.victim_snapshot)
+        result = train_adversary(config, victim_agent, on_episodes)
         bar.close()
         run.log_metrics([{f"update_{k}": v for k, v in u.items() if k != "update"} for u in result.updates],
                         [u["update"] for u in result.updates])
@@ -113,13 +122,14 @@ def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool
 
     receipt = {
         "run_id": run.run_id, "run_name": name, "stage": STAGE, "profile": config.profile,
-        "victim_run_id": victim.info.run_id, "victim": victim_name, "environment": config.environment,
+        "victim_run_id": victim.info.run_id, "victim": victim_name, "victim_snapshot": config.victim_snapshot,
+        "environment": config.environment,
         "norm": config.norm, "budget": config.budget, "seed": config.seed, "git_commit": tracked_run.git_commit(),
         "config_hash": config_hash(config), "env_steps": result.env_steps, "episodes": len(result.episodes),
         "seconds": round(result.seconds, 1), "final_victim_return": round(final_mean, 3) if recent else None,
     }
-    write_json_atomic(receipts.receipt_path(results_dir, config.profile, STAGE,
-                                            receipts.adversary_cell(victim_name, config.budget, config.norm, config.seed)), receipt)
+    write_json_atomic(receipts.receipt_path(results_dir, config.profile, STAGE, adversary_job_name(victim_name, config)),
+                      receipt)
     print(f"{name}: {result.env_steps:,} steps in {result.seconds:.0f} s "
           f"({result.env_steps / result.seconds:,.0f} steps/s), last-{RECENT} victim return {final_mean:.1f}",
           flush=True)

@@ -311,7 +311,9 @@ class AdversaryConfig:
     is mapped into the ball by study.adversary.to_ball) on the fast update path (ADVERSARY_RECIPE)."""
 
     victim_run_id: str = ""
-    """run id of the FINISHED training run whose agent (final weights) the adversary attacks"""
+    """run id of the FINISHED training run whose agent the adversary attacks"""
+    victim_snapshot: str = "final"
+    """which weights of that run it attacks, as EvalConfig.snapshot names them: 'final', 'best' or 'best-in-<environment>'"""
     norm: str = "l1"
     """the ball the perturbation stays in: l1 or l2"""
     budget: float = 0.5
@@ -333,6 +335,7 @@ class AdversaryConfig:
         _require_positive("env_steps", self.env_steps)
         if not 0 <= self.seed < ADVERSARY_SEEDS:
             raise ConfigError(f"seed must be in 0 .. {ADVERSARY_SEEDS - 1} (study.config.ADVERSARY_SEEDS), got {self.seed!r}")
+        _require_snapshot("victim_snapshot", self.victim_snapshot)
         get_profile(self.profile)
 
     @property
@@ -507,12 +510,17 @@ def _validate_eval_config(config: EvalConfig) -> None:
     _require_non_negative("policy_seed", config.policy_seed)
     _require_choice("las_rollout", config.las_rollout, LAS_ROLLOUTS)
     _require_choice("las_virtual_start", config.las_virtual_start, LAS_VIRTUAL_STARTS)
-    if config.snapshot.startswith(BEST_IN):
-        if config.snapshot.removeprefix(BEST_IN) not in KNOWN_ENVIRONMENTS:
-            raise ConfigError(f"snapshot {config.snapshot!r}: {config.snapshot.removeprefix(BEST_IN)!r} is not an environment")
-    else:
-        _require_choice("snapshot", config.snapshot, SNAPSHOTS)
+    _require_snapshot("snapshot", config.snapshot)
     _validate_attack(config.attack)
+
+
+def _require_snapshot(name: str, snapshot: str) -> None:
+    """A snapshot's name: one of SNAPSHOTS or `best-in-<environment>` (BEST_IN)."""
+    if snapshot.startswith(BEST_IN):
+        if snapshot.removeprefix(BEST_IN) not in KNOWN_ENVIRONMENTS:
+            raise ConfigError(f"{name} {snapshot!r}: {snapshot.removeprefix(BEST_IN)!r} is not an environment")
+    else:
+        _require_choice(name, snapshot, SNAPSHOTS)
 
 
 def _validate_run_config(config: RunConfig) -> None:

@@ -223,7 +223,7 @@ def run_evaluation(job: EvaluationJob, results_dir: Path, progress: bool = True,
             adversary = None
             if config.environment in LEARNED_ENVIRONMENTS:  # the adversary trained against this very agent
                 adversary_run = trained_agent.find_adversary(job.profile, training_run_id, config.environment,
-                                                             config.attack.budget, results_dir)
+                                                             config.attack.budget, results_dir, job.snapshot)
                 adversary = trained_agent.load_adversary(adversary_run.info.run_id, results_dir)
                 tags[tracked_run.TAG_ADVERSARY_RUN] = adversary_run.info.run_id
             start = time.perf_counter()

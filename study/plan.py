@@ -75,8 +75,8 @@ class Job:
     part: str = ""
     """the part of an experiment the job belongs to, where its parts are make targets of their own (the
     released experiment's agent, calibration, robust and paper-length: `make authors-<part>`; the faithful
-    arm's trainings with their evaluations, `arm`; an experiment's agents under the pushes, `pushes`, and under
-    LAS, `las`)"""
+    arm's trainings with their evaluations, `arm`; an experiment's agents under the pushes, `pushes`, under LAS,
+    `las`, and under learned adversaries, `learned`)"""
 
 
 def study_jobs(profile: str, results_dir: Path, train_flags: str = "", eval_flags: str = "",
@@ -140,8 +140,10 @@ def released_jobs(results_dir: Path, size: str = "full") -> list[Job]:
                             log(spec.name, label), argv, needs=Path(spec.train_receipt), part=spec.part))
     trains = {job.name: job for job in jobs if job.stage == "train"}
     victim = lambda names: [(trains[name], snapshot, ATTACK_NORMS) for name, snapshot in names]  # noqa: E731
-    return (jobs + snapshot_pushes_jobs(released.PROFILE, root, victim(released.push_victims(str(results_dir), size)), size)
-            + snapshot_las_jobs(released.PROFILE, root, victim(released.las_victims(str(results_dir), size)), size=size))
+    pushed = victim(released.push_victims(str(results_dir), size))
+    return (jobs + snapshot_pushes_jobs(released.PROFILE, root, pushed, size)
+            + snapshot_las_jobs(released.PROFILE, root, victim(released.las_victims(str(results_dir), size)), size=size)
+            + snapshot_learned_jobs(released.PROFILE, root, pushed, size))
 
 
 def sweep_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:
@@ -348,6 +350,34 @@ def snapshot_las_jobs(profile: str, root: Path, victims: list[tuple[Job, str, tu
     return jobs
 
 
+SNAPSHOT_LEARNED_CELLS = (("0.25", (0, 1, 2)),)
+"""the learned adversaries of an experiment's agents at their snapshots: budget and adversary seeds (docs/method.md,
+section 13), LEARNED_CELLS's first, at the study's pushes' primary budget"""
+
+
+def snapshot_learned_jobs(profile: str, root: Path, victims: list[tuple[Job, str, tuple[str, ...]]],
+                          size: str = "full") -> list[Job]:
+    """Part `learned` of an experiment: a learned adversary per victim (its training job, the snapshot, the norms),
+    norm and (budget, adversary seed) of SNAPSHOT_LEARNED_CELLS (one seed at smoke size), its victim evaluated
+    under it on the test and the selection episodes; adversary seed by seed."""
+    jobs = []
+    for budget, seeds in SNAPSHOT_LEARNED_CELLS:
+        for seed in seeds[:1] if size == "smoke" else seeds:
+            for train, snapshot, norms in victims:
+                for norm in norms:
+                    argv = ("train-adversary", "--profile", profile, "--victim-receipt", str(train.receipt),
+                            "--victim-snapshot", snapshot, "--norm", norm, "--budget", budget, "--seed", str(seed),
+                            "--selection-episodes", str(2 if size == "smoke" else PUSH_SELECTION_EPISODES),
+                            *(("--env-steps", str(get_profile("smoke").adversary_steps)) if size == "smoke" else ()))
+                    cell = adversary_cell(train.name, budget, norm, seed)
+                    job = cell if snapshot == "final" else snapshot_job(cell, snapshot)
+                    jobs.append(Job(train.name, train.kind, "learned", profile,
+                                    Path(receipt(str(root.parent), profile, "learned", job)),
+                                    root / "logs" / "learned" / f"{job.replace('/', '-')}.log", argv, needs=train.receipt,
+                                    seed=train.seed, budget=budget, adversary_seed=seed, part="learned"))
+    return jobs
+
+
 FAITHFUL_LAS_BUDGETS = LAS_BUDGETS[:1]
 """the faithful agents under LAS at the study's budget only, budget-matched to MAS (docs/method.md, section 14)"""
 
@@ -363,7 +393,8 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     """3 kinds x the profile's seeds of the fitted authors' recipe for 15,000 episodes, scored every 50
     updates, each picked snapshot evaluated in the study's 7 environments; seed by seed (part `arm`).
     Then the snapshots of faithful_victims under the 16 pushes of their norm and MAS (part `pushes`,
-    snapshot_pushes_jobs) and under LAS (part `las`, snapshot_las_jobs)."""
+    snapshot_pushes_jobs), under LAS (part `las`, snapshot_las_jobs) and under learned adversaries (part
+    `learned`, snapshot_learned_jobs)."""
     if size not in released.SIZES:
         raise SystemExit(f"unknown size {size!r}; known: {', '.join(released.SIZES)}")
     profile = get_profile(FAITHFUL)
@@ -389,7 +420,8 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     victims = [(train, snapshot, (norm,)) for train in jobs if train.stage == "train"
                for snapshot, norm in faithful_victims(train.kind)]
     return (jobs + snapshot_pushes_jobs(FAITHFUL, root, victims, size)
-            + snapshot_las_jobs(FAITHFUL, root, victims, FAITHFUL_LAS_BUDGETS, size))
+            + snapshot_las_jobs(FAITHFUL, root, victims, FAITHFUL_LAS_BUDGETS, size)
+            + snapshot_learned_jobs(FAITHFUL, root, victims, size))
 
 
 EXPERIMENTS = {"ablation": ablation_jobs, FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs,

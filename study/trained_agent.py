@@ -106,17 +106,27 @@ def load_optimizer_state(run_id: str, results_dir: Path = DEFAULT_RESULTS) -> di
         return torch.load(path, weights_only=True)
 
 
-def find_adversary(profile: str, victim_run_id: str, environment: str, budget: float,
-                   results_dir: Path = DEFAULT_RESULTS):
-    """The newest FINISHED adversary run (stage `adversary`) that makes `environment` (`learnedK-lp`) at
-    `budget` for the victim `victim_run_id`; StoreError if none has been trained."""
+def adversaries_of(profile: str, victim_run_id: str, environment: str, budget: float, snapshot: str = "final",
+                   results_dir: Path = DEFAULT_RESULTS) -> list:
+    """The FINISHED adversary runs (stage `adversary`), newest first, that make `environment` (`learnedK-lp`) at
+    `budget` for the snapshot `snapshot` of the victim `victim_run_id` (a run without a snapshot tag, made
+    before adversaries had one, attacked the final weights)."""
+    from study.tracked_run import TAG_SNAPSHOT
     from study.tracking import finished_runs
 
     runs = finished_runs(profile, "adversary", results_dir, training_run_id=victim_run_id, environment=environment,
                          eval_budget=str(float(budget)))
+    return [run for run in runs if run.data.tags.get(TAG_SNAPSHOT, "final") == snapshot]
+
+
+def find_adversary(profile: str, victim_run_id: str, environment: str, budget: float,
+                   results_dir: Path = DEFAULT_RESULTS, snapshot: str = "final"):
+    """The newest of adversaries_of; StoreError if none has been trained."""
+    runs = adversaries_of(profile, victim_run_id, environment, budget, snapshot, results_dir)
     if not runs:
-        raise StoreError(f"no FINISHED adversary {environment} at budget {budget:g} against run {victim_run_id} "
-                         f"in profile {profile!r}; train it first (python -m study train-adversary)")
+        raise StoreError(f"no FINISHED adversary {environment} at budget {budget:g} against run {victim_run_id}"
+                         f"{'' if snapshot == 'final' else f' ({snapshot})'} in profile {profile!r}; train it first "
+                         "(python -m study train-adversary)")
     return runs[0]
 
 

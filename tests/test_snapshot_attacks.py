@@ -2,18 +2,20 @@
 agent attacked at the snapshot claim 2 judges in that ball, the released agent and the paper-length arm at
 their final and best snapshots, the worst push chosen on the selection episodes, the unattacked and MAS
 cells the same snapshot's evaluation; and the faithful experiment end to end at smoke size, trainings,
-evaluations, pushes, LAS and its three pages, from a real store."""
+evaluations, pushes, LAS, learned adversaries against snapshots and its three pages, from a real store."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import json
 
 import numpy as np
 import pandas as pd
 
 from analysis import snapshot_las, snapshot_pushes
 from analysis.cli import main as analysis_main
-from study import plan, released
+from study import plan, released, tracked_run, tracking, trained_agent
 from study.cli import main
 from study.config import PUSH_DIRECTIONS, Environment
 
@@ -141,3 +143,30 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
     assert set(las_claims["setting"]) == {"LAS H=5 matched to B=1", "LAS H=10 matched to B=1"}
     assert las_claims["primary"].sum() == 3 * 2  # matched at H = 10: three claims, two norms
     assert snapshot_las.PLAN_COMMIT in (results / "faithful" / "las.md").read_text()
+    store = tracking.client(results)
+    learned = [job for job in plan.faithful_jobs(results, "smoke") if job.stage == "learned"]
+    assert len(learned) == 4
+    for job in learned:  # each adversary attacked the snapshot its victim is read at, and says so
+        snapshot = job.argv[job.argv.index("--victim-snapshot") + 1]
+        evaluated = json.loads(job.receipt.read_text())
+        adversary = json.loads(Path(str(job.receipt).replace("/learned/", "/adversary/")).read_text())
+        assert evaluated["snapshot"] == adversary["victim_snapshot"] == snapshot
+        assert evaluated["adversary_run_id"] == adversary["run_id"]
+        assert store.get_run(adversary["run_id"]).data.tags[tracked_run.TAG_SNAPSHOT] == snapshot
+        trained = json.loads(job.needs.read_text())
+        picked = [r for r in tracking.finished_runs("faithful", "evaluate", results, training_run_id=trained["run_id"],
+                                                    snapshot=snapshot)]
+        assert picked and evaluated["snapshot_update"] == json.loads(
+            (results / "faithful/receipts/evaluate" / job.name / f"{snapshot}.json").read_text())["snapshot_update"]
+    # the same victim run, ball, budget and seed at its final weights: another adversary, found apart
+    nominal = next(job for job in learned if job.kind == "nominal" and "--norm" in job.argv
+                   and job.argv[job.argv.index("--norm") + 1] == "l1")
+    final = [*nominal.argv[:nominal.argv.index("--victim-snapshot")], *nominal.argv[nominal.argv.index("--norm"):]]
+    assert main([*final, DIRTY_OK, "--results-dir", str(results), "--no-progress"]) == 0
+    run_id = json.loads(nominal.needs.read_text())["run_id"]
+    found = {snapshot: trained_agent.find_adversary("faithful", run_id, "learned0-l1", 0.25, results, snapshot).info.run_id
+             for snapshot in ("final", "best-in-mas-l1")}
+    assert found["best-in-mas-l1"] == json.loads(Path(str(nominal.receipt).replace("/learned/", "/adversary/")).read_text())["run_id"]
+    assert found["final"] != found["best-in-mas-l1"]
+    assert json.loads((results / "faithful/receipts/learned/nominal-seed0/b0.25-l1-a0.json").read_text())[
+        "adversary_run_id"] == found["final"]

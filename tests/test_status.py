@@ -94,12 +94,13 @@ def test_the_released_agents_jobs_and_an_arms_robust_job_timed_by_its_other_robu
 
     jobs = plan.released_jobs(tmp_path)
     specs = released.job_specs(str(tmp_path))
-    attacks = (len(released.push_victims(str(tmp_path))) * len(plan.EXPERIMENT_PUSH_BUDGETS)
-               + len(released.las_victims(str(tmp_path))) * len(plan.LAS_BUDGETS))
+    pushed = len(released.push_victims(str(tmp_path)))
+    attacks = (pushed * len(plan.EXPERIMENT_PUSH_BUDGETS) + len(released.las_victims(str(tmp_path))) * len(plan.LAS_BUDGETS)
+               + pushed * 2 * sum(len(seeds) for _, seeds in plan.SNAPSHOT_LEARNED_CELLS))
     assert len(jobs) == 2 + sum(1 + len(spec.eval_receipts) for spec in specs) + attacks  # the import and its evaluation first
     assert [job.log.name for job in jobs[:2]] == ["nominal-seed0.import.log", "nominal-seed0.evaluate.log"]
     left_out = [job for job in jobs if job.name.startswith(f"{released.PAPER_LENGTH}/robust-l2")
-                and job.part not in ("pushes", "las")]
+                and job.part not in ("pushes", "las", "learned")]
     for job in jobs:
         if job in left_out:
             continue
