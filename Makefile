@@ -74,9 +74,9 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs \
-        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned-jobs \
+        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
-        authors-robust-jobs authors-paper-length-jobs authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned-jobs \
+        authors-robust-jobs authors-paper-length-jobs authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned authors-learned-jobs \
         tracking-server
 
 help: ## this list
@@ -284,7 +284,7 @@ endif
 # ABLATION_SIZE and RELEASED_SIZE, older names, are EXPERIMENT_SIZE too.
 EXPERIMENT_SIZE ?= $(or $(ABLATION_SIZE),$(RELEASED_SIZE),full)
 EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
-EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned-jobs
+EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs
 ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
 include $(foreach e,$(EXPERIMENTS),.make/rules-$(e)-$(EXPERIMENT_SIZE).mk)
 endif
@@ -393,6 +393,17 @@ faithful-las: $(FAITHFUL_LAS_OUTPUTS) ## claim 2's agents under LAS: results/fai
 	@echo "done: $(FA)/las.md"
 
 faithful-learned-jobs: $(FAITHFUL_LEARNED_RECEIPTS) ## learned adversaries against the faithful agents' claim-2 snapshots, B = 0.25, 3 seeds (hours; resumable)
+
+FAITHFUL_LEARNED_OUTPUTS := $(FA)/learned.md $(FA)/learned.csv $(FA)/learned_claims.csv $(FA)/learned_episodes.parquet
+
+$(FAITHFUL_LEARNED_OUTPUTS) &: $(FAITHFUL_LEARNED_RECEIPTS) $(FA)/pushes_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(FA)/logs
+	@echo "analysis faithful-learned: log in $(FA)/logs/analysis-learned.log"
+	@$(PY) -m analysis faithful-learned --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(FA)/logs/analysis-learned.log 2>&1 || $(call show_failure,analysis faithful-learned,$(FA)/logs/analysis-learned.log)
+
+faithful-learned: $(FAITHFUL_LEARNED_OUTPUTS) ## claim 2's agents under learned adversaries beside their pushes: results/faithful/learned.md
+	@echo "done: $(FA)/learned.md"
 endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names
@@ -498,6 +509,17 @@ $(RELEASED_LAS_OUTPUTS) &: $(RELEASED_LAS_RECEIPTS) $(RR)/eval_episodes.parquet 
 authors-las: $(RELEASED_LAS_OUTPUTS) ## the released agent and the paper-length arm's best snapshots under LAS: results/released/las.md
 	@echo "done: $(RR)/las.md"
 
+RELEASED_LEARNED_OUTPUTS := $(RR)/learned.md $(RR)/learned.csv $(RR)/learned_claims.csv $(RR)/learned_episodes.parquet
+
+$(RELEASED_LEARNED_OUTPUTS) &: $(RELEASED_LEARNED_RECEIPTS) $(RR)/pushes_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(RR)/logs
+	@echo "analysis released-learned: log in $(RR)/logs/analysis-learned.log"
+	@$(PY) -m analysis released-learned --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(RR)/logs/analysis-learned.log 2>&1 || $(call show_failure,analysis released-learned,$(RR)/logs/analysis-learned.log)
+
+authors-learned: $(RELEASED_LEARNED_OUTPUTS) ## the released agent and the paper-length arm under learned adversaries: results/released/learned.md
+	@echo "done: $(RR)/learned.md"
+
 authors-pushes: $(RELEASED_PUSHES_OUTPUTS) ## is the released agent fragile to a push, do the paper-length arm's robust agents keep their lean? results/released/pushes.md
 	@echo "done: $(RR)/pushes.md"
 
@@ -505,4 +527,4 @@ authors-pushes: $(RELEASED_PUSHES_OUTPUTS) ## is the released agent fragile to a
 # make never deletes them on an error (a grouped target's other files would go, committed or not).
 .PRECIOUS: $(TABLES) $(FIGURE_FILES) $(SNAPSHOT) $(SWEEP_OUTPUTS) $(PUSHES_OUTPUTS) $(LEARNED_OUTPUTS) $(LAS_OUTPUTS) \
   $(ABLATION_OUTPUTS) $(FAST_PATH_OUTPUTS) $(FAITHFUL_OUTPUTS) $(FAITHFUL_PUSHES_OUTPUTS) $(FAITHFUL_LAS_OUTPUTS) \
-  $(RELEASED_OUTPUTS) $(RELEASED_PUSHES_OUTPUTS) $(RELEASED_LAS_OUTPUTS)
+  $(FAITHFUL_LEARNED_OUTPUTS) $(RELEASED_OUTPUTS) $(RELEASED_PUSHES_OUTPUTS) $(RELEASED_LAS_OUTPUTS) $(RELEASED_LEARNED_OUTPUTS)

@@ -38,6 +38,9 @@ without writing anything. Reruns on the same runs give byte-identical files.
                <figures>/faithful/las-attacks.{png,pdf} (claim 2's agents under LAS)
   released-las the same under results/released/ and <figures>/released/ (the released agent and the
                paper-length arm's best snapshots under LAS)
+  faithful-learned results/faithful/learned.{md,csv}, learned_claims.csv, learned_episodes.parquet (claim 2's
+               agents under learned adversaries; needs its pushes page's snapshot)
+  released-learned the same under results/released/ (the released agent and the paper-length arm)
 """
 
 from __future__ import annotations
@@ -145,7 +148,11 @@ def make_parser() -> argparse.ArgumentParser:
                           "pushes (docs/method.md, section 13)"),
                          ("faithful-las", "claim 2's agents under LAS matched to MAS (docs/method.md, section 14)"),
                          ("released-las", "the authors' released agent and the paper-length arm's best snapshots under "
-                          "LAS (docs/method.md, section 14)")):
+                          "LAS (docs/method.md, section 14)"),
+                         ("faithful-learned", "claim 2's agents under learned adversaries beside their pushes "
+                          "(docs/method.md, section 13)"),
+                         ("released-learned", "the released agent and the paper-length arm under learned adversaries "
+                          "beside their pushes (docs/method.md, section 13)")):
         sub = commands.add_parser(name, help=helped)
         sub.add_argument("--size", default="full", choices=("full", "smoke"), help=f"the {name} experiment's size (default: full)")
         _common(sub, profile=False, rebuild="rebuild the snapshot from the store", available=name)
@@ -242,6 +249,34 @@ def run_snapshot_page(module: str, command: str):
         preliminary = f"the jobs done so far (`python -m analysis {command} --available`)" if available else ""
         products = page_module.outputs(page, pd.read_parquet(path), (Path("paper_figures") / apart).as_posix(),
                                        preliminary)
+        return [path] + write_products(products, root, Path(figures_dir) / apart)
+
+    return run
+
+
+def run_snapshot_learned(command: str):
+    """The page runner of an experiment's agents under learned adversaries (analysis.snapshot_learned.PAGES
+    [command]), beside its pushes page's snapshot (the complete one; available: the preliminary one), which
+    must exist."""
+    from analysis import snapshot_learned, snapshot_pushes
+
+    page = snapshot_learned.PAGES[command]
+    pushes_command = command.replace("-learned", "-pushes")
+
+    def run(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
+        apart = Path("partial") / command if available else Path(page.experiment)
+        pushed = Path(results_dir) / (Path("partial") / pushes_command if available else Path(page.experiment))
+        pushed = pushed / snapshot_pushes.SNAPSHOT
+        if not pushed.exists():
+            raise FileNotFoundError(f"{pushed} is missing: the learned adversaries are read beside the same agents' "
+                                    f"pushes; run `python -m analysis {pushes_command}{' --available' if available else ''}` first")
+        root = Path(results_dir) / apart
+        path = root / snapshot_learned.SNAPSHOT
+        if available or rebuild or not path.exists():
+            loader.write_parquet_atomic(snapshot_learned.load(page, results_dir, size, available_only=available), path)
+        preliminary = f"the jobs done so far (`python -m analysis {command} --available`)" if available else ""
+        products = snapshot_learned.outputs(page, pd.read_parquet(path), pd.read_parquet(pushed),
+                                            (Path("paper_figures") / apart).as_posix(), preliminary)
         return [path] + write_products(products, root, Path(figures_dir) / apart)
 
     return run
@@ -606,7 +641,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,
                             "ablation": run_ablation,
-                            **{name: run_snapshot_page(module, name) for name, module in SNAPSHOT_PAGES.items()}}
+                            **{name: run_snapshot_page(module, name) for name, module in SNAPSHOT_PAGES.items()},
+                            **{name: run_snapshot_learned(name) for name in ("faithful-learned", "released-learned")}}
         if args.command in experiment_pages:
             for path in experiment_pages[args.command](args.results_dir, args.figures_dir, args.size,
                                                        args.rebuild_snapshot, args.available):

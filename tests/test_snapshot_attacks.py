@@ -2,7 +2,7 @@
 agent attacked at the snapshot claim 2 judges in that ball, the released agent and the paper-length arm at
 their final and best snapshots, the worst push chosen on the selection episodes, the unattacked and MAS
 cells the same snapshot's evaluation; and the faithful experiment end to end at smoke size, trainings,
-evaluations, pushes, LAS, learned adversaries against snapshots and its three pages, from a real store."""
+evaluations, pushes, LAS, learned adversaries against snapshots and its four pages, from a real store."""
 
 from __future__ import annotations
 
@@ -112,7 +112,7 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
         for job in ready:
             assert main([*job.argv, DIRTY_OK, "--results-dir", str(results), "--no-progress"]) == 0, job.receipt
             pending.remove(job)
-    for page in ("faithful", "faithful-pushes", "faithful-las"):
+    for page in ("faithful", "faithful-pushes", "faithful-las", "faithful-learned"):
         assert analysis_main([page, "--results-dir", str(results), "--figures-dir", str(figures), "--size", "smoke",
                               "--rebuild-snapshot"]) == 0, page
     episodes = pd.read_parquet(results / "faithful" / snapshot_pushes.SNAPSHOT)
@@ -170,3 +170,9 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
     assert found["final"] != found["best-in-mas-l1"]
     assert json.loads((results / "faithful/receipts/learned/nominal-seed0/b0.25-l1-a0.json").read_text())[
         "adversary_run_id"] == found["final"]
+    learned_claims = pd.read_csv(results / "faithful" / "learned_claims.csv")
+    assert len(learned_claims) == 3 * 2 and set(learned_claims["left"]) >= {"nominal, strongest l1 attack"}
+    table = pd.read_csv(results / "faithful" / "learned.csv")
+    strongest = table[table["attack"] == "strongest"].set_index(["kind", "norm"])["mean"]
+    chosen = table[table["attack"].isin(("learned", "worst-push"))].groupby(["kind", "norm"])["mean"]
+    assert all(strongest[key] in set(values) for key, values in chosen)  # one agent a kind: its learned or its push

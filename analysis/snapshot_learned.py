@@ -1,0 +1,115 @@
+"""Learned adversaries against an experiment's agents at their snapshots, beside the same snapshots' fixed
+pushes: the strongest attack found and the three claims of section 13 under it (docs/method.md, section
+13, "Learned adversaries against the released and the faithful agents", planned before the runs at
+PLAN_COMMIT).
+
+Each job (study.plan.snapshot_learned_jobs) trains an adversary against one snapshot of one agent in one
+ball and evaluates the snapshot under it on the test and the selection episodes. Within each group (the
+groups of the experiment's pushes page, analysis/snapshot_pushes.py), an agent's learned attack is its
+adversary with the lowest selection mean and its strongest attack the lower, on the selection episodes,
+of that and its worst push; the rest is analysis/learned.py's and analysis/pushes.py's. IO: `load`; the
+rest is pure over its tables.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from analysis import learned, pushes, snapshot_pushes
+from analysis.loader import cells_episodes
+from analysis.snapshot_pushes import Page, agent_columns, done_jobs
+from study import plan
+
+PLAN_COMMIT = "e9b77e1"
+"""the commit that recorded this analysis (docs/method.md, section 13) before any of its runs"""
+PAGES = {
+    "faithful-learned": Page(
+        plan.FAITHFUL, "faithful-learned", "faithful-learned-jobs", PLAN_COMMIT,
+        "Claim 2's agents under learned adversaries and the fixed pushes: the faithful arm",
+        "Each agent is read at the snapshot claim 2's primary rule judges in the lp ball (`best-in-mas-lp`), under "
+        "PPO adversaries trained against that snapshot in that ball and under its pushes.", group_by_snapshot=False),
+    "released-learned": Page(
+        "released", "released-learned", "authors-learned-jobs", PLAN_COMMIT,
+        "The authors' released agent and the paper-length arm under learned adversaries and the fixed pushes",
+        "The released agent (one agent, policy seed 0: its rows are one agent's, without a test over agents) and "
+        "the `fitted-paper-length` arm's agents at their final weights and at their `best` snapshots, each under "
+        "PPO adversaries trained against that snapshot and under its pushes.", group_by_snapshot=True),
+}
+SNAPSHOT = "learned_episodes.parquet"
+ATTACKS = tuple(attack for attack in learned.ATTACKS if attack != "random-full")
+"""the columns of its attack table: learned.ATTACKS but the random control, which these agents did not run"""
+COLUMNS = ["group", "kind", "seed", "snapshot", "budget", "norm", "adversary", "episodes", "episode", "return_scaled"]
+
+
+def load(page: Page, results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
+    """Every episode of the page's learned jobs, read from the store through the receipts: COLUMNS (adversary:
+    its seed). Refuses unless every job is done (available_only: those that are)."""
+    _, done = done_jobs(page, "learned", results_dir, size, available_only)
+
+    def columns(job, receipt: dict, cell: str) -> dict:
+        adversary, episodes = pushes.test_or_selection(job, cell)
+        return dict(**agent_columns(page, job, receipt.get("snapshot", "final")), budget=float(receipt["budget"]),
+                    norm=adversary.norm, adversary=adversary.index, episodes=episodes)
+
+    frame = cells_episodes(results_dir, done, columns)[COLUMNS]
+    return frame.sort_values(["group", "kind", "seed", "norm", "budget", "adversary", "episodes", "episode"],
+                             kind="stable").reset_index(drop=True)
+
+
+def group_tables(learned_episodes: pd.DataFrame, push_episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """One group's learned episodes (load) and pushes episodes (analysis.snapshot_pushes.load) -> (the strongest
+    attacks, one row per (kind, seed, budget, norm); the seed table over learned.ATTACKS, at the learned budgets)."""
+    means, reference = snapshot_pushes.tables(push_episodes)
+    worst = pushes.worst_pushes(means)
+    best = learned.best_adversaries(learned_episodes.drop(columns=["group", "snapshot"]))
+    keys = ["kind", "seed", "budget", "norm"]
+    both = best[keys].merge(worst, on=keys)  # the agents with both attacks (a preliminary page may lack some pushes)
+    strongest = learned.strongest_attacks(both, best.merge(both[keys], on=keys))
+    seeds = learned.seed_table(reference[reference["attack"].isin(("none", "mas"))], worst, best, strongest)
+    agents = set(map(tuple, strongest[keys].to_numpy()))
+    return strongest, seeds[[tuple(row) in agents for row in seeds[keys].to_numpy()]].reset_index(drop=True)
+
+
+def outputs(page: Page, learned_episodes: pd.DataFrame, push_episodes: pd.DataFrame, figures: str,
+            preliminary: str = "") -> dict[str, object]:
+    """learned.md, learned.csv (the attack table) and learned_claims.csv, each with its group."""
+    tables, claims, strongest_rows = [], [], []
+    for group, part in learned_episodes.groupby("group", sort=False):
+        strongest, seeds = group_tables(part, push_episodes[push_episodes["group"] == group])
+        primary = pushes.primary_budget(strongest)
+        tables.append(learned.attack_table(seeds).assign(group=group))
+        claims.append(pushes.claims_table(seeds, primary, attack="strongest", label="strongest {norm} attack")
+                      .assign(group=group, primary_budget=primary))
+        strongest_rows.append(strongest.assign(group=group))
+    table, claim_table = pd.concat(tables, ignore_index=True), pd.concat(claims, ignore_index=True)
+    front = lambda frame: frame[["group", *(c for c in frame.columns if c != "group")]]  # noqa: E731
+    return {"learned.md": markdown(page, table, claim_table, pd.concat(strongest_rows, ignore_index=True), preliminary),
+            "learned.csv": front(table), "learned_claims.csv": front(claim_table.drop(columns=["primary_budget"]))}
+
+
+def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, preliminary: str = "") -> str:
+    """The page: what it reads, then per group how often the strongest attack is learned, the claims under it and
+    the attack table."""
+    lines = [f"# {page.title}", ""]
+    if preliminary:
+        lines += [f"**Preliminary:** {preliminary}", ""]
+    lines += [f"The analysis of docs/method.md, section 13, fixed at commit {page.plan_commit} before its first run. "
+              f"{page.reads} An agent's learned attack is its adversary with the lowest mean on 20 selection episodes; "
+              "its strongest attack the lower, there, of that and its worst push; each reported on the 100 test "
+              "episodes. Reward / 100; 95% t-intervals over seeds; p after Holm over l1 and l2.", ""]
+    for group, part in strongest.groupby("group", sort=False):
+        counts = part.groupby(["budget", "norm"])["attack"].agg(lambda a: f"{int((a == 'learned').sum())} of {len(a)}")
+        rows = claims[claims["group"] == group]
+        chosen = rows["primary_budget"].iloc[0]
+        lines += [f"## {group}", "", "The strongest attack is learned for: " + "; ".join(
+                      f"B = {budget:g}, {norm}: {text} agents" for (budget, norm), text in counts.items()) + ".", "",
+                  f"Primary budget, by the rule of section 13: {'none' if pd.isna(chosen) else f'{chosen:g}'}.", "",
+                  *pushes.claims_markdown(rows), "",
+                  "| budget | norm | agent | " + " | ".join(ATTACKS) + " |", "|---|---|---|" + "---|" * len(ATTACKS)]
+        for (budget, norm, kind), cells in table[table["group"] == group].groupby(["budget", "norm", "kind"], sort=False):
+            text = {row.attack: pushes.format_interval(row) for row in cells.itertuples()}
+            lines.append(f"| {budget:g} | {norm} | {kind} | " + " | ".join(text.get(a, "") for a in ATTACKS) + " |")
+        lines.append("")
+    return "\n".join(lines)
