@@ -188,6 +188,18 @@ def plot_attacks(table: pd.DataFrame) -> Figure:
     return fig
 
 
+def claims_lines(claims: pd.DataFrame) -> list[str]:
+    """claims_table's rows as markdown table rows, the primary ones first."""
+    lines = []
+    for primary in (True, False):
+        for row in claims[claims["primary"] == primary].itertuples():
+            lines.append(f"| {row.claim}{' (primary)' if primary else ''} | {row.setting} | {row.norm} | "
+                         f"{row.left} - {row.right} | {row.agents} | {pushes.format_number(row.difference)} "
+                         f"[{pushes.format_number(row.ci_low)}, {pushes.format_number(row.ci_high)}] | {row.test} | "
+                         f"{pushes.format_number(row.p, 3)} ({pushes.format_number(row.p_holm, 3)}) | {row.verdict} |")
+    return lines
+
+
 def markdown(table: pd.DataFrame, claims: pd.DataFrame, profile: str, preliminary: str, agents: int, episodes: int,
              figures: str) -> str:
     """The page: the claims (primary first), then every agent kind under every setting; `figures` is the
@@ -204,12 +216,7 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, profile: str, preliminar
               "## Claims", "", "The primary rows are LAS matched to MAS at H = 10; every other row is a check.", "",
               "| claim | setting | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
               "|---|---|---|---|---|---|---|---|---|"]
-    for primary in (True, False):
-        for row in claims[claims["primary"] == primary].itertuples():
-            lines.append(f"| {row.claim}{' (primary)' if primary else ''} | {row.setting} | {row.norm} | "
-                         f"{row.left} - {row.right} | {row.agents} | {pushes.format_number(row.difference)} "
-                         f"[{pushes.format_number(row.ci_low)}, {pushes.format_number(row.ci_high)}] | {row.test} | "
-                         f"{pushes.format_number(row.p, 3)} ({pushes.format_number(row.p_holm, 3)}) | {row.verdict} |")
+    lines += claims_lines(claims)
     labels = list(dict.fromkeys(table["setting"]))
     lines += ["", "## Every agent kind under every setting", "",
               "| norm | agent | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]

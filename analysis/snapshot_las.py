@@ -17,7 +17,7 @@ import pandas as pd
 
 from analysis import las, pushes
 from analysis.loader import LoaderError, cells_episodes
-from analysis.snapshot_pushes import Page, agent_columns, done_jobs, job_norms, snapshot_evaluations
+from analysis.snapshot_pushes import Page, agent_columns, done_jobs, job_norms, page_head, snapshot_evaluations
 from study import plan
 from study.config import AGENT_KINDS, Environment
 
@@ -95,27 +95,18 @@ def outputs(page: Page, episodes: pd.DataFrame, figures: str, preliminary: str =
 def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, episodes: pd.DataFrame, figures: str,
              preliminary: str = "") -> str:
     """The page: what it reads, then per group its agents, its claims (primary first) and its attack table."""
-    lines = [f"# {page.title}", ""]
-    if preliminary:
-        lines += [f"**Preliminary:** {preliminary}", ""]
-    lines += [f"The analysis of docs/method.md, section 14, fixed at commit {page.plan_commit} before its first run. "
-              f"{page.reads} On the 100 test episodes, the fast virtual copy; unattacked and MAS at B = 1 are the same "
+    lines = page_head(page, 14, preliminary,
+              "On the 100 test episodes, the fast virtual copy; unattacked and MAS at B = 1 are the same "
               "snapshot's evaluation. Reward / 100; 95% t-intervals over seeds (over agents for LAS - MAS); p after "
               f"Holm over l1 and l2. The primary rows are LAS matched at H = {las.PRIMARY_HORIZON}. Figure (the first "
-              f"group's): `{figures}/las-attacks.png`.", ""]
+              f"group's): `{figures}/las-attacks.png`.")
     for group, part in table.groupby("group", sort=False):
         agents = episodes[(episodes["group"] == group) & (episodes["source"] == "las")][["kind", "seed"]].drop_duplicates()
         lines += [f"## {group}", "", "Agents: " + ", ".join(f"{kind} {int((agents['kind'] == kind).sum())}"
                                                            for kind in AGENT_KINDS if (agents["kind"] == kind).any()) + ".", "",
                   "| claim | setting | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        rows = claims[claims["group"] == group]
-        for primary in (True, False):
-            for row in rows[rows["primary"] == primary].itertuples():
-                lines.append(f"| {row.claim}{' (primary)' if primary else ''} | {row.setting} | {row.norm} | "
-                             f"{row.left} - {row.right} | {row.agents} | {pushes.format_number(row.difference)} "
-                             f"[{pushes.format_number(row.ci_low)}, {pushes.format_number(row.ci_high)}] | {row.test} | "
-                             f"{pushes.format_number(row.p, 3)} ({pushes.format_number(row.p_holm, 3)}) | {row.verdict} |")
+        lines += las.claims_lines(claims[claims["group"] == group])
         labels = list(dict.fromkeys(part["setting"]))
         lines += ["", "| norm | agent | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
         for (norm, kind), cells in part.groupby(["norm", "kind"], sort=False):

@@ -19,7 +19,7 @@ import pandas as pd
 
 from analysis import learned, pushes, snapshot_pushes
 from analysis.loader import cells_episodes
-from analysis.snapshot_pushes import Page, agent_columns, done_jobs
+from analysis.snapshot_pushes import Page, agent_columns, done_jobs, page_head
 from study import plan
 
 PLAN_COMMIT = "e9b77e1"
@@ -92,13 +92,10 @@ def outputs(page: Page, learned_episodes: pd.DataFrame, push_episodes: pd.DataFr
 def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, preliminary: str = "") -> str:
     """The page: what it reads, then per group how often the strongest attack is learned, the claims under it and
     the attack table."""
-    lines = [f"# {page.title}", ""]
-    if preliminary:
-        lines += [f"**Preliminary:** {preliminary}", ""]
-    lines += [f"The analysis of docs/method.md, section 13, fixed at commit {page.plan_commit} before its first run. "
-              f"{page.reads} An agent's learned attack is its adversary with the lowest mean on 20 selection episodes; "
+    lines = page_head(page, 13, preliminary,
+              "An agent's learned attack is its adversary with the lowest mean on 20 selection episodes; "
               "its strongest attack the lower, there, of that and its worst push; each reported on the 100 test "
-              "episodes. Reward / 100; 95% t-intervals over seeds; p after Holm over l1 and l2.", ""]
+              "episodes. Reward / 100; 95% t-intervals over seeds; p after Holm over l1 and l2.")
     for group, part in strongest.groupby("group", sort=False):
         counts = part.groupby(["budget", "norm"])["attack"].agg(lambda a: f"{int((a == 'learned').sum())} of {len(a)}")
         rows = claims[claims["group"] == group]

@@ -184,17 +184,24 @@ def outputs(page: Page, episodes: pd.DataFrame, figures: str, preliminary: str =
             "pushes-directions": pushes.plot_directions(directions[directions["group"] == first])}
 
 
-def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, primary: dict[str, float],
-             figures: str, preliminary: str = "") -> str:
-    """The page: what it reads, then per group its agents, its primary budget, its claims and its attack table."""
+def page_head(page: Page, section: int, preliminary: str, text: str) -> list[str]:
+    """A snapshot page's first lines: its title, whether it is preliminary, and a paragraph of its plan's commit,
+    what it reads and `text`."""
     lines = [f"# {page.title}", ""]
     if preliminary:
         lines += [f"**Preliminary:** {preliminary}", ""]
-    lines += [f"The analysis of docs/method.md, section 13, fixed at commit {page.plan_commit} before its first run. "
-              f"{page.reads} An agent's worst push is chosen on 20 selection episodes and reported on the 100 test "
+    return lines + [f"The analysis of docs/method.md, section {section}, fixed at commit {page.plan_commit} before its "
+                    f"first run. {page.reads} {text}", ""]
+
+
+def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, primary: dict[str, float],
+             figures: str, preliminary: str = "") -> str:
+    """The page: what it reads, then per group its agents, its primary budget, its claims and its attack table."""
+    lines = page_head(page, 13, preliminary,
+              "An agent's worst push is chosen on 20 selection episodes and reported on the 100 test "
               "episodes; unattacked is the same snapshot's evaluation. Reward / 100; 95% t-intervals over seeds; p "
               f"after Holm over l1 and l2. Figures (the first group's): `{figures}/pushes-attacks.png`, "
-              f"`{figures}/pushes-directions.png`.", ""]
+              f"`{figures}/pushes-directions.png`.")
     for group, part in worst.groupby("group", sort=False):
         counts = part.groupby(["budget", "norm", "kind"]).size()
         chosen = primary[group]

@@ -307,6 +307,16 @@ EXPERIMENT_PUSH_BUDGETS = ("0.25", "1", "0.5", "0.1")
 section 13): PUSH_BUDGETS, the primary budget of the study's agents first, then the study's budget"""
 
 
+def _snapshot_job(profile: str, root: Path, stage: str, train: Job, snapshot: str, cell: str, argv: tuple[str, ...],
+                  **fields) -> Job:
+    """A job of an experiment's part `stage` on one snapshot of its trained agent `train`: its receipt and log
+    named by its cell (`nominal-seed0/b0.25`), then its snapshot where it is not the final one."""
+    job = cell if snapshot == "final" else snapshot_job(cell, snapshot)
+    return Job(train.name, train.kind, stage, profile, Path(receipt(str(root.parent), profile, stage, job)),
+               root / "logs" / stage / f"{job.replace('/', '-')}.log", argv, needs=train.receipt, seed=train.seed,
+               part=stage, **fields)
+
+
 def snapshot_pushes_jobs(profile: str, root: Path, victims: list[tuple[Job, str, tuple[str, ...]]],
                          size: str = "full") -> list[Job]:
     """Part `pushes` of an experiment: each victim (its training job, the snapshot, the norms) under MAS and
@@ -322,11 +332,8 @@ def snapshot_pushes_jobs(profile: str, root: Path, victims: list[tuple[Job, str,
                     "--snapshot", snapshot, "--attack.budget", budget, "--environments", *environments,
                     "--episodes", str(job_eval_episodes(profile, size)),
                     "--selection-episodes", str(2 if smoke else PUSH_SELECTION_EPISODES))
-            cell = sweep_cell(train.name, budget)
-            job = cell if snapshot == "final" else snapshot_job(cell, snapshot)
-            jobs.append(Job(train.name, train.kind, "pushes", profile, Path(receipt(str(root.parent), profile, "pushes", job)),
-                            root / "logs" / "pushes" / f"{job.replace('/', '-')}.log", argv, needs=train.receipt,
-                            seed=train.seed, budget=budget, part="pushes"))
+            jobs.append(_snapshot_job(profile, root, "pushes", train, snapshot, sweep_cell(train.name, budget), argv,
+                                      budget=budget))
     return jobs
 
 
@@ -342,11 +349,8 @@ def snapshot_las_jobs(profile: str, root: Path, victims: list[tuple[Job, str, tu
             argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--stage", "las",
                     "--snapshot", snapshot, "--attack.budget", budget, "--environments", *environments,
                     "--episodes", str(job_eval_episodes(profile, size)))
-            cell = sweep_cell(train.name, budget)
-            job = cell if snapshot == "final" else snapshot_job(cell, snapshot)
-            jobs.append(Job(train.name, train.kind, "las", profile, Path(receipt(str(root.parent), profile, "las", job)),
-                            root / "logs" / "las" / f"{job.replace('/', '-')}.log", argv, needs=train.receipt,
-                            seed=train.seed, budget=budget, part="las"))
+            jobs.append(_snapshot_job(profile, root, "las", train, snapshot, sweep_cell(train.name, budget), argv,
+                                      budget=budget))
     return jobs
 
 
@@ -369,12 +373,9 @@ def snapshot_learned_jobs(profile: str, root: Path, victims: list[tuple[Job, str
                             "--victim-snapshot", snapshot, "--norm", norm, "--budget", budget, "--seed", str(seed),
                             "--selection-episodes", str(2 if size == "smoke" else PUSH_SELECTION_EPISODES),
                             *(("--env-steps", str(get_profile("smoke").adversary_steps)) if size == "smoke" else ()))
-                    cell = adversary_cell(train.name, budget, norm, seed)
-                    job = cell if snapshot == "final" else snapshot_job(cell, snapshot)
-                    jobs.append(Job(train.name, train.kind, "learned", profile,
-                                    Path(receipt(str(root.parent), profile, "learned", job)),
-                                    root / "logs" / "learned" / f"{job.replace('/', '-')}.log", argv, needs=train.receipt,
-                                    seed=train.seed, budget=budget, adversary_seed=seed, part="learned"))
+                    jobs.append(_snapshot_job(profile, root, "learned", train, snapshot,
+                                              adversary_cell(train.name, budget, norm, seed), argv, budget=budget,
+                                              adversary_seed=seed))
     return jobs
 
 
