@@ -383,6 +383,11 @@ FAITHFUL_LAS_BUDGETS = LAS_BUDGETS[:1]
 """the faithful agents under LAS at the study's budget only, budget-matched to MAS (docs/method.md, section 14)"""
 
 
+FAITHFUL_WITHOUT_SNAPSHOTS = ("nominal-seed0", "robust-l1-seed0", "robust-l1-seed1", "robust-l2-seed0")
+"""the arm's agents exported before `make export` took scored snapshots (commit 02712be): evaluated where they were
+trained, their snapshots in no store since, so no attack part can read them (docs/method.md, section 13)"""
+
+
 def faithful_victims(kind: str) -> tuple[tuple[str, str], ...]:
     """(snapshot, norm) of an agent of the faithful arm under the pushes and LAS: the snapshot claim 2's primary
     rule (`matched`) judges in each ball the agent is compared in, under that ball's attacks."""
@@ -419,7 +424,7 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
                 jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
                                 root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt, seed=seed, part="arm"))
     victims = [(train, snapshot, (norm,)) for train in jobs if train.stage == "train"
-               for snapshot, norm in faithful_victims(train.kind)]
+               and (smoke or train.name not in FAITHFUL_WITHOUT_SNAPSHOTS) for snapshot, norm in faithful_victims(train.kind)]
     return (jobs + snapshot_pushes_jobs(FAITHFUL, root, victims, size)
             + snapshot_las_jobs(FAITHFUL, root, victims, FAITHFUL_LAS_BUDGETS, size)
             + snapshot_learned_jobs(FAITHFUL, root, victims, size))

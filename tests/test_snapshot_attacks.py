@@ -25,7 +25,8 @@ DIRTY_OK = "--allow-dirty"
 
 def test_each_agent_is_pushed_at_the_snapshot_claim_2_judges_in_that_ball():
     jobs = [job for job in plan.faithful_jobs(Path("R")) if job.stage == "pushes"]
-    assert len(jobs) == len(plan.EXPERIMENT_PUSH_BUDGETS) * 10 * (2 + 1 + 1)
+    assert len(jobs) == len(plan.EXPERIMENT_PUSH_BUDGETS) * (10 * (2 + 1 + 1) - 2 - 1 - 1 - 1)  # 4 agents without snapshots
+    assert not {job.name for job in jobs} & set(plan.FAITHFUL_WITHOUT_SNAPSHOTS)
     assert {job.part for job in jobs} == {"pushes"} and jobs[0].budget == "0.25"
     for job in jobs:
         argv = list(job.argv)
@@ -58,7 +59,7 @@ def test_the_released_agent_and_the_paper_length_arm_are_pushed_at_their_final_a
 
 def test_las_reads_the_released_best_snapshots_at_every_budget_and_the_faithful_ones_matched_at_one():
     faithful = [job for job in plan.faithful_jobs(Path("R")) if job.stage == "las"]
-    assert len(faithful) == 40 and {job.budget for job in faithful} == {"1"} and {job.part for job in faithful} == {"las"}
+    assert len(faithful) == 35 and {job.budget for job in faithful} == {"1"} and {job.part for job in faithful} == {"las"}
     for job in faithful:
         snapshot = job.argv[job.argv.index("--snapshot") + 1]
         norm = snapshot.removeprefix("best-in-mas-")
