@@ -28,16 +28,18 @@ from study.config import AGENT_KINDS, Environment, parse_agent_name
 
 @dataclass(frozen=True)
 class Page:
-    """One experiment's pushes page: what it reads and how it names its groups."""
+    """One experiment's page of its agents under an attack at their snapshots (the pushes here; LAS in
+    analysis/snapshot_las.py, learned adversaries in analysis/snapshot_learned.py): what it reads and how it
+    names its groups."""
 
     experiment: str
-    """the experiment of study.plan.EXPERIMENTS whose part `pushes` it reads"""
+    """the experiment of study.plan.EXPERIMENTS whose attack part it reads"""
     command: str
     """`python -m analysis <command>`"""
     make_jobs: str
     """the make target that runs its jobs"""
     plan_commit: str
-    """the commit that recorded its analysis (docs/method.md, section 13) before any of its runs"""
+    """the commit that recorded its analysis (docs/method.md) before any of its runs"""
     title: str
     reads: str
     """what a snapshot is, in the page's words"""
