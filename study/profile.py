@@ -6,6 +6,8 @@ it), the policy's forward passes while acting, and the update's minibatch loop, 
 networks' forward passes, the loss and its gradient, the optimizer step and the rest (shuffling,
 gathering, statistics). What no timer covers (the rollout's bookkeeping: buffers, GAE, episode
 records) is the remainder. The timers cost about 0.2 us a call, about 2% of an update here.
+`--clock cpu` times the process's CPU time instead of the wall clock, so that a profile taken beside
+running jobs counts only this process's work (a phase waiting for a core does not count).
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ PHASES = ("env step", "attack", "policy forward (acting)", "update: networks' fo
 class _Clock:
     """Seconds per phase; `wrap` times a function, nested phases subtracted from their callers."""
 
-    def __init__(self):
+    def __init__(self, timer=time.perf_counter):
+        self.timer = timer
         self.seconds = dict.fromkeys(PHASES, 0.0)
         self._stack: list[list[float]] = []
 
@@ -40,26 +43,29 @@ class _Clock:
         clock = self
 
         def timed(*args, **kwargs):
-            clock._stack.append([time.perf_counter(), 0.0])
+            clock._stack.append([clock.timer(), 0.0])
             try:
                 return function(*args, **kwargs)
             finally:
                 start, inner = clock._stack.pop()
-                spent = time.perf_counter() - start
+                spent = clock.timer() - start
                 clock.seconds[phase] += spent - inner
                 if clock._stack:
                     clock._stack[-1][1] += spent
         return timed
 
 
-def profile_training(config: RunConfig) -> tuple[dict[str, float], float, int]:
-    """Train `config` (its max_updates bound the run) with every phase timed: (seconds per phase,
-    the run's seconds, its env steps)."""
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def profile_training(config: RunConfig, clock_name: str = "wall") -> tuple[dict[str, float], float, int]:
+    """Train `config` (its max_updates bound the run) with every phase timed on `clock_name`
+    (CLOCKS): (seconds per phase, the run's seconds on that clock, its env steps)."""
     from study.ppo import ppo_update
     from study.train import train
     import study.train
 
-    clock = _Clock()
+    clock = _Clock(CLOCKS[clock_name])
     patches = [
         mock.patch.object(LanderVector, "step", clock.wrap("env step", LanderVector.step)),
         mock.patch.object(AdversarialVectorEnv, "step_with_distribution",
@@ -87,8 +93,10 @@ def profile_training(config: RunConfig) -> tuple[dict[str, float], float, int]:
     with ExitStack() as stack:
         for patch in patches:
             stack.enter_context(patch)
+        start = clock.timer()
         result = train(config)
-    return clock.seconds, result.seconds, result.env_steps
+        total = clock.timer() - start
+    return clock.seconds, total, result.env_steps
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--agents", nargs="+", default=["nominal", "robust-l1"], help="agent kinds to profile")
     parser.add_argument("--updates", type=int, default=10, help="PPO updates per profile")
     parser.add_argument("--paths", nargs="+", default=["reference", "fast"], help="ppo.update_path values")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                        help="time the wall clock, or this process's CPU time (for a profile beside running jobs)")
     parser.add_argument("--flags", default="", help="train flags of the recipe (default: the fitted authors' recipe, 16 x 128)")
     args = parser.parse_args(argv)
     from study.cli import make_parser
@@ -103,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
 
     flags = args.flags.split() or [*CHAINERRL, *combination_flags("raw-ent0-lr3e-4-16x128")]
     torch.set_num_threads(1)
-    print(f"recipe flags: {' '.join(flags)}; {args.updates} updates each")
+    print(f"recipe flags: {' '.join(flags)}; {args.updates} updates each; {args.clock} clock")
     for agent in args.agents:
         for path in args.paths:
             parsed = make_parser().parse_args(["train", "--agent", agent, *flags, "--ppo.update-path", path,
@@ -111,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             values = {k: v for k, v in vars(parsed).items()
                       if k not in ("command", "results_dir", "no_progress", "init_from_receipt", "source", "allow_dirty")}
             config = build_config(RunConfig, with_recipe(values))
-            seconds, total, steps = profile_training(config)
+            seconds, total, steps = profile_training(config, args.clock)
             print(f"\n{agent}, update path {path}: {steps:,} steps in {total:.2f} s ({steps / total:,.0f} steps/s)")
             rest = total - sum(seconds.values())
             for phase, spent in [*seconds.items(), ("rollout bookkeeping (untimed rest)", rest)]:
