@@ -220,7 +220,9 @@ ui: | $(NEED_PY) ## MLflow UI on the study's store at http://127.0.0.1:PORT (POR
 SWEEP_OUTPUTS := $(R)/sweep.csv $(R)/sweep.md $(R)/sweep_episodes.parquet $(F)/robustness-curves.png $(F)/robustness-curves.pdf
 
 
-ifeq ($(EXECUTOR),make)
+# (for a study profile only: PROFILE=faithful or released, for export, import and status, names the
+# folders whose pages the experiments' own rules build, below)
+ifeq ($(EXECUTOR)$(filter $(PROFILE),$(PROFILES)),make$(PROFILE))
 sweep-jobs: $(SWEEP_RECEIPTS) $(EVAL_RECEIPTS) ## evaluate every trained agent of PROFILE at every budget of the sweep (resumable)
 
 $(SWEEP_OUTPUTS) &: $(SWEEP_RECEIPTS) $(EVAL_RECEIPTS) $(ANALYSIS_CODE) | $(NEED_PY)

@@ -70,6 +70,17 @@ def test_unknown_profile_stops_before_any_job(tmp_path, goal):
     assert not (tmp_path / "r").exists() and not (tmp_path / "f").exists()
 
 
+def test_every_profile_parses_without_a_rule_defined_twice():
+    # the experiments' pages live in results/<experiment>/ and a study profile's in results/<profile>/:
+    # PROFILE=faithful or released (export, import, status) must not define both rules for one file
+    profiles = make_var("$(EXPORT_PROFILES)").split()
+    assert {"paper", "faithful", "released"} <= set(profiles)
+    for profile in profiles:
+        done = make("-n", "status", f"PROFILE={profile}")
+        assert done.returncode == 0, done.stderr
+        assert "warning" not in done.stderr, (profile, done.stderr[:500])
+
+
 def test_jobs_default_to_every_core_and_a_users_j_wins():
     cores = len(os.sched_getaffinity(0))
 
