@@ -231,59 +231,44 @@ def run_faithful(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     return [path] + write_products(products, root, Path(figures_dir) / root.relative_to(results_dir))
 
 
-def run_snapshot_page(module: str, command: str):
+def run_snapshot_page(module: str, command: str, beside: str | None = None):
     """The page runner of an experiment's agents under an attack at their snapshots (analysis.snapshot_pushes,
-    analysis.snapshot_las: the module's PAGES[command]): from its snapshot (built from the store when missing or
-    asked for); available: the jobs done so far, apart under partial/<command>/."""
+    snapshot_las, snapshot_learned: the module's PAGES[command]): from its snapshot (built from the store when
+    missing or asked for); available: the jobs done so far, apart under partial/<command>/. With `beside` (the
+    learned adversaries' page: its pushes page's command), that page's snapshot is read too and must exist."""
     import importlib
 
     page_module = importlib.import_module(f"analysis.{module}")
     page = page_module.PAGES[command]
 
+    def folder(results_dir: Path, name: str, available: bool) -> Path:
+        return Path(results_dir) / (Path("partial") / name if available else Path(page.experiment))
+
     def run(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
+        besides = []
+        if beside:
+            from analysis import snapshot_pushes
+            pushed = folder(results_dir, beside, available) / snapshot_pushes.SNAPSHOT
+            if not pushed.exists():
+                raise FileNotFoundError(f"{pushed} is missing: the learned adversaries are read beside the same agents' "
+                                        f"pushes; run `python -m analysis {beside}{' --available' if available else ''}` first")
+            besides.append(pd.read_parquet(pushed))
         apart = Path("partial") / command if available else Path(page.experiment)
-        root = Path(results_dir) / apart
+        root = folder(results_dir, command, available)
         path = root / page_module.SNAPSHOT
         if available or rebuild or not path.exists():
             loader.write_parquet_atomic(page_module.load(page, results_dir, size, available_only=available), path)
         preliminary = f"the jobs done so far (`python -m analysis {command} --available`)" if available else ""
-        products = page_module.outputs(page, pd.read_parquet(path), (Path("paper_figures") / apart).as_posix(),
+        products = page_module.outputs(page, pd.read_parquet(path), *besides, (Path("paper_figures") / apart).as_posix(),
                                        preliminary)
         return [path] + write_products(products, root, Path(figures_dir) / apart)
 
     return run
 
 
-def run_snapshot_learned(command: str):
-    """The page runner of an experiment's agents under learned adversaries (analysis.snapshot_learned.PAGES
-    [command]), beside its pushes page's snapshot (the complete one; available: the preliminary one), which
-    must exist."""
-    from analysis import snapshot_learned, snapshot_pushes
-
-    page = snapshot_learned.PAGES[command]
-    pushes_command = command.replace("-learned", "-pushes")
-
-    def run(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
-        apart = Path("partial") / command if available else Path(page.experiment)
-        pushed = Path(results_dir) / (Path("partial") / pushes_command if available else Path(page.experiment))
-        pushed = pushed / snapshot_pushes.SNAPSHOT
-        if not pushed.exists():
-            raise FileNotFoundError(f"{pushed} is missing: the learned adversaries are read beside the same agents' "
-                                    f"pushes; run `python -m analysis {pushes_command}{' --available' if available else ''}` first")
-        root = Path(results_dir) / apart
-        path = root / snapshot_learned.SNAPSHOT
-        if available or rebuild or not path.exists():
-            loader.write_parquet_atomic(snapshot_learned.load(page, results_dir, size, available_only=available), path)
-        preliminary = f"the jobs done so far (`python -m analysis {command} --available`)" if available else ""
-        products = snapshot_learned.outputs(page, pd.read_parquet(path), pd.read_parquet(pushed),
-                                            (Path("paper_figures") / apart).as_posix(), preliminary)
-        return [path] + write_products(products, root, Path(figures_dir) / apart)
-
-    return run
-
-
 SNAPSHOT_PAGES = {"faithful-pushes": "snapshot_pushes", "released-pushes": "snapshot_pushes",
-                  "faithful-las": "snapshot_las", "released-las": "snapshot_las"}
+                  "faithful-las": "snapshot_las", "released-las": "snapshot_las",
+                  "faithful-learned": "snapshot_learned", "released-learned": "snapshot_learned"}
 """the pages of an experiment's agents under an attack at their snapshots, and the module of each"""
 
 
@@ -641,8 +626,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,
                             "ablation": run_ablation,
-                            **{name: run_snapshot_page(module, name) for name, module in SNAPSHOT_PAGES.items()},
-                            **{name: run_snapshot_learned(name) for name in ("faithful-learned", "released-learned")}}
+                            **{name: run_snapshot_page(module, name, name.replace("-learned", "-pushes")
+                                                       if module == "snapshot_learned" else None)
+                               for name, module in SNAPSHOT_PAGES.items()}}
         if args.command in experiment_pages:
             for path in experiment_pages[args.command](args.results_dir, args.figures_dir, args.size,
                                                        args.rebuild_snapshot, args.available):
