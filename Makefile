@@ -76,7 +76,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs \
         fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
-        authors-robust-jobs authors-paper-length-jobs authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned authors-learned-jobs \
+        authors-robust-jobs authors-paper-length-jobs authors-weights authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned authors-learned-jobs \
         tracking-server
 
 help: ## this list
@@ -483,6 +483,10 @@ $(RELEASED_OUTPUTS) &: $(RELEASED_AGENT_RECEIPTS) $(wildcard $(RELEASED_CALIBRAT
 	  --rebuild-snapshot > $(RR)/logs/analysis.log 2>&1 || $(call show_failure,analysis released,$(RR)/logs/analysis.log)
 
 authors-agent: authors-agent-jobs ## import the authors' released agent (AUTHORS_AGENT=<folder>), evaluate it, results/released/
+# A store that imported the committed runs (make import PROFILE=released) has the released agent without
+# its weights (never committed); its attacks (authors-pushes, -las, -learned) need them back from the files.
+authors-weights: | $(NEED_PY) ## put the released agent's weights back into a store that imported the committed runs (AUTHORS_AGENT=<folder>)
+	$(PY) -m study restore-weights --profile released --from $(authors_agent) --results-dir $(RESULTS)
 authors-calibration: authors-agent-jobs authors-calibration-jobs ## their recipe's open settings trained for the released agent's 294 updates
 authors-robust: authors-agent-jobs authors-robust-jobs ## robust agents from the released agent and with the fitted recipe, snapshot selection
 authors-paper-length: authors-agent-jobs authors-paper-length-jobs ## the fitted recipe for the paper's 15,000 episodes (hours per job)

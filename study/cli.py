@@ -152,6 +152,13 @@ def make_parser() -> argparse.ArgumentParser:
     add_config_flags(chainer, RunConfig)
     common(chainer, job=True)
 
+    restore = commands.add_parser("restore-weights",
+                                  help="put the withheld weights of imported ChainerRL agents back into this store, from their files")
+    restore.add_argument("--from", dest="source", type=Path, required=True,
+                         help="folder of the checkpoint the agents were imported from (model.npz, obs_normalizer.npz, ...)")
+    restore.add_argument("--profile", default="released", help=f"one of {', '.join(PROFILES)} (default: released)")
+    common(restore)
+
     export = commands.add_parser("export", help="write the profile's finished runs to <results>/<profile>/exported-runs/")
     export.add_argument("--profile", default="paper", help=f"one of {', '.join(PROFILES)}")
     common(export)
@@ -266,6 +273,16 @@ def main(argv: list[str] | None = None) -> int:
                 import_chainerrl_job(args.source, config, args.results_dir, command=command)
             except CheckpointError as error:
                 raise ConfigError(str(error)) from error
+            return 0
+        if args.command == "restore-weights":
+            from study.chainerrl import CheckpointError
+            from study.jobs import restore_withheld_weights
+
+            try:
+                restored = restore_withheld_weights(args.source, get_profile(args.profile).name, args.results_dir)
+            except CheckpointError as error:
+                raise ConfigError(str(error)) from error
+            print(f"{len(restored)} run(s) restored" if restored else "nothing to restore: every matching agent has its weights")
             return 0
         if args.command == "export":
             from study.transfer import export_dir, export_runs

@@ -306,3 +306,42 @@ def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, com
           f"{'the authors released agent' if source['source.is_the_released_agent'] == 'True' else 'not the released files'}), "
           f"run {run.run_id}", flush=True)
     return receipt
+
+
+def restore_withheld_weights(folder: Path, profile: str, results_dir: Path) -> list[str]:
+    """Put back the weights `make export` withheld from the imported ChainerRL agents of `profile`
+    (study.transfer: never committed) into a store that imported the committed runs: for every
+    FINISHED run imported by import_chainerrl_job from files with the sha256 of the checkpoint in
+    `folder`, rebuild its agent (and Adam's state) from those files, check it against the fingerprint
+    the import logged, and log model/weights.pt (model/optimizer.pt) into that run. Returns the runs
+    restored; agents trained from it keep theirs withheld (their weights are not in the files)."""
+    from study import chainerrl
+    from study.agent import ActorCritic
+
+    checkpoint = chainerrl.read_checkpoint(folder)
+    store = tracking.client(results_dir)
+    imported = tracking.finished_runs(profile, "train", results_dir, source="chainerrl")
+    matching = [run for run in imported if all(run.data.params.get(f"source.sha256.{name}") == digest
+                                                 for name, digest in checkpoint.sha256.items())]
+    if not matching:
+        raise tracking.StoreError(f"no imported agent of profile {profile!r} came from files with the sha256 of "
+                                  f"{checkpoint.folder} ({len(imported)} imported agents, from other files)")
+    restored = []
+    for run in matching:
+        artifacts = {item.path for item in store.list_artifacts(run.info.run_id, "model")}
+        if "model/weights.pt" in artifacts:
+            continue
+        config = trained_agent.load_training_config(run.info.run_id, results_dir)
+        agent = ActorCritic.from_config(config)
+        agent.load_state_dict(chainerrl.agent_state(checkpoint))
+        optimizer = chainerrl.optimizer_state(checkpoint) if checkpoint.optimizer is not None else None
+        logged = {key: value for key, value in run.data.metrics.items() if key.startswith("fingerprint_")}
+        if fingerprint(agent, optimizer, config) != logged:
+            raise tracking.StoreError(f"run {run.info.run_id}: the agent rebuilt from {checkpoint.folder} does not "
+                                      "have the fingerprint its import logged; nothing restored")
+        tracked_run.log_weights(store, run.info.run_id, detached_state(agent))
+        if optimizer is not None:
+            tracked_run.log_weights(store, run.info.run_id, optimizer, "optimizer.pt")
+        restored.append(run.info.run_id)
+        print(f"{run.info.run_name}: weights restored from {checkpoint.folder}, run {run.info.run_id}", flush=True)
+    return restored

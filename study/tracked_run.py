@@ -251,12 +251,17 @@ def save_weights(run: TrackedRun, state_dict: dict, name: str = "weights.pt", fo
     """A dict of tensors alone under `folder`/, so it loads with torch.load(weights_only=True):
     model/weights.pt the final agent, model/best.pt the selection's best snapshot, model/optimizer.pt
     Adam's state, snapshots/update-NNNNN.pt every scored snapshot (RunConfig.select_environments)."""
+    log_weights(run.store, run.run_id, state_dict, name, folder)
+
+
+def log_weights(store, run_id: str, state_dict: dict, name: str = "weights.pt", folder: str = "model") -> None:
+    """save_weights into any run of the store, a finished one too (study.jobs.restore_withheld_weights)."""
     import torch  # here, not at the top: `python -m study --help`, a bad flag and `status` need no torch
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / name
         torch.save(state_dict, path)
-        run.log_file(path, folder)
+        store.log_artifact(run_id, str(path), folder)
 
 
 def supersede(store, runs: list, replacement_id: str) -> None:

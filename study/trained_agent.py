@@ -76,7 +76,7 @@ def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS, snapshot: str =
     from study.agent import ActorCritic
     from study.tracked_run import SNAPSHOTS_ARTIFACTS, snapshot_file
 
-    get_run(run_id, results_dir)
+    run = get_run(run_id, results_dir)
     config = load_training_config(run_id, results_dir)
     agent = ActorCritic.from_config(config)
     if update is None:
@@ -87,8 +87,11 @@ def load_agent(run_id: str, results_dir: Path = DEFAULT_RESULTS, snapshot: str =
         try:
             path = client(results_dir).download_artifacts(run_id, artifact, tmp)
         except Exception as error:
+            withheld = tracked_run.weights_withheld(run.data.tags)
             raise StoreError(f"run {run_id} has no {artifact}"
-                             + (" (it was trained without --select-every)" if snapshot == "best" else "")) from error
+                             + (" (it was trained without --select-every)" if snapshot == "best" else "")
+                             + (f": its weights are not committed ({withheld}); put the released agent's back with "
+                                "`make authors-weights AUTHORS_AGENT=<folder of its files>`" if withheld else "")) from error
         agent.load_state_dict(torch.load(path, weights_only=True))
     agent.eval()
     return agent

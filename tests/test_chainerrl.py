@@ -282,3 +282,29 @@ def test_the_released_page_reads_a_job_back_from_the_store_with_its_training_epi
     evaluation = tables["eval"]
     assert set(evaluation["snapshot"]) == {"final", "best"} and set(evaluation["arm"]) == {"finetune"}
     assert arms.curves_table(arms.arm_curves(train, None)).iloc[0]["episodes"] == len(episodes)
+
+
+def test_a_store_that_imported_the_committed_runs_gets_the_withheld_weights_back_from_the_files_only(imported, tmp_path,
+                                                                                                      capsys):
+    from study.transfer import export_runs, import_runs
+
+    folder, results, receipt = imported
+    export_runs("released", results)
+    fresh = tmp_path / "fresh"
+    mapping = import_runs("released", results / "released/exported-runs", fresh)
+    run_id = mapping[receipt["run_id"]]
+    with pytest.raises(tracking.StoreError, match="make authors-weights AUTHORS_AGENT="):
+        trained_agent.load_agent(run_id, fresh)  # committed without its weights: the error says how to get them
+    other = chainerrl.write_synthetic(tmp_path / "other", 8)  # files of another agent
+    assert main(["restore-weights", "--from", str(other), "--results-dir", str(fresh)]) == 2
+    assert "no imported agent of profile 'released' came from files with the sha256" in capsys.readouterr().err
+    with pytest.raises(tracking.StoreError):
+        trained_agent.load_agent(run_id, fresh)  # the refusal wrote nothing
+
+    assert main(["restore-weights", "--from", str(folder), "--results-dir", str(fresh)]) == 0
+    restored, original = trained_agent.load_agent(run_id, fresh), trained_agent.load_agent(receipt["run_id"], results)
+    for key, value in original.state_dict().items():
+        assert torch.equal(restored.state_dict()[key], value), key  # the same weights and normaliser, bit for bit
+    assert trained_agent.load_optimizer_state(run_id, fresh) is not None
+    assert main(["restore-weights", "--from", str(folder), "--results-dir", str(fresh)]) == 0  # a second call: nothing
+    assert "nothing to restore" in capsys.readouterr().out
