@@ -269,17 +269,24 @@ def run_evaluation(job: EvaluationJob, results_dir: Path, progress: bool = True,
     return written
 
 
+def _checkpoint_agent(checkpoint, config: RunConfig):
+    """(the agent of `config` with a ChainerRL checkpoint's weights and normaliser, its Adam state or None)"""
+    from study import chainerrl
+    from study.agent import ActorCritic
+
+    agent = ActorCritic.from_config(config)
+    agent.load_state_dict(chainerrl.agent_state(checkpoint))
+    return agent, chainerrl.optimizer_state(checkpoint) if checkpoint.optimizer is not None else None
+
+
 def import_chainerrl_job(folder: Path, config: RunConfig, results_dir: Path, command: str | None = None) -> dict:
     """Import a ChainerRL PPO checkpoint (study/chainerrl.py) as a FINISHED nominal training run of
     `config` (its network; docs/method.md says what is known of how it was trained); return (and
     write) its receipt. Its params name the source folder, the files' sha256 and the update count."""
     from study import chainerrl
-    from study.agent import ActorCritic
 
     checkpoint = chainerrl.read_checkpoint(folder)  # refuses a folder that does not fit, before the store
-    agent = ActorCritic.from_config(config)
-    agent.load_state_dict(chainerrl.agent_state(checkpoint))
-    optimizer = chainerrl.optimizer_state(checkpoint) if checkpoint.optimizer is not None else None
+    agent, optimizer = _checkpoint_agent(checkpoint, config)
     experiment_id = tracking.ensure_experiment(config.profile, results_dir)
     store = tracking.client(results_dir)
     tags = tracked_run.training_tags(config, command or tracked_run.command_line())
@@ -316,7 +323,6 @@ def restore_withheld_weights(folder: Path, profile: str, results_dir: Path) -> l
     the import logged, and log model/weights.pt (model/optimizer.pt) into that run. Returns the runs
     restored; agents trained from it keep theirs withheld (their weights are not in the files)."""
     from study import chainerrl
-    from study.agent import ActorCritic
 
     checkpoint = chainerrl.read_checkpoint(folder)
     store = tracking.client(results_dir)
@@ -332,9 +338,7 @@ def restore_withheld_weights(folder: Path, profile: str, results_dir: Path) -> l
         if "model/weights.pt" in artifacts:
             continue
         config = trained_agent.load_training_config(run.info.run_id, results_dir)
-        agent = ActorCritic.from_config(config)
-        agent.load_state_dict(chainerrl.agent_state(checkpoint))
-        optimizer = chainerrl.optimizer_state(checkpoint) if checkpoint.optimizer is not None else None
+        agent, optimizer = _checkpoint_agent(checkpoint, config)
         logged = {key: value for key, value in run.data.metrics.items() if key.startswith("fingerprint_")}
         if fingerprint(agent, optimizer, config) != logged:
             raise tracking.StoreError(f"run {run.info.run_id}: the agent rebuilt from {checkpoint.folder} does not "
