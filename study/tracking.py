@@ -6,6 +6,7 @@ A run's lifecycle and its tags are in study/tracked_run.py; receipts in study/re
 
 from __future__ import annotations
 
+import fcntl
 import os
 from pathlib import Path
 
@@ -44,10 +45,23 @@ def client(results_dir: Path = DEFAULT_RESULTS):
 def ensure_experiment(profile: str, results_dir: Path = DEFAULT_RESULTS) -> str:
     """Create the store (schema migrations) and the profile's experiment if missing; return its id.
 
-    Run it once before parallel jobs start: MLflow's migrations and experiment creation race
-    when several processes do them at once on a fresh SQLite file.
+    MLflow's migrations and experiment creation race when several processes do them at once on a
+    fresh SQLite file ("table _alembic_tmp_experiments already exists"): two `make` calls started
+    side by side on one results folder did. On SQLite the processes of this machine take turns
+    here, under an exclusive lock on `mlflow.db.lock` beside the store.
     """
     get_profile(profile)
+    uri = tracking_uri(results_dir)
+    if not uri.startswith("sqlite:///"):
+        return _ensure_experiment(profile, results_dir)
+    lock_path = Path(uri.removeprefix("sqlite:///") + ".lock")
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also if this process dies
+        return _ensure_experiment(profile, results_dir)
+
+
+def _ensure_experiment(profile: str, results_dir: Path) -> str:
     store = client(results_dir)
     name = experiment_name(profile)
     try:

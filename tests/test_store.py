@@ -191,6 +191,26 @@ def test_make_ui_serves_the_store_over_rest(concurrent_store, tmp_path, job_pyth
         log.close()
 
 
+def test_init_store_started_side_by_side_on_a_fresh_store_all_succeed(tmp_path, job_python):
+    """Two `make` calls on one fresh results folder each create the store: MLflow's migrations raced
+    ("table _alembic_tmp_experiments already exists") until ensure_experiment took a file lock."""
+    results = tmp_path / "results"
+    procs = [subprocess.Popen([job_python, "-m", "study", "init-store", "--profile", PROFILE,
+                               "--results-dir", str(results)], cwd=ROOT, env=clean_env(),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(6)]
+    try:
+        outputs = [proc.communicate(timeout=120) for proc in procs]
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert [proc.returncode for proc in procs] == [0] * len(procs), [err for _, err in outputs]
+    ids = {out.strip().rsplit("experiment ", 1)[1].split()[0] for out, _ in outputs}
+    assert len(ids) == 1, outputs
+    assert tracking.require_experiment(PROFILE, results) in ids
+
+
 def test_make_ui_without_a_store_says_how_to_make_one(tmp_path):
     done = subprocess.run(["make", "-C", str(ROOT), "--no-print-directory", "ui", f"RESULTS={tmp_path / 'none'}"],
                           env=clean_env(), capture_output=True, text=True, timeout=60)
