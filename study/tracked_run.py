@@ -41,6 +41,7 @@ TAG_PARENT = "mlflow.parentRunId"  # evaluation runs nest under the training run
 TAG_ORIGINAL = "study.original_run_id"  # on an imported run: its id in the store it was exported from
 TAG_HISTORY = "study.imported_history"  # on an imported run: 'full', or 'browsed-<points>' (study/transfer.py)
 TAG_PLATFORM = "study.platform"  # what decides a run's last bits besides its code (`platform()`)
+TAG_MACHINE_SPEED = "study.machine_speed"  # what its seconds mean: the machine's speed per core (`machine_speed()`)
 
 
 def weights_withheld(tags: dict[str, str]) -> str:
@@ -151,6 +152,18 @@ class TrackedRun:
         self.store.log_artifact(self.run_id, str(path), artifact_path)
 
 
+@functools.cache  # one process, one reading
+def machine_speed() -> str:
+    """The machine's speed per core when the process started, e.g. 'blas_64x128x128_us 27.2;
+    tanh_64x128_us 22.1' (study.bench.machine_probe, CPU microseconds per call).
+
+    Machines of one kind here differ by up to 8 times in these figures, and jobs' seconds with
+    them (docs/performance.md): the tag tells a slow run from a slow machine."""
+    from study.bench import machine_probe
+
+    return "; ".join(f"{key} {value}" for key, value in machine_probe(calls=1000).items())
+
+
 def run_tags(config, stage: str, command: str, **extra: str) -> dict[str, str]:
     tags = {
         TAG_STAGE: stage,
@@ -159,6 +172,7 @@ def run_tags(config, stage: str, command: str, **extra: str) -> dict[str, str]:
         TAG_COMMIT: git_commit(),
         TAG_COMMAND: command,
         TAG_PLATFORM: platform(),
+        TAG_MACHINE_SPEED: machine_speed(),
     }
     tags.update(extra)
     return tags

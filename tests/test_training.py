@@ -71,6 +71,9 @@ def test_smoke_run_is_fully_tracked(smoke_run):
     import torch
     assert tags["study.platform"].startswith(f"torch {torch.__version__} {torch.backends.cpu.get_cpu_capability()};")
     assert f"numpy {np.__version__}" in tags["study.platform"] and "gymnasium " in tags["study.platform"]
+    # what its seconds mean: CPU microseconds of the probe's two calls, positive numbers
+    speed = dict(item.split(" ") for item in tags["study.machine_speed"].split("; "))
+    assert set(speed) == {"blas_64x128x128_us", "tanh_64x128_us"} and all(float(v) > 0 for v in speed.values())
     assert run.data.params["ppo.gamma"] == str(RunConfig().ppo.gamma)
     assert run.data.params["episodes"] == str(get_profile("smoke").train_episodes)
 
