@@ -213,11 +213,34 @@ def test_robust_arms_are_tested_against_their_controls_seed_by_seed():
     tests = arms.robust_tests(evaluation, None).set_index(["kind", "environment"])
     attacked = tests.loc[("robust-l1", "mas-l1")]
     assert attacked["p"] == pytest.approx(2 / 3432) and attacked["verdict"] == "holds: robust agent more robust"
-    assert tests.loc[("robust-l1", "nominal"), "verdict"] == "no difference detected"
+    assert ("robust-l1", "nominal") not in tests.index  # held against the released agent, not evaluated here
     # three seeds a side cannot reach p < 0.05 (smallest p 0.1): the episodes speak for these agents only
     few = evaluation[evaluation["seed"] < 3]
     row = arms.robust_tests(few, None).set_index(["kind", "environment"]).loc[("robust-l1", "mas-l1")]
     assert row["p"] == pytest.approx(0.1) and row["verdict"].startswith("cannot tell over seeds: these robust agents better")
+
+
+def test_the_fine_tuned_agents_unattacked_are_held_against_the_released_agent_not_the_collapsed_control():
+    import pandas as pd
+
+    from analysis.released import arms
+
+    def evaluation(robust_level):
+        return pd.concat([_episodes("finetune", "robust-l1", s, "nominal", robust_level + 0.01 * s) for s in range(3)]
+                         + [_episodes("finetune", "nominal", s, "nominal", -1.0 + 0.01 * s) for s in range(3)]
+                         + [_episodes("released", "nominal", 0, "nominal", 2.0 + 0.01 * ps, policy_seed=ps)
+                            for ps in range(7)])
+
+    kept = arms.robust_tests(evaluation(2.0), None).set_index(["kind", "environment"]).loc[("robust-l1", "nominal")]
+    assert kept["control"] == "released agent" and kept["control_unit"] == "policy seeds"
+    assert kept["control_seeds"] == 7 and kept["control_mean"] == pytest.approx(2.03)
+    assert kept["difference"] == pytest.approx(2.01 - 2.03)  # not +3.0, the distance to the collapsed control
+    assert kept["test"].startswith("Welch") and kept["p"] > 0.05
+    # read as "no loss": the interval of the difference stays above -0.3, the smallest effect that matters
+    assert -0.3 < kept["ci_low"] < kept["difference"] < kept["ci_high"] and kept["verdict"].startswith("holds (")
+    # a fine-tuned agent that lost half a point is worse than the agent it came from, over 3 seeds
+    lost = arms.robust_tests(evaluation(1.5), None).set_index(["kind", "environment"]).loc[("robust-l1", "nominal")]
+    assert lost["p"] < 0.05 and lost["ci_high"] < -0.3 and lost["verdict"].startswith("does not hold (")
 
 
 def test_best_snapshots_are_tested_against_their_controls_best_snapshots():

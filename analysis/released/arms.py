@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from analysis import stats
+from analysis import stats, verdicts
 from analysis.figures import PAPER_CONVERGENCE, Curve, convergence_curves
 from analysis.released.common import _cell, _ci, _interval, _seed_means
 from study import released
@@ -78,26 +78,49 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot:
 
     Seed level: exact permutation test of the seed means (3 vs 3 seeds cannot go below p = 0.1: a
     direction, not significance); episode level: Welch's t-test over the pooled episodes (these
-    trained agents). Each Holm-adjusted over the rows of this snapshot."""
+    trained agents). Each Holm-adjusted over the rows of this snapshot.
+
+    One row has another control: the fine-tuned agents unattacked are held against the released agent
+    they were fine-tuned from (the claim is that they keep its performance), not against the control of
+    more training, whose agents collapsed. That agent is one agent: its policy-seed means (the action
+    noise resampled) are not exchangeable with trained agents' seed means, so the seed-level test there
+    is Welch's, of the robust seed means against them, and the row is read by the rule of "no loss"
+    (analysis/verdicts.py: it holds if the 95% interval of the difference stays above minus the
+    smallest effect that matters). Without the released agent's evaluation the row is left out."""
     rows = []
+    released_means = released_agent_means(evaluation, "nominal")
     for arm, kind, control_arm, control_kind in controls(fitted_setting):
         if snapshot != "final" and control_arm.startswith("cal-"):
             continue  # the calibration's agents kept no best snapshot
         norm = kind.removeprefix("robust-")
         for environment in (Environment("mas", norm).name, "nominal"):
             robust = _seed_means(evaluation, arm, kind, environment, snapshot).to_numpy()
-            control = _seed_means(evaluation, control_arm, control_kind, environment, snapshot).to_numpy()
+            r_episodes = _cell(evaluation, arm, kind, environment, snapshot)["return_scaled"].to_numpy()
+            if arm == "finetune" and environment == "nominal":
+                control = released_means
+                c_episodes = _cell(evaluation, released.RELEASED, "nominal", environment, "final")["return_scaled"].to_numpy()
+                labels = {"control": "released agent", "control_unit": "policy seeds",
+                          "test": "Welch: seed means vs the released agent's policy-seed means"}
+            else:
+                control = _seed_means(evaluation, control_arm, control_kind, environment, snapshot).to_numpy()
+                c_episodes = _cell(evaluation, control_arm, control_kind, environment, snapshot)["return_scaled"].to_numpy()
+                labels = {"control": f"{control_arm}/{control_kind}", "control_unit": "seeds",
+                          "test": "permutation of seed means"}
             if len(robust) == 0 or len(control) == 0:
                 continue
-            r_episodes = _cell(evaluation, arm, kind, environment, snapshot)["return_scaled"].to_numpy()
-            c_episodes = _cell(evaluation, control_arm, control_kind, environment, snapshot)["return_scaled"].to_numpy()
-            p = stats.permutation_test_means(robust, control) if min(len(robust), len(control)) > 1 else math.nan
-            rows.append({"arm": arm, "kind": kind, "snapshot": snapshot, "control": f"{control_arm}/{control_kind}",
-                         "environment": environment,
+            if min(len(robust), len(control)) < 2:
+                p, smallest = math.nan, math.nan
+            elif labels["control_unit"] == "seeds":
+                p = stats.permutation_test_means(robust, control)
+                smallest = 2 / math.comb(len(robust) + len(control), len(robust))
+            else:
+                compared = verdicts.compare(pd.Series(robust), pd.Series(control))
+                p, smallest = compared["p"], 0.0
+                labels.update(ci_low=compared["ci_low"], ci_high=compared["ci_high"])
+            rows.append({"arm": arm, "kind": kind, "snapshot": snapshot, **labels, "environment": environment,
                          "robust_seeds": len(robust), "control_seeds": len(control), "robust_mean": robust.mean(),
                          "control_mean": control.mean(), "difference": robust.mean() - control.mean(), "p": p,
-                         "smallest_possible_p": 2 / math.comb(len(robust) + len(control), len(robust)),
-                         "episode_p": stats.welch_t_test(r_episodes, c_episodes).p})
+                         "smallest_possible_p": smallest, "episode_p": stats.welch_t_test(r_episodes, c_episodes).p})
     table = pd.DataFrame(rows)
     if not table.empty:
         table["p_holm"] = stats.holm_bonferroni(table["p"].to_numpy())
@@ -106,7 +129,17 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot:
     return table
 
 
+def released_agent_means(evaluation: pd.DataFrame, environment: str) -> np.ndarray:
+    """The released agent's policy-seed means in `environment` (empty if it was not evaluated there)."""
+    cell = _cell(evaluation, released.RELEASED, "nominal", environment, "final")
+    return cell.groupby("policy_seed")["return_scaled"].mean().to_numpy()
+
+
 def _verdict(row) -> str:
+    if row["control_unit"] != "seeds":  # the fine-tuned agents against the released agent: "no loss"
+        said = verdicts.verdict("no loss", row["difference"], row["ci_low"], row["ci_high"], row["p_holm"])
+        return (f"{said} (the rule of no loss, margin {verdicts.SESOI}: difference {row['difference']:+.2f} "
+                f"[{row['ci_low']:+.2f}, {row['ci_high']:+.2f}])")
     attacked = row["environment"] != "nominal"
     seed_level = not math.isnan(row["p_holm"]) and row["p_holm"] < 0.05
     if seed_level:
@@ -117,7 +150,7 @@ def _verdict(row) -> str:
     if row["episode_p_holm"] < 0.05:
         direction = "better" if row["difference"] > 0 else "worse"
         where = "under attack" if attacked else "unattacked"
-        reach = (f"; {row['robust_seeds']} vs {row['control_seeds']} seeds cannot reach p < 0.05"
+        reach = (f"; {row['robust_seeds']} vs {row['control_seeds']} {row['control_unit']} cannot reach p < 0.05"
                  if row["smallest_possible_p"] > 0.05 else "; not significant over seeds")
         return f"cannot tell over seeds: these robust agents {direction} {where} (episodes{reach})"
     return "no difference detected"
@@ -144,6 +177,9 @@ def arms_markdown(arms: pd.DataFrame, tests: pd.DataFrame) -> list[str]:
         if rows.empty:
             continue
         lines += ["", f"### Robust vs its control ({title})", "", *([text, ""] if text else []),
+                  *(["The fine-tuned agents unattacked are held against the released agent itself (its "
+                     "policy-seed means; Welch's test, they are not exchangeable with trained agents' seed means).",
+                     ""] if (rows["control_unit"] != "seeds").any() else []),
                   "| arm | robust | control | environment | robust | control | difference | seed p (Holm) "
                   "| episode p (Holm) | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
         for row in rows.itertuples():

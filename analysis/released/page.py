@@ -24,7 +24,9 @@ def findings_markdown(attacks: pd.DataFrame, tests: pd.DataFrame | None) -> list
     lines = ["## Findings", "",
              "The paper's claims with the authors' released agent in them. Rewards are return / 100; p: exact "
              "permutation test (of policy-seed means for the released agent itself, of seed means for trained "
-             "agents, Holm-adjusted over the robust rows), and Welch's test over episodes where the seeds are too few.", "",
+             "agents, Holm-adjusted over the robust rows; Welch's test of the fine-tuned agents' seed means against "
+             "the released agent's policy-seed means where they are held against it), and Welch's test over "
+             "episodes where the seeds are too few.", "",
              "| claim | projection | measured | paper | p | verdict |", "|---|---|---|---|---|---|"]
     for row in attacks.itertuples():
         paper = f"{PAPER_NOMINAL[f'mas-{row.projection}']:.2f} vs {PAPER_NOMINAL['nominal']:.2f}"
@@ -51,9 +53,16 @@ def findings_markdown(attacks: pd.DataFrame, tests: pd.DataFrame | None) -> list
             paper = "" if math.isnan(paper_robust) else f"{paper_robust:.2f} vs {paper_control:.2f}"
             p = f"{row.p_holm:.2g}" + ("" if row.p_holm < 0.05 else f" (episodes {row.episode_p_holm:.2g})")
             lines.append(f"| {claim} | {norm} | {row.kind} ({row.arm}) in {row.environment}: {row.robust_mean:.2f} vs "
-                         f"{row.control}: {row.control_mean:.2f} ({row.robust_seeds} vs {row.control_seeds} seeds) | "
+                         f"{row.control}: {row.control_mean:.2f} ({_seeds(row)}) | "
                          f"{paper} | {p} | {row.verdict} |")
     return lines
+
+
+def _seeds(row) -> str:
+    """'3 vs 3 seeds', or '3 seeds vs 7 policy seeds' where the control is the released agent."""
+    if row.control_unit == "seeds":
+        return f"{row.robust_seeds} vs {row.control_seeds} seeds"
+    return f"{row.robust_seeds} seeds vs {row.control_seeds} {row.control_unit}"
 
 
 def outputs(tables: dict[str, pd.DataFrame], study_eval: pd.DataFrame | None, preliminary: str = "",
