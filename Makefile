@@ -122,8 +122,8 @@ $(VENV)/bin/python:
 	@test -x $@ || $(MAKE) --no-print-directory install
 
 # One worker per core; a module's tests stay on one worker (they share its smoke store or servers).
-test: | $(NEED_PY) $(call EXTRAS,test) ## run the test suite (a few minutes on 2 cores)
-	$(PY) -m pytest -n auto --dist loadfile
+test: | $(NEED_PY) $(call EXTRAS,test) ## run the test suite (about 12 minutes on 2 cores; its 15 slowest tests listed at the end)
+	$(PY) -m pytest -n auto --dist loadfile --durations=15
 
 bench: | $(NEED_PY) ## environment vs training throughput, written to results/bench.json
 	$(PY) -m study bench --results-dir $(RESULTS)
