@@ -88,7 +88,7 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot:
     (analysis/verdicts.py: it holds if the 95% interval of the difference stays above minus the
     smallest effect that matters). Without the released agent's evaluation the row is left out."""
     rows = []
-    released_means = released_agent_means(evaluation, "nominal")
+    released_agent = _cell(evaluation, released.RELEASED, "nominal", "nominal", "final")
     for arm, kind, control_arm, control_kind in controls(fitted_setting):
         if snapshot != "final" and control_arm.startswith("cal-"):
             continue  # the calibration's agents kept no best snapshot
@@ -97,8 +97,8 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot:
             robust = _seed_means(evaluation, arm, kind, environment, snapshot).to_numpy()
             r_episodes = _cell(evaluation, arm, kind, environment, snapshot)["return_scaled"].to_numpy()
             if arm == "finetune" and environment == "nominal":
-                control = released_means
-                c_episodes = _cell(evaluation, released.RELEASED, "nominal", environment, "final")["return_scaled"].to_numpy()
+                control = released_agent.groupby("policy_seed")["return_scaled"].mean().to_numpy()
+                c_episodes = released_agent["return_scaled"].to_numpy()
                 labels = {"control": "released agent", "control_unit": "policy seeds",
                           "test": "Welch: seed means vs the released agent's policy-seed means"}
             else:
@@ -127,12 +127,6 @@ def robust_tests(evaluation: pd.DataFrame, fitted_setting: str | None, snapshot:
         table["episode_p_holm"] = stats.holm_bonferroni(table["episode_p"].to_numpy())
         table["verdict"] = [_verdict(row) for _, row in table.iterrows()]
     return table
-
-
-def released_agent_means(evaluation: pd.DataFrame, environment: str) -> np.ndarray:
-    """The released agent's policy-seed means in `environment` (empty if it was not evaluated there)."""
-    cell = _cell(evaluation, released.RELEASED, "nominal", environment, "final")
-    return cell.groupby("policy_seed")["return_scaled"].mean().to_numpy()
 
 
 def _verdict(row) -> str:
