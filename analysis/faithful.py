@@ -15,6 +15,7 @@ import pandas as pd
 
 from analysis import verdicts
 from analysis.loader import MissingRunsError, cells_episodes
+from analysis.stats import t_test_power
 from study import plan
 from study.config import Environment
 
@@ -31,6 +32,10 @@ EXPECTS = {"the attack hurts the nominal agent": "decrease",
            "adversarial training makes the agent robust": "increase",
            "robust agents keep their nominal performance": "no loss"}
 """what each claim says of its difference (analysis.verdicts.EXPECTS)"""
+PLANNED_SPREAD = 0.2
+"""the standard deviation of seed means that the plan's power calculation took (docs/method.md, section 12)"""
+PLANNED_ALPHA = 0.025
+"""the level of Holm's first step over two rows, at which the plan computed its power"""
 
 
 @dataclass(frozen=True)
@@ -97,6 +102,28 @@ def claims_table(means: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def power_table(means: pd.DataFrame) -> pd.DataFrame:
+    """The plan's power beside the spread measured: per primary Welch row (claims 2 and 3), the pooled
+    standard deviation of the two sides' seed means, and the power of a two-sided t-test at
+    PLANNED_ALPHA to detect the smallest effect that matters, under the plan's spread and under the
+    one measured. Descriptive: it says how much a "cannot tell" of that row weighs, and changes no verdict.
+
+    means: as claims_table's."""
+    rows = []
+    for claim, rule in PRIMARY.items():
+        if claim == "the attack hurts the nominal agent":  # paired: its spread is that of the differences
+            continue
+        for projection in PROJECTIONS:
+            x, y = (_values(means, side) for side in sides(claim, projection, rule))
+            n_x, n_y = len(x), len(y)
+            pooled = float(np.sqrt(((n_x - 1) * x.var(ddof=1) + (n_y - 1) * y.var(ddof=1)) / (n_x + n_y - 2)))
+            rows.append({"claim": claim, "projection": projection, "rule": rule, "seeds": f"{n_x} vs {n_y}",
+                         "planned_sd": PLANNED_SPREAD, "measured_sd": pooled,
+                         "power_planned": t_test_power(SESOI / PLANNED_SPREAD, n_x, n_y, alpha=PLANNED_ALPHA),
+                         "power_measured": t_test_power(SESOI / pooled, n_x, n_y, alpha=PLANNED_ALPHA)})
+    return pd.DataFrame(rows)
+
+
 def seed_means(evaluation: pd.DataFrame) -> pd.DataFrame:
     """evaluation: one row per episode (kind, seed, snapshot, environment, return_scaled) -> seed means."""
     return (evaluation.groupby(["kind", "seed", "snapshot", "environment"], as_index=False)["return_scaled"].mean())
@@ -125,8 +152,10 @@ def _number(value: float, digits: int = 2) -> str:
     return "-" if not np.isfinite(value) else f"{value:.{digits}f}"
 
 
-def markdown(table: pd.DataFrame, evaluation: pd.DataFrame, jobs: int, preliminary: str = "") -> str:
-    """The page: the primary rows first (one headline per claim and projection), every check below."""
+def markdown(table: pd.DataFrame, evaluation: pd.DataFrame, jobs: int, preliminary: str = "",
+             power: pd.DataFrame | None = None) -> str:
+    """The page: the primary rows first (one headline per claim and projection), every check below, then
+    the plan's power beside the spread measured (power_table)."""
     seeds = sorted(evaluation["seed"].unique())
     evaluated = evaluation[["kind", "seed", "snapshot"]].drop_duplicates().shape[0]
     lines = ["# Claim 2 over agents: the faithful arm", ""]
@@ -145,10 +174,22 @@ def markdown(table: pd.DataFrame, evaluation: pd.DataFrame, jobs: int, prelimina
                          f"[{_number(row.ci_low)}, {_number(row.ci_high)}] | {row.test} | "
                          f"{'-' if not np.isfinite(row.p_holm) else f'{row.p_holm:.2g}'} | {row.verdict} |")
         lines.append("")
+    if power is not None and len(power):
+        lines += ["## The plan's power beside the spread measured", "",
+                  f"Descriptive; no verdict changes with it. The pooled standard deviation of the two sides' seed means, "
+                  f"and the power of the two-sided t-test at alpha {PLANNED_ALPHA} (Holm's first step) to detect a "
+                  f"difference of {SESOI}, under the plan's spread and under the one measured.", "",
+                  "| claim | projection | rule | seeds | sd, planned | sd, measured | power, planned | power, measured |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for row in power.itertuples(index=False):
+            lines.append(f"| {row.claim} | {row.projection} | {row.rule} | {row.seeds} | {_number(row.planned_sd)} | "
+                         f"{_number(row.measured_sd)} | {_number(row.power_planned)} | {_number(row.power_measured)} |")
+        lines.append("")
     return "\n".join(lines)
 
 
 def outputs(evaluation: pd.DataFrame, results_dir: Path, size: str = "full", preliminary: str = "") -> dict:
-    table = claims_table(seed_means(evaluation))
+    means = seed_means(evaluation)
+    table = claims_table(means)
     jobs = sum(job.stage == "evaluate" for job in plan.faithful_jobs(Path(results_dir), size))
-    return {"faithful.md": markdown(table, evaluation, jobs, preliminary), "faithful.csv": table}
+    return {"faithful.md": markdown(table, evaluation, jobs, preliminary, power_table(means)), "faithful.csv": table}

@@ -84,3 +84,22 @@ def test_the_page_leads_with_the_primary_rows_and_names_the_plans_commit():
         assert f"| {claim} | l1 | {rule} |" in primary and f"| {claim} | l2 | {rule} |" in primary
     assert "100 of 100 evaluations done" in page  # counted from the data: 10 seeds x 10 snapshots
     assert len(products["faithful.csv"]) == 3 * len(faithful.RULES) * 2
+
+
+def test_the_power_table_pools_the_spread_and_reproduces_the_plans_power():
+    means = _means(effect_l1=1.0, effect_l2=0.0, noise=0.3)
+    power = faithful.power_table(means)
+    assert set(power["claim"]) == set(faithful.PRIMARY) - {"the attack hurts the nominal agent"}  # Welch rows only
+    row = power[(power["claim"] == "adversarial training makes the agent robust") & (power["projection"] == "l2")].iloc[0]
+    left, right = (faithful._values(means, side).to_numpy() for side in faithful.sides(row.claim, "l2", "matched"))
+    residuals = np.concatenate([left - left.mean(), right - right.mean()])
+    assert row.measured_sd == pytest.approx(np.sqrt(residuals @ residuals / (len(residuals) - 2)))
+    # the plan's number (docs/method.md, section 12): power 0.81 at 10 seeds a kind, spread 0.2, alpha 0.025
+    assert round(row.power_planned, 2) == 0.81
+    # by simulation, the power under the measured spread: the pooled t-test, 10 vs 10, at the smallest effect
+    rng = np.random.default_rng(1)
+    draws = rng.normal(0, row.measured_sd, (4000, 2, 10))
+    p = sps.ttest_ind(draws[:, 0] + faithful.SESOI, draws[:, 1], axis=1).pvalue
+    assert row.power_measured == pytest.approx((p < faithful.PLANNED_ALPHA).mean(), abs=0.03)
+    page = faithful.outputs(means.assign(episode=1), results_dir=__import__("pathlib").Path("R"))["faithful.md"]
+    assert "## The plan's power beside the spread measured" in page.split("## Checks")[1]
