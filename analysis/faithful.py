@@ -116,11 +116,14 @@ def power_table(means: pd.DataFrame) -> pd.DataFrame:
         for projection in PROJECTIONS:
             x, y = (_values(means, side) for side in sides(claim, projection, rule))
             n_x, n_y = len(x), len(y)
-            pooled = float(np.sqrt(((n_x - 1) * x.var(ddof=1) + (n_y - 1) * y.var(ddof=1)) / (n_x + n_y - 2)))
+            enough = min(n_x, n_y) >= 2  # a spread needs two seeds a side (the smoke size has one)
+            pooled = (float(np.sqrt(((n_x - 1) * x.var(ddof=1) + (n_y - 1) * y.var(ddof=1)) / (n_x + n_y - 2)))
+                      if enough else float("nan"))
+            power = lambda sd: (t_test_power(SESOI / sd, n_x, n_y, alpha=PLANNED_ALPHA)  # noqa: E731
+                                if enough and sd > 0 else float("nan"))
             rows.append({"claim": claim, "projection": projection, "rule": rule, "seeds": f"{n_x} vs {n_y}",
                          "planned_sd": PLANNED_SPREAD, "measured_sd": pooled,
-                         "power_planned": t_test_power(SESOI / PLANNED_SPREAD, n_x, n_y, alpha=PLANNED_ALPHA),
-                         "power_measured": t_test_power(SESOI / pooled, n_x, n_y, alpha=PLANNED_ALPHA)})
+                         "power_planned": power(PLANNED_SPREAD), "power_measured": power(pooled)})
     return pd.DataFrame(rows)
 
 

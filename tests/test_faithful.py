@@ -103,3 +103,10 @@ def test_the_power_table_pools_the_spread_and_reproduces_the_plans_power():
     assert row.power_measured == pytest.approx((p < faithful.PLANNED_ALPHA).mean(), abs=0.03)
     page = faithful.outputs(means.assign(episode=1), results_dir=__import__("pathlib").Path("R"))["faithful.md"]
     assert "## The plan's power beside the spread measured" in page.split("## Checks")[1]
+
+
+def test_the_power_table_of_one_seed_a_kind_has_no_spread_and_does_not_fail():
+    power = faithful.power_table(_means(effect_l1=1.0, effect_l2=0.0, seeds=1))  # the smoke size
+    assert len(power) == 4 and power["measured_sd"].isna().all() and power["power_measured"].isna().all()
+    page = faithful.outputs(_means(1.0, 0.0, seeds=1).assign(episode=1), results_dir=__import__("pathlib").Path("R"))
+    assert "| 1 vs 1 | 0.20 | - | - | - |" in page["faithful.md"]
