@@ -140,6 +140,22 @@ def primary_budget(worst: pd.DataFrame) -> float:
     return max(candidates) if candidates else math.nan
 
 
+ONE_AGENT = ("One agent: its rows are descriptive (its means over the test episodes); no claim is tested over "
+             "agents (docs/method.md, section 13).")
+"""what a page says in place of the claims of a group of one agent (the authors' released agent)"""
+
+
+def one_agent(seeds: pd.DataFrame) -> bool:
+    """Whether a group's seed table (a row per kind, seed and cell) holds a single agent: its claims are not
+    tested, its rows are descriptive."""
+    return len(seeds[["kind", "seed"]].drop_duplicates()) == 1
+
+
+def tested_claims(claims: pd.DataFrame, seeds: pd.DataFrame) -> pd.DataFrame:
+    """A group's claims table, empty (its columns kept) where the group is one agent."""
+    return claims.iloc[0:0] if one_agent(seeds) else claims
+
+
 CLAIMS = {"the attack hurts the nominal agent": "decrease",
           "robust agents are robust to the threat model": "increase",
           "MAS is near the strongest attack of its budget": "no difference"}

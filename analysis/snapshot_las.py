@@ -84,7 +84,7 @@ def outputs(page: Page, episodes: pd.DataFrame, figures: str, preliminary: str =
     for group, part in episodes.groupby("group", sort=False):
         seeds = seed_means(part)
         tables.append(las.attack_table(seeds).assign(group=group))
-        claims.append(las.claims_table(seeds).assign(group=group))
+        claims.append(pushes.tested_claims(las.claims_table(seeds), seeds).assign(group=group))
     table, claim_table = pd.concat(tables, ignore_index=True), pd.concat(claims, ignore_index=True)
     first = table["group"].iloc[0]
     front = lambda frame: frame[["group", *(c for c in frame.columns if c != "group")]]  # noqa: E731
@@ -103,10 +103,10 @@ def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, episodes: pd
     for group, part in table.groupby("group", sort=False):
         agents = episodes[(episodes["group"] == group) & (episodes["source"] == "las")][["kind", "seed"]].drop_duplicates()
         lines += [f"## {group}", "", "Agents: " + ", ".join(f"{kind} {int((agents['kind'] == kind).sum())}"
-                                                           for kind in AGENT_KINDS if (agents["kind"] == kind).any()) + ".", "",
-                  "| claim | setting | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        lines += las.claims_lines(claims[claims["group"] == group])
+                                                           for kind in AGENT_KINDS if (agents["kind"] == kind).any()) + ".", ""]
+        rows = claims[claims["group"] == group]
+        lines += ["| claim | setting | norm | left - right | agents | difference [95% CI] | test | p (Holm) | verdict |",
+                  "|---|---|---|---|---|---|---|---|---|", *las.claims_lines(rows)] if len(rows) else [pushes.ONE_AGENT]
         labels = list(dict.fromkeys(part["setting"]))
         lines += ["", "| norm | agent | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
         for (norm, kind), cells in part.groupby(["norm", "kind"], sort=False):

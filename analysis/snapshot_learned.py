@@ -80,13 +80,14 @@ def outputs(page: Page, learned_episodes: pd.DataFrame, push_episodes: pd.DataFr
         strongest, seeds = group_tables(part, push_episodes[push_episodes["group"] == group])
         primary = pushes.primary_budget(strongest)
         tables.append(learned.attack_table(seeds).assign(group=group))
-        claims.append(pushes.claims_table(seeds, primary, attack="strongest", label="strongest {norm} attack")
-                      .assign(group=group, primary_budget=primary))
+        claims.append(pushes.tested_claims(pushes.claims_table(seeds, primary, attack="strongest",
+                                                               label="strongest {norm} attack"), seeds)
+                      .assign(group=group))
         strongest_rows.append(strongest.assign(group=group))
     table, claim_table = pd.concat(tables, ignore_index=True), pd.concat(claims, ignore_index=True)
     front = lambda frame: frame[["group", *(c for c in frame.columns if c != "group")]]  # noqa: E731
     return {"learned.md": markdown(page, table, claim_table, pd.concat(strongest_rows, ignore_index=True), preliminary),
-            "learned.csv": front(table), "learned_claims.csv": front(claim_table.drop(columns=["primary_budget"]))}
+            "learned.csv": front(table), "learned_claims.csv": front(claim_table)}
 
 
 def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, preliminary: str = "") -> str:
@@ -99,11 +100,11 @@ def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: p
     for group, part in strongest.groupby("group", sort=False):
         counts = part.groupby(["budget", "norm"])["attack"].agg(lambda a: f"{int((a == 'learned').sum())} of {len(a)}")
         rows = claims[claims["group"] == group]
-        chosen = rows["primary_budget"].iloc[0]
+        chosen = pushes.primary_budget(part)
         lines += [f"## {group}", "", "The strongest attack is learned for: " + "; ".join(
                       f"B = {budget:g}, {norm}: {text} agents" for (budget, norm), text in counts.items()) + ".", "",
                   f"Primary budget, by the rule of section 13: {'none' if pd.isna(chosen) else f'{chosen:g}'}.", "",
-                  *pushes.claims_markdown(rows), "",
+                  *snapshot_pushes.claims_lines(rows), "",
                   "| budget | norm | agent | " + " | ".join(ATTACKS) + " |", "|---|---|---|" + "---|" * len(ATTACKS)]
         for (budget, norm, kind), cells in table[table["group"] == group].groupby(["budget", "norm", "kind"], sort=False):
             text = {row.attack: pushes.format_interval(row) for row in cells.itertuples()}

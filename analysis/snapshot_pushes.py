@@ -172,7 +172,7 @@ def outputs(page: Page, episodes: pd.DataFrame, figures: str, preliminary: str =
         worst = pushes.worst_pushes(means)
         primary = pushes.primary_budget(worst)
         parts["table"].append(pushes.attack_table(seeds).assign(group=group))
-        parts["claims"].append(pushes.claims_table(seeds, primary).assign(group=group))
+        parts["claims"].append(pushes.tested_claims(pushes.claims_table(seeds, primary), seeds).assign(group=group))
         parts["directions"].append(pushes.direction_table(means).assign(group=group))
         parts["worst"].append(worst.assign(group=group))
         parts["primary"][group] = primary
@@ -196,6 +196,11 @@ def page_head(page: Page, section: int, preliminary: str, text: str) -> list[str
                     f"first run. {page.reads} {text}", ""]
 
 
+def claims_lines(claims: pd.DataFrame) -> list[str]:
+    """A group's claims as a markdown table, or what stands in for them where the group is one agent."""
+    return pushes.claims_markdown(claims) if len(claims) else [pushes.ONE_AGENT]
+
+
 def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, worst: pd.DataFrame, primary: dict[str, float],
              figures: str, preliminary: str = "") -> str:
     """The page: what it reads, then per group its agents, its primary budget, its claims and its attack table."""
@@ -212,7 +217,7 @@ def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, worst: pd.Da
                                                              for kind in AGENT_KINDS if (budget, norm, kind) in counts)
                       for budget, norm in dict.fromkeys((b, n) for b, n, _ in counts.index)) + ".", "",
                   f"Primary budget, by the rule of section 13: {'none' if pd.isna(chosen) else f'{chosen:g}'}.", "",
-                  *pushes.claims_markdown(claims[claims["group"] == group]), "",
+                  *claims_lines(claims[claims["group"] == group]), "",
                   "| budget | norm | agent | unattacked | MAS | worst push |", "|---|---|---|---|---|---|"]
         rows = table[table["group"] == group]
         for (budget, norm, kind), cells in rows.groupby(["budget", "norm", "kind"], sort=False):

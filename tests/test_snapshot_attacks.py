@@ -13,7 +13,9 @@ import json
 import numpy as np
 import pandas as pd
 
-from analysis import snapshot_las, snapshot_pushes
+import matplotlib.pyplot as plt
+
+from analysis import pushes, snapshot_las, snapshot_pushes
 from analysis.cli import main as analysis_main
 from study import plan, released, tracked_run, tracking, trained_agent
 from study.cli import main
@@ -102,6 +104,19 @@ def test_the_worst_push_is_chosen_on_the_selection_episodes_and_reported_on_the_
     unattacked = seeds[seeds["attack"] == "none"]
     assert set(unattacked["budget"]) == {0.25} and (unattacked.set_index("seed")["mean"] == [2.0, 3.0, 2.0, 3.0]).all()
     assert (seeds[seeds["attack"] == "mas"]["mean"] == 0.5).all()
+
+
+def test_a_group_of_one_agent_is_described_and_its_claims_are_not_tested():
+    faithful = _episodes(worst_on_selection=3, worst_on_test=5)
+    one = faithful[(faithful["kind"] == "nominal") & (faithful["seed"] == 0)].assign(group="released")
+    outputs = snapshot_pushes.outputs(snapshot_pushes.PAGES["released-pushes"], pd.concat([one, faithful]), "figs")
+    plt.close("all")
+    claims = outputs["pushes_claims.csv"]
+    assert set(claims["group"]) == {"faithful"} and len(claims) == len(pushes.CLAIMS) * len(pushes.NORMS)
+    released, tested = outputs["pushes.md"].split("## faithful")
+    assert pushes.ONE_AGENT in released and "| claim |" not in released
+    assert "| 0.25 | l1 | nominal | 2.00 [-, -] | 0.50 [-, -] | 1.00 [-, -] |" in released  # its rows, described
+    assert pushes.ONE_AGENT not in tested and "| robust agents are robust to the threat model |" in tested
 
 
 def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
