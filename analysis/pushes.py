@@ -113,11 +113,16 @@ def _values(seeds: pd.DataFrame, kind: str, budget: float, norm: str, attack: st
     return cell.set_index("seed")["mean"].sort_index()
 
 
+def level(values: pd.Series) -> tuple[float, float, float]:
+    """Seed means (n,) -> (their mean, 95% t-interval low, high); the interval NaN for a single agent."""
+    return stats.mean_t_interval(values) if len(values) >= 2 else (float(values.mean()), np.nan, np.nan)
+
+
 def attack_table(seeds: pd.DataFrame) -> pd.DataFrame:
     """Per (kind, budget, norm, attack): mean of seed means and its 95% t-interval over seeds."""
     rows = []
     for (kind, budget, norm, attack), part in seeds.groupby(["kind", "budget", "norm", "attack"]):
-        mean, low, high = stats.mean_t_interval(part["mean"]) if len(part) >= 2 else (part["mean"].mean(), np.nan, np.nan)
+        mean, low, high = level(part["mean"])
         rows.append({"kind": kind, "budget": budget, "norm": norm, "attack": attack, "n_seeds": len(part),
                      "mean": mean, "ci_low": low, "ci_high": high})
     table = pd.DataFrame(rows)
@@ -213,9 +218,9 @@ def direction_table(means: pd.DataFrame) -> pd.DataFrame:
         nominal = part[part["kind"] == "nominal"].set_index("seed")["test"]
         for kind in [k for k in AGENT_KINDS if k in set(part["kind"])]:
             values = part[part["kind"] == kind].set_index("seed")["test"]
-            level = verdicts.compare(values.reset_index(drop=True))
+            mean, low, high = level(values.dropna())
             row = {"budget": budget, "norm": norm, "direction": direction, "angle": push_angle(direction), "kind": kind,
-                   "n_seeds": len(values), "mean": level["difference"], "ci_low": level["ci_low"], "ci_high": level["ci_high"],
+                   "n_seeds": len(values), "mean": mean, "ci_low": low, "ci_high": high,
                    "minus_nominal": np.nan, "p_welch": np.nan}
             if kind != "nominal":
                 versus = verdicts.compare(values, nominal)
@@ -257,7 +262,7 @@ def plot_directions(directions: pd.DataFrame) -> Figure:
     budgets = sorted(set(directions["budget"]))
     low = min(-2.0, float(np.floor(directions["mean"].min())))  # the centre of every panel, so that radii compare
     with style():
-        fig = Figure(figsize=(3.0 * len(budgets), 6.4))
+        fig = Figure(figsize=(max(3.0 * len(budgets), 6.0), 6.4))  # room for the title with one budget
         for i, norm in enumerate(NORMS):
             for j, budget in enumerate(budgets):
                 ax = fig.add_subplot(len(NORMS), len(budgets), i * len(budgets) + j + 1, projection="polar")

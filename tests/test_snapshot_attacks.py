@@ -117,6 +117,9 @@ def test_a_group_of_one_agent_is_described_and_its_claims_are_not_tested():
     assert pushes.ONE_AGENT in released and "| claim |" not in released
     assert "| 0.25 | l1 | nominal | 2.00 [-, -] | 0.50 [-, -] | 1.00 [-, -] |" in released  # its rows, described
     assert pushes.ONE_AGENT not in tested and "| robust agents are robust to the threat model |" in tested
+    directions = outputs["pushes_directions.csv"].set_index(["group", "direction"])
+    assert directions.loc[("released", 3), "mean"] == 1.0 and directions.loc[("released", 5), "mean"] == 1.0 - 5.0  # test episodes
+    assert directions.loc["released", "ci_low"].isna().all()  # one agent: its means, no interval
 
 
 def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
