@@ -235,7 +235,8 @@ def run_snapshot_page(module: str, command: str, beside: str | None = None):
     """The page runner of an experiment's agents under an attack at their snapshots (analysis.snapshot_pushes,
     snapshot_las, snapshot_learned: the module's PAGES[command]): from its snapshot (built from the store when
     missing or asked for); available: the jobs done so far, apart under partial/<command>/. With `beside` (the
-    learned adversaries' page: its pushes page's command), that page's snapshot is read too and must exist."""
+    learned adversaries' page: its pushes page's command), that page's snapshot is read too and must exist (with
+    available, the whole page's once it exists, else its preliminary one's)."""
     import importlib
 
     page_module = importlib.import_module(f"analysis.{module}")
@@ -248,7 +249,9 @@ def run_snapshot_page(module: str, command: str, beside: str | None = None):
         besides = []
         if beside:
             from analysis import snapshot_pushes
-            pushed = folder(results_dir, beside, available) / snapshot_pushes.SNAPSHOT
+            pushed = folder(results_dir, beside, False) / snapshot_pushes.SNAPSHOT
+            if available and not pushed.exists():  # a preliminary look: the whole pushes page once it exists
+                pushed = folder(results_dir, beside, True) / snapshot_pushes.SNAPSHOT
             if not pushed.exists():
                 raise FileNotFoundError(f"{pushed} is missing: the learned adversaries are read beside the same agents' "
                                         f"pushes; run `python -m analysis {beside}{' --available' if available else ''}` first")

@@ -195,3 +195,8 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
     strongest = table[table["attack"] == "strongest"].set_index(["kind", "norm"])["mean"]
     chosen = table[table["attack"].isin(("learned", "worst-push"))].groupby(["kind", "norm"])["mean"]
     assert all(strongest[key] in set(values) for key, values in chosen)  # one agent a kind: its learned or its push
+    # a preliminary look at the adversaries reads the whole pushes page once it exists (there is no preliminary one)
+    assert not (results / "partial" / "faithful-pushes").exists()
+    assert analysis_main(["faithful-learned", "--available", "--results-dir", str(results), "--figures-dir", str(figures),
+                          "--size", "smoke"]) == 0
+    assert pd.read_csv(results / "partial" / "faithful-learned" / "learned.csv").equals(table)
