@@ -382,12 +382,15 @@ def test_the_committed_released_page_reruns_from_its_committed_snapshot_byte_for
         shutil.copy(committed / name, results / "released" / name)
     shutil.copy(COMMITTED / loader.EVAL_FILE, results / "paper" / loader.EVAL_FILE)
     assert cli.main(["released", "--results-dir", str(results), "--figures-dir", str(tmp_path / "figures")]) == 0
-    outputs = [p for p in committed.iterdir() if p.suffix in (".md", ".csv")]
-    assert {p.name for p in outputs} >= {"released.md", "released_agent.csv"}
-    for path in outputs:
-        assert (results / "released" / path.name).read_bytes() == path.read_bytes(), path.name
-    for path in figures.iterdir():
-        assert (tmp_path / "figures" / "released" / path.name).read_bytes() == path.read_bytes(), path.name
+    # the folder also holds the pages of the released agents under other attacks (PAGES_FROM_SNAPSHOTS)
+    written = [p for p in (results / "released").iterdir() if p.suffix in (".md", ".csv")]
+    assert {p.name for p in written} >= {"released.md", "released_agent.csv", "arms.csv", "selection.csv"}
+    for path in written:
+        assert path.read_bytes() == (committed / path.name).read_bytes(), path.name
+    drawn = list((tmp_path / "figures" / "released").iterdir())
+    assert {p.name for p in drawn} >= {"histograms-released.png", "convergence-fitted.png"}
+    for path in drawn:
+        assert path.read_bytes() == (figures / path.name).read_bytes(), path.name
     assert not (results / "mlflow.db").exists()
 
 
@@ -397,6 +400,8 @@ PAGES_FROM_SNAPSHOTS = {
     "fast-path": ("fast-path", (loader.TRAIN_FILE, loader.EVAL_FILE), (), ("training-curves.png",)),
     "pushes": ("paper", ("pushes_episodes.parquet",), ("paper/sweep_episodes.parquet",),
                ("pushes-attacks.png", "pushes-directions.png")),
+    "faithful-pushes": ("faithful", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
+    "released-pushes": ("released", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
 }
 
 
