@@ -400,6 +400,8 @@ PAGES_FROM_SNAPSHOTS = {
     "fast-path": ("fast-path", (loader.TRAIN_FILE, loader.EVAL_FILE), (), ("training-curves.png",)),
     "pushes": ("paper", ("pushes_episodes.parquet",), ("paper/sweep_episodes.parquet",),
                ("pushes-attacks.png", "pushes-directions.png")),
+    "learned": ("paper", ("learned_episodes.parquet", "learned_curves.parquet"),
+                ("paper/pushes_episodes.parquet", "paper/sweep_episodes.parquet"), ("learned-curves.png",)),
     "faithful-pushes": ("faithful", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
     "released-pushes": ("released", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
 }
