@@ -403,6 +403,7 @@ PAGES_FROM_SNAPSHOTS = {
     "learned": ("paper", ("learned_episodes.parquet", "learned_curves.parquet"),
                 ("paper/pushes_episodes.parquet", "paper/sweep_episodes.parquet"), ("learned-curves.png",)),
     "las": ("paper", ("las_episodes.parquet",), ("paper/eval_episodes.parquet",), ("las-attacks.png",)),
+    "released-las": ("released", ("las_episodes.parquet",), (), ("las-attacks.png",)),
     "faithful-pushes": ("faithful", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
     "released-pushes": ("released", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
 }
