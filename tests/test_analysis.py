@@ -404,6 +404,7 @@ PAGES_FROM_SNAPSHOTS = {
                 ("paper/pushes_episodes.parquet", "paper/sweep_episodes.parquet"), ("learned-curves.png",)),
     "las": ("paper", ("las_episodes.parquet",), ("paper/eval_episodes.parquet",), ("las-attacks.png",)),
     "released-las": ("released", ("las_episodes.parquet",), (), ("las-attacks.png",)),
+    "faithful-las": ("faithful", ("las_episodes.parquet",), (), ("las-attacks.png",)),
     "faithful-pushes": ("faithful", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
     "released-pushes": ("released", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
 }
