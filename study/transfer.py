@@ -25,7 +25,7 @@ exports only the runs made there, and its receipts stay the ones that were commi
 from __future__ import annotations
 
 import json
-import shutil
+import os
 import tempfile
 from pathlib import Path
 
@@ -100,7 +100,8 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
         raise StoreError(f"run {run_id} was imported with part of its metric history "
                          f"({run.data.tags[TAG_HISTORY]}); export from the folder it came from, or import "
                          "it again with --full-history")
-    with tempfile.TemporaryDirectory(dir=folder.parent if folder.parent.exists() else None) as tmp:
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=folder.parent) as tmp:  # the same file system: a rename
         staging = Path(tmp) / run_id
         (staging / "artifacts").mkdir(parents=True)
         rows = []
@@ -127,8 +128,12 @@ def _export_run(store, run_id: str, folder: Path, exported_ids: dict[str, str]) 
                 "experiment": store.get_experiment(run.info.experiment_id).name,
                 "params": dict(sorted(run.data.params.items())), "tags": dict(sorted(tags.items()))}
         (staging / "run.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
-        folder.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(staging), str(folder))  # a whole folder or none
+        try:
+            os.rename(staging, folder)  # a whole folder or none
+        except OSError:
+            # another export of the same store wrote it first (a move would nest this copy inside)
+            if not (folder / "run.json").exists():
+                raise
 
 
 def picked_snapshots(metrics: pd.DataFrame) -> list[int]:

@@ -12,7 +12,7 @@ from study import tracked_run, tracking, trained_agent
 from study.cli import main
 from study.tracking import StoreError
 from study.tracked_run import TAG_HISTORY, TAG_ORIGINAL
-from study.transfer import BROWSED_POINTS, browsed_history, export_dir, export_runs
+from study.transfer import BROWSED_POINTS, _export_run, browsed_history, export_dir, export_runs
 
 
 def test_export_import_round_trip_on_a_fresh_store(tmp_path):
@@ -117,3 +117,17 @@ def test_a_browsed_history_keeps_exported_points_the_first_and_last_of_each_curv
     assert kept[kept.key == "mean_return"].value.tolist() == [1.5]
     evaluation = browsed_history(metrics, "evaluate", points=100)
     assert evaluation.key.tolist() == ["mean_return"]
+
+
+def test_an_export_that_finds_its_run_written_by_another_export_leaves_that_copy_whole(tmp_path):
+    """Two exports of one store, racing: the second finds the folder there and neither nests nor fails."""
+    assert main(["train", "--agent", "nominal", "--seed", "0", "--results-dir", str(tmp_path),
+                 "--profile", "smoke", "--no-progress"]) == 0
+    assert main(["export", "--profile", "smoke", "--results-dir", str(tmp_path)]) == 0
+    run_id = json.loads((tmp_path / "smoke/receipts/train/nominal-seed0.json").read_text())["run_id"]
+    folder = export_dir(tmp_path, "smoke") / run_id
+    before = {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    # the other export's write lands between this one's check for the folder and its move
+    _export_run(tracking.client(tmp_path), run_id, folder, {})
+    assert {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in export_dir(tmp_path, "smoke").iterdir()) == sorted([run_id, "receipts"])
