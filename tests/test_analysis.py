@@ -405,6 +405,7 @@ PAGES_FROM_SNAPSHOTS = {
     "las": ("paper", ("las_episodes.parquet",), ("paper/eval_episodes.parquet",), ("las-attacks.png",)),
     "released-las": ("released", ("las_episodes.parquet",), (), ("las-attacks.png",)),
     "faithful-las": ("faithful", ("las_episodes.parquet",), (), ("las-attacks.png",)),
+    "faithful-learned": ("faithful", ("learned_episodes.parquet",), ("faithful/pushes_episodes.parquet",), ()),
     "faithful-pushes": ("faithful", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
     "released-pushes": ("released", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
 }
