@@ -18,8 +18,8 @@ from pathlib import Path
 import pandas as pd
 
 from analysis import learned, pushes, snapshot_pushes
-from analysis.loader import cells_episodes
-from analysis.snapshot_pushes import Page, agent_columns, done_jobs, page_head
+from analysis.loader import MissingRunsError, cells_episodes
+from analysis.snapshot_pushes import Page, agent_columns, done_jobs, group_name, page_head
 from study import plan
 
 PLAN_COMMIT = "e9b77e1"
@@ -45,8 +45,10 @@ COLUMNS = ["group", "kind", "seed", "snapshot", "budget", "norm", "adversary", "
 
 def load(page: Page, results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
     """Every episode of the page's learned jobs, read from the store through the receipts: COLUMNS (adversary:
-    its seed). Refuses unless every job is done (available_only: those that are)."""
-    _, done = done_jobs(page, "learned", results_dir, size, available_only)
+    its seed). Refuses unless every job is done (available_only: those of the complete cells, complete_cells)."""
+    jobs, done = done_jobs(page, "learned", results_dir, size, available_only)
+    if available_only:
+        done = complete_cells(page, [job for job in jobs if job.stage == "learned"], done)
 
     def columns(job, receipt: dict, cell: str) -> dict:
         adversary, episodes = pushes.test_or_selection(job, cell)
@@ -56,6 +58,25 @@ def load(page: Page, results_dir: Path, size: str = "full", available_only: bool
     frame = cells_episodes(results_dir, done, columns)[COLUMNS]
     return frame.sort_values(["group", "kind", "seed", "norm", "budget", "adversary", "episodes", "episode"],
                              kind="stable").reset_index(drop=True)
+
+
+def cell(page: Page, job) -> tuple[str, str, str, int]:
+    """(group, budget, norm, adversary seed) of a learned job."""
+    option = lambda flag: job.argv[job.argv.index(flag) + 1]  # noqa: E731
+    return group_name(page, job, option("--victim-snapshot")), job.budget, option("--norm"), job.adversary_seed
+
+
+def complete_cells(page: Page, jobs: list, done: list) -> list:
+    """The done jobs of the (group, budget, norm, adversary seed) cells whose every job is done. An agent's learned
+    attack is the strongest of its adversaries, so a preliminary page compares only agents that met the same
+    adversary seeds; refuses where no cell is complete."""
+    missing = {cell(page, job) for job in jobs if job not in done}
+    kept = [job for job in done if cell(page, job) not in missing]
+    if not kept:
+        raise MissingRunsError(f"no (group, budget, norm, adversary seed) cell of experiment {page.experiment!r} has "
+                               f"all its learned jobs done ({len(done)} of {len(jobs)} jobs are); run "
+                               f"`make {page.make_jobs}` first")
+    return kept
 
 
 def group_tables(learned_episodes: pd.DataFrame, push_episodes: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -86,13 +107,25 @@ def outputs(page: Page, learned_episodes: pd.DataFrame, push_episodes: pd.DataFr
         strongest_rows.append(strongest.assign(group=group))
     table, claim_table = pd.concat(tables, ignore_index=True), pd.concat(claims, ignore_index=True)
     front = lambda frame: frame[["group", *(c for c in frame.columns if c != "group")]]  # noqa: E731
-    return {"learned.md": markdown(page, table, claim_table, pd.concat(strongest_rows, ignore_index=True), preliminary),
+    read = seeds_read(learned_episodes) if preliminary else {}
+    return {"learned.md": markdown(page, table, claim_table, pd.concat(strongest_rows, ignore_index=True), preliminary,
+                                   read),
             "learned.csv": front(table), "learned_claims.csv": front(claim_table)}
 
 
-def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, preliminary: str = "") -> str:
+def seeds_read(learned_episodes: pd.DataFrame) -> dict[str, str]:
+    """{group: the adversary seeds its episodes hold, per budget and norm}, said on a preliminary page."""
+    seeds = learned_episodes.groupby(["group", "budget", "norm"], sort=False)["adversary"].unique()
+    text = {}
+    for (group, budget, norm), values in seeds.items():
+        text.setdefault(group, []).append(f"B = {budget:g}, {norm}: {', '.join(str(v) for v in sorted(values))}")
+    return {group: "; ".join(parts) for group, parts in text.items()}
+
+
+def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, preliminary: str = "",
+             read: dict[str, str] | None = None) -> str:
     """The page: what it reads, then per group how often the strongest attack is learned, the claims under it and
-    the attack table."""
+    the attack table; on a preliminary page (read: seeds_read) the adversary seeds each group's cells hold."""
     lines = page_head(page, 13, preliminary,
               "An agent's learned attack is its adversary with the lowest mean on 20 selection episodes; "
               "its strongest attack the lower, there, of that and its worst push; each reported on the 100 test "
@@ -101,7 +134,10 @@ def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: p
         counts = part.groupby(["budget", "norm"])["attack"].agg(lambda a: f"{int((a == 'learned').sum())} of {len(a)}")
         rows = claims[claims["group"] == group]
         chosen = pushes.primary_budget(part)
-        lines += [f"## {group}", "", "The strongest attack is learned for: " + "; ".join(
+        lines += [f"## {group}", ""]
+        if read:
+            lines += [f"Adversary seeds read (the cells whose every job is done): {read[group]}.", ""]
+        lines += ["The strongest attack is learned for: " + "; ".join(
                       f"B = {budget:g}, {norm}: {text} agents" for (budget, norm), text in counts.items()) + ".", "",
                   f"Primary budget, by the rule of section 13: {'none' if pd.isna(chosen) else f'{chosen:g}'}.", "",
                   *snapshot_pushes.claims_lines(rows), "",

@@ -12,11 +12,13 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 import matplotlib.pyplot as plt
 
-from analysis import pushes, snapshot_las, snapshot_pushes
+from analysis import pushes, snapshot_las, snapshot_learned, snapshot_pushes
 from analysis.cli import main as analysis_main
+from analysis.loader import MissingRunsError
 from study import plan, released, tracked_run, tracking, trained_agent
 from study.cli import main
 from study.config import PUSH_DIRECTIONS, Environment
@@ -120,6 +122,26 @@ def test_a_group_of_one_agent_is_described_and_its_claims_are_not_tested():
     directions = outputs["pushes_directions.csv"].set_index(["group", "direction"])
     assert directions.loc[("released", 3), "mean"] == 1.0 and directions.loc[("released", 5), "mean"] == 1.0 - 5.0  # test episodes
     assert directions.loc["released", "ci_low"].isna().all()  # one agent: its means, no interval
+
+
+def test_a_preliminary_learned_page_reads_only_the_cells_whose_every_job_is_done(tmp_path):
+    """An agent's learned attack is the strongest of its adversaries: agents that met more adversary seeds would
+    look more fragile, so a preliminary page keeps a (group, budget, norm, seed) cell only when it is complete."""
+    page = snapshot_learned.PAGES["released-learned"]
+    jobs = [job for job in plan.EXPERIMENTS[page.experiment](tmp_path, "full") if job.stage == "learned"]
+    best = lambda job: job.argv[job.argv.index("--victim-snapshot") + 1] == "best"  # noqa: E731
+    first = [job for job in jobs if job.adversary_seed == 0]
+    second_best = [job for job in jobs if job.adversary_seed == 1 and best(job)]
+    assert len(first) == 19 * 2 and len(second_best) == 9 * 2  # both balls of every agent-snapshot
+    some_of_third = [job for job in jobs if job.adversary_seed == 2 and best(job)][:5]  # 9 agents a cell
+    kept = snapshot_learned.complete_cells(page, jobs, first + second_best + some_of_third)
+    assert kept == first + second_best  # seed 2 has jobs left in every cell it touches
+    missing_one = first[1:]  # one job missing: its whole cell goes, the other cells stay
+    dropped = snapshot_learned.cell(page, first[0])
+    assert snapshot_learned.complete_cells(page, jobs, missing_one) == [
+        job for job in missing_one if snapshot_learned.cell(page, job) != dropped]
+    with pytest.raises(MissingRunsError, match="no .* cell"):
+        snapshot_learned.complete_cells(page, jobs, some_of_third)
 
 
 def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
