@@ -396,7 +396,7 @@ faithful-las: $(FAITHFUL_LAS_OUTPUTS) ## claim 2's agents under LAS: results/fai
 
 faithful-learned-jobs: $(FAITHFUL_LEARNED_RECEIPTS) ## learned adversaries against the faithful agents' claim-2 snapshots, B = 0.25, 3 seeds (hours; resumable)
 
-FAITHFUL_LEARNED_OUTPUTS := $(FA)/learned.md $(FA)/learned.csv $(FA)/learned_claims.csv $(FA)/learned_episodes.parquet
+FAITHFUL_LEARNED_OUTPUTS := $(FA)/learned.md $(FA)/learned.csv $(FA)/learned_claims.csv $(FA)/learned_episodes.parquet $(FA)/learned_curves.parquet
 
 $(FAITHFUL_LEARNED_OUTPUTS) &: $(FAITHFUL_LEARNED_RECEIPTS) $(FA)/pushes_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
 	@mkdir -p $(FA)/logs
@@ -515,7 +515,7 @@ $(RELEASED_LAS_OUTPUTS) &: $(RELEASED_LAS_RECEIPTS) $(RR)/eval_episodes.parquet 
 authors-las: $(RELEASED_LAS_OUTPUTS) ## the released agent and the paper-length arm's best snapshots under LAS: results/released/las.md
 	@echo "done: $(RR)/las.md"
 
-RELEASED_LEARNED_OUTPUTS := $(RR)/learned.md $(RR)/learned.csv $(RR)/learned_claims.csv $(RR)/learned_episodes.parquet
+RELEASED_LEARNED_OUTPUTS := $(RR)/learned.md $(RR)/learned.csv $(RR)/learned_claims.csv $(RR)/learned_episodes.parquet $(RR)/learned_curves.parquet
 
 $(RELEASED_LEARNED_OUTPUTS) &: $(RELEASED_LEARNED_RECEIPTS) $(RR)/pushes_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
 	@mkdir -p $(RR)/logs

@@ -38,8 +38,8 @@ without writing anything. Reruns on the same runs give byte-identical files.
                <figures>/faithful/las-attacks.{png,pdf} (claim 2's agents under LAS)
   released-las the same under results/released/ and <figures>/released/ (the released agent and the
                paper-length arm's best snapshots under LAS)
-  faithful-learned results/faithful/learned.{md,csv}, learned_claims.csv, learned_episodes.parquet (claim 2's
-               agents under learned adversaries; needs its pushes page's snapshot)
+  faithful-learned results/faithful/learned.{md,csv}, learned_claims.csv, learned_episodes.parquet,
+               learned_curves.parquet (claim 2's agents under learned adversaries; needs its pushes page's snapshot)
   released-learned the same under results/released/ (the released agent and the paper-length arm)
 """
 
@@ -261,10 +261,16 @@ def run_snapshot_page(module: str, command: str, beside: str | None = None):
         path = root / page_module.SNAPSHOT
         if available or rebuild or not path.exists():
             loader.write_parquet_atomic(page_module.load(page, results_dir, size, available_only=available), path)
+        extras, extra_paths = {}, []
+        for keyword, (name, load_extra) in getattr(page_module, "EXTRA_SNAPSHOTS", {}).items():
+            extra_paths.append(root / name)
+            if available or rebuild or not extra_paths[-1].exists():
+                loader.write_parquet_atomic(load_extra(page, results_dir, size, available_only=available), extra_paths[-1])
+            extras[keyword] = pd.read_parquet(extra_paths[-1])
         preliminary = f"the jobs done so far (`python -m analysis {command} --available`)" if available else ""
         products = page_module.outputs(page, pd.read_parquet(path), *besides, (Path("paper_figures") / apart).as_posix(),
-                                       preliminary)
-        return [path] + write_products(products, root, Path(figures_dir) / apart)
+                                       preliminary, **extras)
+        return [path, *extra_paths] + write_products(products, root, Path(figures_dir) / apart)
 
     return run
 

@@ -61,21 +61,30 @@ def load(profile: Profile, results_dir: Path, available_only: bool = False) -> p
 def adversary_curves(profile: Profile, results_dir: Path, available_only: bool = False) -> pd.DataFrame:
     """Every adversary's training curve: kind, seed, budget, norm, adversary, env_steps (the end of each
     whole CURVE_BIN-step bin), victim_return_scaled (the mean of the victim's episodes that ended in the bin)."""
+    def columns(job, receipt: dict) -> dict:
+        return dict(kind=job.kind, seed=job.seed, budget=float(receipt["budget"]),
+                    norm=job.argv[job.argv.index("--norm") + 1], adversary=job.adversary_seed)
+
+    frame = curves_of(_complete_jobs(profile, results_dir, available_only), results_dir, columns)
+    return frame[["kind", "seed", "budget", "norm", "adversary", "env_steps", "victim_return_scaled"]]
+
+
+def curves_of(jobs: list, results_dir: Path, columns) -> pd.DataFrame:
+    """The training curves of the learned jobs' adversaries (each job's receipt names its adversary's run):
+    env_steps (the end of each whole CURVE_BIN-step bin), victim_return_scaled (the mean of the victim's episodes
+    that ended in the bin), and the columns `columns(job, receipt)` names the adversary by."""
     store = tracking.client(results_dir)
     parts = []
     with tempfile.TemporaryDirectory() as tmp:
-        for job in _complete_jobs(profile, results_dir, available_only):
+        for job in jobs:
             receipt = receipts.read_receipt(job.receipt)
             frame = run_episodes(store, receipt["adversary_run_id"], tmp, f"adversary {job.name}")
             steps = frame["length"].cumsum()
             binned = frame.assign(env_steps=(np.ceil(steps / CURVE_BIN) * CURVE_BIN).astype("int64"))
             whole = binned[binned["env_steps"] <= steps.iloc[-1] // CURVE_BIN * CURVE_BIN]  # a last, partial bin is noise
             curve = (whole if not whole.empty else binned).groupby("env_steps", as_index=False)["victim_return"].mean()
-            parts.append(curve.assign(victim_return_scaled=curve["victim_return"] / 100.0, kind=job.kind, seed=job.seed,
-                                      budget=float(receipt["budget"]), norm=job.argv[job.argv.index("--norm") + 1],
-                                      adversary=job.adversary_seed))
-    frame = pd.concat(parts, ignore_index=True)
-    return frame[["kind", "seed", "budget", "norm", "adversary", "env_steps", "victim_return_scaled"]]
+            parts.append(curve.assign(victim_return_scaled=curve["victim_return"] / 100.0, **columns(job, receipt)))
+    return pd.concat(parts, ignore_index=True)
 
 
 def best_adversaries(learned: pd.DataFrame) -> pd.DataFrame:
@@ -202,16 +211,27 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame,
         part = strongest[(strongest["budget"] == row.budget) & (strongest["norm"] == row.norm)]
         lines.append(f"| {row.budget:g} | {row.norm} | {int((part['attack'] == 'learned').sum())} of {len(part)} | "
                      f"{pushes.format_number(row.difference)} [{pushes.format_number(row.ci_low)}, {pushes.format_number(row.ci_high)}] |")
-    last = curves.sort_values("env_steps").groupby(["kind", "seed", "budget", "norm", "adversary"]).tail(1)
-    first = curves.sort_values("env_steps").groupby(["kind", "seed", "budget", "norm", "adversary"]).head(1)
-    lines += ["", "## The adversaries in training", "",
-              f"The victim's mean return over the first {CURVE_BIN:,} steps of an adversary's training and over its last "
-              "bin, averaged over adversaries:", "", "| budget | norm | first bin | last bin | adversaries |", "|---|---|---|---|---|"]
-    for (budget, norm), part in last.groupby(["budget", "norm"]):
-        start = first[(first["budget"] == budget) & (first["norm"] == norm)]
-        lines.append(f"| {budget:g} | {norm} | {start['victim_return_scaled'].mean():.2f} | "
-                     f"{part['victim_return_scaled'].mean():.2f} | {len(part)} |")
+    lines += ["", "## The adversaries in training", "", TRAINING_CAPTION, "",
+              "| budget | norm | first bin | last bin | adversaries |", "|---|---|---|---|---|"]
+    for row in training_summary(curves, ["budget", "norm"]).itertuples():
+        lines.append(f"| {row.budget:g} | {row.norm} | {row.first:.2f} | {row.last:.2f} | {row.adversaries} |")
     return "\n".join(lines) + "\n"
+
+
+TRAINING_CAPTION = (f"The victim's mean return over the first {CURVE_BIN:,} steps of an adversary's training and over "
+                    "its last bin, averaged over adversaries:")
+
+
+def training_summary(curves: pd.DataFrame, by: list[str]) -> pd.DataFrame:
+    """Curves (curves_of: one row per adversary and bin) -> one row per `by` group: the victim's return in its
+    adversaries' first bin and in their last (`first`, `last`, each the mean over adversaries), `adversaries`."""
+    adversary = [column for column in curves.columns if column not in ("env_steps", "victim_return_scaled")]
+    ordered = curves.sort_values("env_steps", kind="stable").groupby(adversary)
+    first, last = ordered.head(1), ordered.tail(1)
+    summary = first.groupby(by)["victim_return_scaled"].mean().rename("first").to_frame()
+    summary["last"] = last.groupby(by)["victim_return_scaled"].mean()
+    summary["adversaries"] = last.groupby(by).size()
+    return summary.reset_index()
 
 
 def outputs(learned_episodes: pd.DataFrame, curves: pd.DataFrame, push_episodes: pd.DataFrame, sweep: pd.DataFrame,

@@ -41,14 +41,20 @@ SNAPSHOT = "learned_episodes.parquet"
 ATTACKS = tuple(attack for attack in learned.ATTACKS if attack != "random-full")
 """the columns of its attack table: learned.ATTACKS but the random control, which these agents did not run"""
 COLUMNS = ["group", "kind", "seed", "snapshot", "budget", "norm", "adversary", "episodes", "episode", "return_scaled"]
+CURVE_COLUMNS = ["group", "kind", "seed", "snapshot", "budget", "norm", "adversary", "env_steps", "victim_return_scaled"]
+
+
+def jobs_read(page: Page, results_dir: Path, size: str, available_only: bool) -> list:
+    """The page's learned jobs it reads: every one, and it refuses unless every one is done (available_only: the
+    done jobs of the complete cells, complete_cells)."""
+    jobs, done = done_jobs(page, "learned", results_dir, size, available_only)
+    return complete_cells(page, [job for job in jobs if job.stage == "learned"], done) if available_only else done
 
 
 def load(page: Page, results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
     """Every episode of the page's learned jobs, read from the store through the receipts: COLUMNS (adversary:
     its seed). Refuses unless every job is done (available_only: those of the complete cells, complete_cells)."""
-    jobs, done = done_jobs(page, "learned", results_dir, size, available_only)
-    if available_only:
-        done = complete_cells(page, [job for job in jobs if job.stage == "learned"], done)
+    done = jobs_read(page, results_dir, size, available_only)
 
     def columns(job, receipt: dict, cell: str) -> dict:
         adversary, episodes = pushes.test_or_selection(job, cell)
@@ -58,6 +64,22 @@ def load(page: Page, results_dir: Path, size: str = "full", available_only: bool
     frame = cells_episodes(results_dir, done, columns)[COLUMNS]
     return frame.sort_values(["group", "kind", "seed", "norm", "budget", "adversary", "episodes", "episode"],
                              kind="stable").reset_index(drop=True)
+
+
+def load_curves(page: Page, results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
+    """The training curve of every adversary the page reads (jobs_read), from its run in the store: CURVE_COLUMNS
+    (analysis.learned.curves_of's bins; adversary: its seed)."""
+    def columns(job, receipt: dict) -> dict:
+        group, budget, norm, adversary = cell(page, job)
+        return dict(**agent_columns(page, job, receipt.get("snapshot", "final")), budget=float(budget), norm=norm,
+                    adversary=adversary)
+
+    frame = learned.curves_of(jobs_read(page, results_dir, size, available_only), results_dir, columns)[CURVE_COLUMNS]
+    return frame.sort_values(CURVE_COLUMNS[:-1], kind="stable").reset_index(drop=True)
+
+
+EXTRA_SNAPSHOTS = {"curves": (learned.CURVES, load_curves)}
+"""the page's snapshots beside SNAPSHOT: outputs' keyword, its file, the function that builds it from the store"""
 
 
 def cell(page: Page, job) -> tuple[str, str, str, int]:
@@ -94,8 +116,9 @@ def group_tables(learned_episodes: pd.DataFrame, push_episodes: pd.DataFrame) ->
 
 
 def outputs(page: Page, learned_episodes: pd.DataFrame, push_episodes: pd.DataFrame, figures: str,
-            preliminary: str = "") -> dict[str, object]:
-    """learned.md, learned.csv (the attack table) and learned_claims.csv, each with its group."""
+            preliminary: str = "", *, curves: pd.DataFrame) -> dict[str, object]:
+    """learned.md, learned.csv (the attack table) and learned_claims.csv, each with its group; curves (load_curves)
+    give the page's table of the adversaries in training."""
     tables, claims, strongest_rows = [], [], []
     for group, part in learned_episodes.groupby("group", sort=False):
         strongest, seeds = group_tables(part, push_episodes[push_episodes["group"] == group])
@@ -108,8 +131,9 @@ def outputs(page: Page, learned_episodes: pd.DataFrame, push_episodes: pd.DataFr
     table, claim_table = pd.concat(tables, ignore_index=True), pd.concat(claims, ignore_index=True)
     front = lambda frame: frame[["group", *(c for c in frame.columns if c != "group")]]  # noqa: E731
     read = seeds_read(learned_episodes) if preliminary else {}
-    return {"learned.md": markdown(page, table, claim_table, pd.concat(strongest_rows, ignore_index=True), preliminary,
-                                   read),
+    training = learned.training_summary(curves, ["group", "budget", "norm", "kind"])
+    return {"learned.md": markdown(page, table, claim_table, pd.concat(strongest_rows, ignore_index=True), training,
+                                   preliminary, read),
             "learned.csv": front(table), "learned_claims.csv": front(claim_table)}
 
 
@@ -122,10 +146,11 @@ def seeds_read(learned_episodes: pd.DataFrame) -> dict[str, str]:
     return {group: "; ".join(parts) for group, parts in text.items()}
 
 
-def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, preliminary: str = "",
-             read: dict[str, str] | None = None) -> str:
-    """The page: what it reads, then per group how often the strongest attack is learned, the claims under it and
-    the attack table; on a preliminary page (read: seeds_read) the adversary seeds each group's cells hold."""
+def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: pd.DataFrame, training: pd.DataFrame,
+             preliminary: str = "", read: dict[str, str] | None = None) -> str:
+    """The page: what it reads, then per group how often the strongest attack is learned, the claims under it, the
+    attack table and the adversaries in training (training: analysis.learned.training_summary by group, budget,
+    norm and kind); on a preliminary page (read: seeds_read) the adversary seeds each group's cells hold."""
     lines = page_head(page, 13, preliminary,
               "An agent's learned attack is its adversary with the lowest mean on 20 selection episodes; "
               "its strongest attack the lower, there, of that and its worst push; each reported on the 100 test "
@@ -145,5 +170,10 @@ def markdown(page: Page, table: pd.DataFrame, claims: pd.DataFrame, strongest: p
         for (budget, norm, kind), cells in table[table["group"] == group].groupby(["budget", "norm", "kind"], sort=False):
             text = {row.attack: pushes.format_interval(row) for row in cells.itertuples()}
             lines.append(f"| {budget:g} | {norm} | {kind} | " + " | ".join(text.get(a, "") for a in ATTACKS) + " |")
+        lines += ["", learned.TRAINING_CAPTION, "", "| budget | norm | agent | first bin | last bin | adversaries |",
+                  "|---|---|---|---|---|---|"]
+        for row in training[training["group"] == group].itertuples():
+            lines.append(f"| {row.budget:g} | {row.norm} | {row.kind} | {row.first:.2f} | {row.last:.2f} | "
+                         f"{row.adversaries} |")
         lines.append("")
     return "\n".join(lines)

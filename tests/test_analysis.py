@@ -404,9 +404,9 @@ PAGES_FROM_SNAPSHOTS = {
                 ("paper/pushes_episodes.parquet", "paper/sweep_episodes.parquet"), ("learned-curves.png",)),
     "las": ("paper", ("las_episodes.parquet",), ("paper/eval_episodes.parquet",), ("las-attacks.png",)),
     "released-las": ("released", ("las_episodes.parquet",), (), ("las-attacks.png",)),
-    "released-learned": ("released", ("learned_episodes.parquet",), ("released/pushes_episodes.parquet",), ()),
+    "released-learned": ("released", ("learned_episodes.parquet", "learned_curves.parquet"), ("released/pushes_episodes.parquet",), ()),
     "faithful-las": ("faithful", ("las_episodes.parquet",), (), ("las-attacks.png",)),
-    "faithful-learned": ("faithful", ("learned_episodes.parquet",), ("faithful/pushes_episodes.parquet",), ()),
+    "faithful-learned": ("faithful", ("learned_episodes.parquet", "learned_curves.parquet"), ("faithful/pushes_episodes.parquet",), ()),
     "faithful-pushes": ("faithful", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
     "released-pushes": ("released", ("pushes_episodes.parquet",), (), ("pushes-attacks.png", "pushes-directions.png")),
 }

@@ -211,6 +211,11 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
     assert found["final"] != found["best-in-mas-l1"]
     assert json.loads((results / "faithful/receipts/learned/nominal-seed0/b0.25-l1-a0.json").read_text())[
         "adversary_run_id"] == found["final"]
+    curves = pd.read_parquet(results / "faithful" / "learned_curves.parquet")  # every adversary's curve, named by its job
+    named = curves[["kind", "seed", "snapshot", "norm", "adversary"]].drop_duplicates()
+    assert len(named) == len(learned) and set(named["snapshot"]) == {"best-in-mas-l1", "best-in-mas-l2"}
+    assert curves.groupby(["kind", "norm", "adversary"])["env_steps"].is_monotonic_increasing.all()
+    assert "| 0.25 | l1 | nominal |" in (results / "faithful" / "learned.md").read_text().split("first bin")[1]
     learned_claims = pd.read_csv(results / "faithful" / "learned_claims.csv")
     assert len(learned_claims) == 3 * 2 and set(learned_claims["left"]) >= {"nominal, strongest l1 attack"}
     table = pd.read_csv(results / "faithful" / "learned.csv")
