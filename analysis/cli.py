@@ -263,10 +263,11 @@ def run_snapshot_page(module: str, command: str, beside: str | None = None):
             loader.write_parquet_atomic(page_module.load(page, results_dir, size, available_only=available), path)
         extras, extra_paths = {}, []
         for keyword, (name, load_extra) in getattr(page_module, "EXTRA_SNAPSHOTS", {}).items():
-            extra_paths.append(root / name)
-            if available or rebuild or not extra_paths[-1].exists():
-                loader.write_parquet_atomic(load_extra(page, results_dir, size, available_only=available), extra_paths[-1])
-            extras[keyword] = pd.read_parquet(extra_paths[-1])
+            extra = root / name
+            if available or rebuild or not extra.exists():
+                loader.write_parquet_atomic(load_extra(page, results_dir, size, available_only=available), extra)
+            extras[keyword] = pd.read_parquet(extra)
+            extra_paths.append(extra)
         preliminary = f"the jobs done so far (`python -m analysis {command} --available`)" if available else ""
         products = page_module.outputs(page, pd.read_parquet(path), *besides, (Path("paper_figures") / apart).as_posix(),
                                        preliminary, **extras)

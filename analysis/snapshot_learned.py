@@ -70,7 +70,7 @@ def load_curves(page: Page, results_dir: Path, size: str = "full", available_onl
     """The training curve of every adversary the page reads (jobs_read), from its run in the store: CURVE_COLUMNS
     (analysis.learned.curves_of's bins; adversary: its seed)."""
     def columns(job, receipt: dict) -> dict:
-        group, budget, norm, adversary = cell(page, job)
+        _, budget, norm, adversary = cell(page, job)  # its group: agent_columns
         return dict(**agent_columns(page, job, receipt.get("snapshot", "final")), budget=float(budget), norm=norm,
                     adversary=adversary)
 
