@@ -74,7 +74,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs \
-        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs \
+        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs authors-weights authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned authors-learned-jobs \
         tracking-server
@@ -286,12 +286,12 @@ endif
 # ABLATION_SIZE and RELEASED_SIZE, older names, are EXPERIMENT_SIZE too.
 EXPERIMENT_SIZE ?= $(or $(ABLATION_SIZE),$(RELEASED_SIZE),full)
 EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
-EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs
+EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise-jobs
 ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
 include $(foreach e,$(EXPERIMENTS),.make/rules-$(e)-$(EXPERIMENT_SIZE).mk)
 endif
 
-.make/rules-%-$(EXPERIMENT_SIZE).mk: study/plan.py study/config.py study/receipts.py study/released.py
+.make/rules-%-$(EXPERIMENT_SIZE).mk: study/plan.py study/config.py study/receipts.py study/released.py study/ablation.py
 	@mkdir -p $(dir $@)
 	@$(PYTHON) -m study.plan experiment $* '$$(RESULTS)' $(EXPERIMENT_SIZE) > $@.tmp && mv $@.tmp $@
 
@@ -406,6 +406,8 @@ $(FAITHFUL_LEARNED_OUTPUTS) &: $(FAITHFUL_LEARNED_RECEIPTS) $(FA)/pushes_episode
 
 faithful-learned: $(FAITHFUL_LEARNED_OUTPUTS) ## claim 2's agents under learned adversaries beside their pushes: results/faithful/learned.md
 	@echo "done: $(FA)/learned.md"
+
+faithful-noise-jobs: $(FAITHFUL_NOISE_RECEIPTS) ## claim 2's control: the faithful robust recipe trained under noise of the full budget, 2 norms x 10 seeds, evaluated as the arm (hours; resumable)
 endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names

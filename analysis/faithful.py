@@ -135,7 +135,7 @@ def seed_means(evaluation: pd.DataFrame) -> pd.DataFrame:
 def load(results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
     """Every evaluation's episodes, read from the store through the arm's receipts; refuses unless every
     job is evaluated (available_only: those that are)."""
-    jobs = [job for job in plan.faithful_jobs(Path(results_dir), size) if job.stage == "evaluate"]
+    jobs = [job for job in plan.faithful_jobs(Path(results_dir), size) if job.stage == "evaluate" and job.part == "arm"]
     done = [job for job in jobs if job.receipt.exists()]
     if not done or (len(done) < len(jobs) and not available_only):
         raise MissingRunsError(f"{len(done)} of the {len(jobs)} evaluations of experiment {plan.FAITHFUL!r} are done; "
@@ -194,5 +194,5 @@ def markdown(table: pd.DataFrame, evaluation: pd.DataFrame, jobs: int, prelimina
 def outputs(evaluation: pd.DataFrame, results_dir: Path, size: str = "full", preliminary: str = "") -> dict:
     means = seed_means(evaluation)
     table = claims_table(means)
-    jobs = sum(job.stage == "evaluate" for job in plan.faithful_jobs(Path(results_dir), size))
+    jobs = sum(job.stage == "evaluate" and job.part == "arm" for job in plan.faithful_jobs(Path(results_dir), size))
     return {"faithful.md": markdown(table, evaluation, jobs, preliminary, power_table(means)), "faithful.csv": table}

@@ -86,7 +86,7 @@ def done_jobs(page: Page, stage: str, results_dir: Path, size: str, available_on
     """(every job of the page's experiment, its jobs of `stage` whose receipts exist); refuses unless every one
     of that stage is done (available_only: unless one is)."""
     jobs = plan.EXPERIMENTS[page.experiment](Path(results_dir), size)
-    staged = [job for job in jobs if job.stage == stage]
+    staged = [job for job in jobs if job.stage == stage and job.part == stage]
     done = [job for job in staged if job.receipt.exists()]
     if not done or (len(done) < len(staged) and not available_only):
         raise MissingRunsError(f"{len(done)} of the {len(staged)} {stage} jobs of experiment {page.experiment!r} are "

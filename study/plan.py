@@ -308,23 +308,25 @@ section 13): PUSH_BUDGETS, the primary budget of the study's agents first, then 
 
 
 def _snapshot_job(profile: str, root: Path, stage: str, train: Job, snapshot: str, cell: str, argv: tuple[str, ...],
-                  **fields) -> Job:
-    """A job of an experiment's part `stage` on one snapshot of its trained agent `train`: its receipt and log
-    named by its cell (`nominal-seed0/b0.25`), then its snapshot where it is not the final one."""
+                  part: str = "", **fields) -> Job:
+    """A job of stage `stage` on one snapshot of its trained agent `train`, in the experiment's part `part` (the
+    stage's own name unless said): its receipt and log named by its cell (`nominal-seed0/b0.25`), then its
+    snapshot where it is not the final one."""
     job = cell if snapshot == "final" else snapshot_job(cell, snapshot)
     return Job(train.name, train.kind, stage, profile, Path(receipt(str(root.parent), profile, stage, job)),
                root / "logs" / stage / f"{job.replace('/', '-')}.log", argv, needs=train.receipt, seed=train.seed,
-               part=stage, **fields)
+               part=part or stage, **fields)
 
 
 def snapshot_pushes_jobs(profile: str, root: Path, victims: list[tuple[Job, str, tuple[str, ...]]],
-                         size: str = "full") -> list[Job]:
-    """Part `pushes` of an experiment: each victim (its training job, the snapshot, the norms) under MAS and
-    the 16 pushes of each of its norms at every budget of EXPERIMENT_PUSH_BUDGETS (the first at smoke size),
-    on the test and the selection episodes; budget by budget (docs/method.md, section 13)."""
+                         size: str = "full", budgets: tuple[str, ...] = EXPERIMENT_PUSH_BUDGETS,
+                         part: str = "pushes") -> list[Job]:
+    """Part `part` of an experiment: each victim (its training job, the snapshot, the norms) under MAS and
+    the 16 pushes of each of its norms at every budget of `budgets` (the first at smoke size), on the test
+    and the selection episodes; budget by budget (docs/method.md, section 13)."""
     smoke = size == "smoke"
     jobs = []
-    for budget in EXPERIMENT_PUSH_BUDGETS[:1] if smoke else EXPERIMENT_PUSH_BUDGETS:
+    for budget in budgets[:1] if smoke else budgets:
         for train, snapshot, norms in victims:
             environments = [*(Environment("mas", norm).name for norm in norms),
                             *(e for e in PUSH_ENVIRONMENTS if Environment.parse(e).norm in norms)]
@@ -333,7 +335,7 @@ def snapshot_pushes_jobs(profile: str, root: Path, victims: list[tuple[Job, str,
                     "--episodes", str(job_eval_episodes(profile, size)),
                     "--selection-episodes", str(2 if smoke else PUSH_SELECTION_EPISODES))
             jobs.append(_snapshot_job(profile, root, "pushes", train, snapshot, sweep_cell(train.name, budget), argv,
-                                      budget=budget))
+                                      part, budget=budget))
     return jobs
 
 
@@ -395,39 +397,63 @@ def faithful_victims(kind: str) -> tuple[tuple[str, str], ...]:
     return tuple((f"best-in-{Environment('mas', norm).name}", norm) for norm in norms)
 
 
+NOISE = "noise"
+"""the noise-trained control of claim 2 (docs/method.md, section 15): the faithful arm's robust recipe trained
+under noise of the full budget (`--adversary random-full`); its runs' variant and its part of the experiment"""
+NOISE_KINDS = ("robust-l1", "robust-l2")
+NOISE_PUSH_BUDGETS = EXPERIMENT_PUSH_BUDGETS[:1]
+"""the noise-trained agents under the pushes at the faithful arm's primary pushes budget only"""
+
+
+def _faithful_agent_jobs(results_dir: Path, root: Path, size: str, kind: str, seed: int, part: str,
+                         extra: tuple[str, ...] = (), variant: str = "") -> list[Job]:
+    """One agent of the faithful recipe: its training (scored every 50 updates) and the evaluation of every
+    snapshot its rules name (faithful_snapshots) in the study's 7 environments."""
+    profile = get_profile(FAITHFUL)
+    recipe = (*released.CHAINERRL, *released.combination_flags(FAST_PATH_RECIPE), "--ppo.update-path", FAITHFUL_UPDATE_PATH)
+    selection = FAITHFUL_SELECTION if size != "smoke" else (
+        "--select-every", "1", "--select-episodes", "2", *FAITHFUL_SELECTION[4:], "--max-updates", "2")
+    name = agent_name(kind, seed, variant)
+    train_receipt = Path(receipt(str(results_dir), FAITHFUL, "train", name))
+    argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAITHFUL, *recipe, *selection, *extra,
+            *(("--variant", variant) if variant else ()))
+    jobs = [Job(name, kind, "train", FAITHFUL, train_receipt, root / "logs" / f"{name}.train.log", argv,
+                episodes=profile.train_episodes, seed=seed, part=part)]
+    for snapshot in faithful_snapshots(kind):
+        job = name if snapshot == "final" else snapshot_job(name, snapshot)
+        argv = ("evaluate", "--profile", FAITHFUL, "--train-receipt", str(train_receipt),
+                "--episodes", str(job_eval_episodes(FAITHFUL, size)), "--snapshot", snapshot)
+        jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
+                        root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt, seed=seed, part=part))
+    return jobs
+
+
 def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
     """3 kinds x the profile's seeds of the fitted authors' recipe for 15,000 episodes, scored every 50
     updates, each picked snapshot evaluated in the study's 7 environments; seed by seed (part `arm`).
     Then the snapshots of faithful_victims under the 16 pushes of their norm and MAS (part `pushes`,
     snapshot_pushes_jobs), under LAS (part `las`, snapshot_las_jobs) and under learned adversaries (part
-    `learned`, snapshot_learned_jobs)."""
+    `learned`, snapshot_learned_jobs). Last the noise-trained control (part `noise`, docs/method.md,
+    section 15): the robust kinds trained under noise of the full budget, their snapshots evaluated as the
+    arm's, and their claim-2 snapshots under the pushes at NOISE_PUSH_BUDGETS."""
     if size not in released.SIZES:
         raise SystemExit(f"unknown size {size!r}; known: {', '.join(released.SIZES)}")
-    profile = get_profile(FAITHFUL)
-    smoke = size == "smoke"
+    seeds = get_profile(FAITHFUL).seeds[:1] if size == "smoke" else get_profile(FAITHFUL).seeds
     root = Path(results_dir) / FAITHFUL
-    recipe = (*released.CHAINERRL, *released.combination_flags(FAST_PATH_RECIPE), "--ppo.update-path", FAITHFUL_UPDATE_PATH)
-    selection = FAITHFUL_SELECTION if not smoke else (
-        "--select-every", "1", "--select-episodes", "2", *FAITHFUL_SELECTION[4:], "--max-updates", "2")
-    jobs = []
-    for seed in profile.seeds[:1] if smoke else profile.seeds:
-        for kind in ("robust-l1", "robust-l2", "nominal"):  # the long jobs of a seed first
-            name = agent_name(kind, seed)
-            train_receipt = Path(receipt(str(results_dir), FAITHFUL, "train", name))
-            argv = ("train", "--agent", kind, "--seed", str(seed), "--profile", FAITHFUL, *recipe, *selection)
-            jobs.append(Job(name, kind, "train", FAITHFUL, train_receipt, root / "logs" / f"{name}.train.log", argv,
-                            episodes=profile.train_episodes, seed=seed, part="arm"))
-            for snapshot in faithful_snapshots(kind):
-                job = name if snapshot == "final" else snapshot_job(name, snapshot)
-                argv = ("evaluate", "--profile", FAITHFUL, "--train-receipt", str(train_receipt),
-                        "--episodes", str(job_eval_episodes(FAITHFUL, size)), "--snapshot", snapshot)
-                jobs.append(Job(name, kind, "evaluate", FAITHFUL, Path(receipt(str(results_dir), FAITHFUL, "evaluate", job)),
-                                root / "logs" / f"{job}.evaluate.log", argv, needs=train_receipt, seed=seed, part="arm"))
+    jobs = [job for seed in seeds for kind in ("robust-l1", "robust-l2", "nominal")  # the long jobs of a seed first
+            for job in _faithful_agent_jobs(results_dir, root, size, kind, seed, "arm")]
     victims = [(train, snapshot, (norm,)) for train in jobs if train.stage == "train"
-               and (smoke or train.name not in FAITHFUL_WITHOUT_SNAPSHOTS) for snapshot, norm in faithful_victims(train.kind)]
+               and (size == "smoke" or train.name not in FAITHFUL_WITHOUT_SNAPSHOTS)
+               for snapshot, norm in faithful_victims(train.kind)]
+    noise = [job for seed in seeds for kind in NOISE_KINDS
+             for job in _faithful_agent_jobs(results_dir, root, size, kind, seed, NOISE, ("--adversary", "random-full"),
+                                             NOISE)]
+    noise_victims = [(train, snapshot, (norm,)) for train in noise if train.stage == "train"
+                     for snapshot, norm in faithful_victims(train.kind)]
     return (jobs + snapshot_pushes_jobs(FAITHFUL, root, victims, size)
             + snapshot_las_jobs(FAITHFUL, root, victims, FAITHFUL_LAS_BUDGETS, size)
-            + snapshot_learned_jobs(FAITHFUL, root, victims, size))
+            + snapshot_learned_jobs(FAITHFUL, root, victims, size)
+            + noise + snapshot_pushes_jobs(FAITHFUL, root, noise_victims, size, NOISE_PUSH_BUDGETS, NOISE))
 
 
 EXPERIMENTS = {"ablation": ablation_jobs, FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs,

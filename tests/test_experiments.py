@@ -29,7 +29,7 @@ def test_every_job_has_its_own_receipt_and_waits_for_the_training_it_reads(name)
 
 
 def test_the_faithful_arm_is_the_planned_one():
-    jobs = plan.faithful_jobs(Path("R"))
+    jobs = [job for job in plan.faithful_jobs(Path("R")) if job.part == "arm"]
     trains = [job for job in jobs if job.stage == "train"]
     assert len(trains) == 3 * 10
     assert all(f"--ppo.update-path {plan.FAITHFUL_UPDATE_PATH}" in shlex.join(job.argv) for job in trains)
@@ -38,6 +38,26 @@ def test_the_faithful_arm_is_the_planned_one():
     assert {s for n, s in snapshots if n == "nominal-seed3"} == {"final", "best-in-nominal", "best-in-mas-l1", "best-in-mas-l2"}
     assert {s for n, s in snapshots if n == "robust-l2-seed9"} == {"final", "best-in-mas-l2", "best-in-nominal"}
     assert len(snapshots) == 10 * (4 + 3 + 3)
+
+
+def test_the_noise_control_is_the_arm_s_robust_recipe_under_noise_of_the_full_budget():
+    """docs/method.md, section 15: the robust agents' argv with `--adversary random-full` and its own variant,
+    every snapshot the rules name evaluated as the arm's, the claim-2 snapshot under the pushes at 0.25."""
+    jobs = plan.faithful_jobs(Path("R"))
+    arm = {job.name: job for job in jobs if job.part == "arm" and job.stage == "train"}
+    noise = [job for job in jobs if job.part == plan.NOISE]
+    trains = [job for job in noise if job.stage == "train"]
+    assert len(trains) == 2 * 10 and {job.kind for job in trains} == {"robust-l1", "robust-l2"}
+    for job in trains:
+        assert job.name == f"noise/{job.kind}-seed{job.seed}"
+        mas_trained = arm[f"{job.kind}-seed{job.seed}"].argv
+        assert job.argv == (*mas_trained, "--adversary", "random-full", "--variant", "noise")
+    evaluations = [job for job in noise if job.stage == "evaluate"]
+    assert len(evaluations) == 20 * 3 and all(job.needs in {t.receipt for t in trains} for job in evaluations)
+    pushes = [job for job in noise if job.stage == "pushes"]
+    assert len(pushes) == 20 and {job.budget for job in pushes} == {"0.25"}
+    assert {job.argv[job.argv.index("--snapshot") + 1] for job in pushes} == {"best-in-mas-l1", "best-in-mas-l2"}
+    assert len({job.receipt for job in jobs}) == len(jobs)  # no receipt of the control is one of the arm's
 
 
 
