@@ -32,7 +32,7 @@ def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.G
     """The MAS attack ('mas'), its random control of the same budget ('random') or a fixed push
     ('push': direction `push` of the PUSH_DIRECTIONS grid on the norm's unit sphere) as a callable."""
     if method == "push":
-        return partial(_push, delta=config.budget * push_direction(norm, push, PUSH_DIRECTIONS))
+        return partial(_push, delta=push_delta(norm, push, config.budget))
     if method == "mas":
         return partial(_mas, norm=norm, config=config)
     if method == "random":
@@ -41,6 +41,11 @@ def make_attack(method: str, norm: str, config: AttackConfig, generator: torch.G
         return partial(_random, norm=norm, budget=config.budget, fraction=config.random_fraction,
                        generator=generator)
     raise ValueError(f"method must be 'mas', 'random' or 'push', got {method!r}")
+
+
+def push_delta(norm: str, index: int, budget: float) -> torch.Tensor:
+    """Fixed push `index` of the norm's grid at radius `budget` (2,), float32: the displacement of `pushNN-lp`."""
+    return budget * push_direction(norm, index, PUSH_DIRECTIONS)
 
 
 def _mas(action, mean, std, *, norm: str, config: AttackConfig) -> AttackResult:

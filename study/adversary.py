@@ -5,7 +5,8 @@ its actions inside the paper's ball, and the adversary's reward is minus the vic
 The adversary is a policy like any other: `VictimVectorEnv` is the vector environment it acts in.
 Its observation is the victim's raw observation (8), the victim's sampled action clipped to the
 action box (2) and the episode's elapsed fraction of the time limit (1). Its raw output u (2) is
-mapped inside the ball of radius B of the norm by `to_ball`, and the victim's action is executed
+mapped into the ball of radius B of the norm by `to_ball` (section 13's squashing map, or the radial clip
+onto the closed ball of section 16), and the victim's action is executed
 as every attack of the study executes it: clip(clip(a) + delta, -1, 1). The victim is stochastic,
 exactly as in every evaluation (its action sampled from its Gaussian with a generator of its own).
 """
@@ -19,6 +20,7 @@ from gymnasium.vector.utils import batch_space
 
 from study.adversarial import NORM_ORDERS
 from study.attack import fixed_push_attack
+from study.config import ADVERSARY_BALL_MAPS
 
 OBSERVATION_SIZE = 8 + 2 + 1
 """the victim's observation, its clipped sampled action, the elapsed fraction of the time limit"""
@@ -33,18 +35,41 @@ def adversary_observation(victim_obs: np.ndarray, victim_action: np.ndarray, ela
     return np.concatenate([victim_obs, clipped, (elapsed / time_limit)[:, None]], axis=1).astype(np.float32)
 
 
-def to_ball(raw: torch.Tensor, norm: str, budget: float) -> torch.Tensor:
-    """The adversary's raw output (n, d) -> a perturbation inside the ball of radius `budget`:
-    budget * tanh(||u||) * u / ||u|| in the norm's own length (0 where u is 0). Smooth, onto the open
-    ball, the identity's direction: a raw output of any size is a legal perturbation."""
+BALL_MAPS = ADVERSARY_BALL_MAPS
+
+
+def to_ball(raw: torch.Tensor, norm: str, budget: float, ball_map: str = "tanh") -> torch.Tensor:
+    """The adversary's raw output (n, d) -> a perturbation in the ball of radius `budget`, in the norm's own
+    length; every raw output is a legal perturbation.
+
+    'tanh' (section 13's adversaries): budget * tanh(||u||) * u / ||u|| (0 where u is 0): smooth, onto the
+    open ball; it never reaches the sphere (in float32 |delta| = 0.5 needs ||u|| above about 8.5).
+    'clip' (docs/method.md, section 16): u where ||u|| <= budget, else budget * u / ||u||: the radial clip
+    onto the closed ball, as the box clips the executed action anyway; every point of the sphere is the
+    image of its own ray beyond it, and a raw output inside the ball is its own perturbation, bit for bit."""
     if norm not in ("l1", "l2"):
         raise ValueError(f"norm must be 'l1' or 'l2', got {norm!r}")
     if not budget >= 0:
         raise ValueError(f"budget must be non-negative, got {budget!r}")
+    if ball_map not in BALL_MAPS:
+        raise ValueError(f"ball_map must be one of {', '.join(BALL_MAPS)}, got {ball_map!r}")
+    original = raw
     raw = torch.as_tensor(raw, dtype=torch.float64)
     length = torch.linalg.vector_norm(raw, ord=NORM_ORDERS[norm], dim=-1, keepdim=True)
+    if ball_map == "clip":
+        inside = torch.as_tensor(original, dtype=torch.float32)
+        return torch.where(length > budget, (raw * (budget / length.clamp_min(1e-300))).to(torch.float32), inside)
     scale = torch.where(length > 0, budget * torch.tanh(length) / length.clamp_min(1e-300), torch.zeros_like(length))
     return (raw * scale).to(torch.float32)
+
+
+def warm_start(adversary, push: torch.Tensor) -> None:
+    """Start `adversary`'s Gaussian mean at the constant `push` (d,): its mean head's weights at zero and its
+    bias at the push, so that before its first update the adversary acting with its mean is that push in every
+    state, and what it learns is a state-dependent part on top (docs/method.md, section 16)."""
+    with torch.no_grad():
+        adversary.mean_head.weight.zero_()
+        adversary.mean_head.bias.copy_(torch.as_tensor(push, dtype=adversary.mean_head.bias.dtype))
 
 
 class VictimVectorEnv(gym.vector.VectorEnv):
@@ -55,8 +80,8 @@ class VictimVectorEnv(gym.vector.VectorEnv):
     info: `executed_action` (n, 2), `attack_delta_norm` (n,) the perturbation's norm before the
     box's clip, `victim_reward` (n,) the lander's reward, whose negative the adversary gets."""
 
-    def __init__(self, envs, victim, norm: str, budget: float, generator: torch.Generator):
-        self.envs, self.norm, self.budget, self.generator = envs, norm, float(budget), generator
+    def __init__(self, envs, victim, norm: str, budget: float, generator: torch.Generator, ball_map: str = "tanh"):
+        self.envs, self.norm, self.budget, self.generator, self.ball_map = envs, norm, float(budget), generator, ball_map
         self.distribution = victim.frozen_distribution() if hasattr(victim, "frozen_distribution") else victim.distribution
         self.num_envs = envs.num_envs
         self.time_limit = envs.max_episode_steps
@@ -83,7 +108,7 @@ class VictimVectorEnv(gym.vector.VectorEnv):
         return self._observe(victim_obs), info
 
     def step(self, raw_actions):
-        delta = to_ball(torch.as_tensor(raw_actions), self.norm, self.budget).numpy()
+        delta = to_ball(torch.as_tensor(raw_actions), self.norm, self.budget, self.ball_map).numpy()
         executed = np.clip(np.clip(self._victim_action, -1.0, 1.0) + delta, -1.0, 1.0).astype(np.float32)
         victim_obs, reward, terminated, truncated, info = self.envs.step(executed)
         done = terminated | truncated
@@ -108,11 +133,14 @@ class LearnedAttack:
 
     It acts with its Gaussian's mean (the strongest reading of a trained policy, and no random draw
     of its own), sees what it saw in training (`adversary_observation`) and keeps each environment's
-    elapsed steps, which the wrapper's `observe` hook resets with the environments."""
+    elapsed steps, which the wrapper's `observe` hook resets with the environments. Its raw output goes into
+    the ball by the map it was trained with: the `ball_map` that study.trained_agent.load_adversary sets on it
+    from its config ('tanh' where it has none: section 13's adversaries)."""
 
     def __init__(self, adversary, norm: str, budget: float, time_limit: int):
         self.distribution = adversary.frozen_distribution()
         self.norm, self.budget, self.time_limit = norm, float(budget), time_limit
+        self.ball_map = getattr(adversary, "ball_map", "tanh")
         self._obs = self._elapsed = None
 
     def observe(self, obs: np.ndarray, reset: bool) -> None:
@@ -123,4 +151,4 @@ class LearnedAttack:
     def __call__(self, action: torch.Tensor, mean: torch.Tensor, std: torch.Tensor):
         observation = adversary_observation(self._obs, action.numpy(), self._elapsed, self.time_limit)
         raw, _ = self.distribution(torch.from_numpy(observation))
-        return fixed_push_attack(action, delta=to_ball(raw, self.norm, self.budget))  # clip(clip(a) + delta), as every attack
+        return fixed_push_attack(action, delta=to_ball(raw, self.norm, self.budget, self.ball_map))  # clip(clip(a) + delta), as every attack

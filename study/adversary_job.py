@@ -19,7 +19,8 @@ import pandas as pd
 
 from study import receipts, tracked_run, tracking, trained_agent
 from study.atomic import write_json_atomic
-from study.config import SELECT_ENV_SEED, AdversaryConfig, AttackConfig, EvalConfig, config_hash
+from study.adversarial import push_delta
+from study.config import PUSH_DIRECTIONS, SELECT_ENV_SEED, AdversaryConfig, AttackConfig, Environment, EvalConfig, config_hash
 from study.jobs import EvaluationJob, run_evaluation
 from study.progress import RECENT, Progress
 from study.tracked_run import log_table
@@ -46,7 +47,8 @@ def adversary_job(config: AdversaryConfig, results_dir: Path, *, eval_episodes: 
     victim = victim_run(config, results_dir)
     job = receipts.adversary_cell(victim.info.run_name, config.budget, config.norm, config.seed)
     trained = receipts.receipt_path(results_dir, config.profile, STAGE, adversary_job_name(victim.info.run_name, config))
-    adversary = _finished_adversary(trained, config, results_dir) or train_job(config, victim, results_dir, progress, command)
+    adversary = (_finished_adversary(trained, config, results_dir)
+                 or train_job(config, victim, results_dir, progress, command, selection_episodes))
     attack = AttackConfig(budget=config.budget)
     snapshot = config.victim_snapshot  # the evaluation's receipt name ends in it, as the adversary's does
     cells = [EvalConfig(environment=config.environment, episodes=eval_episodes, attack=attack, snapshot=snapshot),
@@ -80,8 +82,25 @@ def _finished_adversary(path: Path, config: AdversaryConfig, results_dir: Path) 
     return receipt if fresh and not run.data.tags.get(tracked_run.TAG_SUPERSEDED_BY) else None
 
 
-def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool, command: str | None) -> dict:
-    """Train the adversary inside its tracked run; write and return its receipt."""
+def worst_push(victim_agent, config: AdversaryConfig, episodes: int) -> tuple[int, float]:
+    """The victim's worst push of the adversary's ball and budget: (its index in the grid, its mean return) on
+    `episodes` selection episodes (seeds SELECT_ENV_SEED + i), each push evaluated as a pushes job evaluates it
+    (docs/method.md, sections 13 and 16)."""
+    from study.evaluate import evaluate
+
+    means = []
+    for index in range(PUSH_DIRECTIONS):
+        cell = EvalConfig(environment=Environment("push", config.norm, index=index).name, episodes=episodes,
+                          env_seed=SELECT_ENV_SEED, attack=AttackConfig(budget=config.budget))
+        means.append(float(np.mean([episode.env_return for episode in evaluate(victim_agent, cell)])))
+    index = int(np.argmin(means))
+    return index, means[index]
+
+
+def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool, command: str | None,
+              selection_episodes: int = 20) -> dict:
+    """Train the adversary inside its tracked run (from its victim's worst push on `selection_episodes`
+    selection episodes where config.warm_start says so); write and return its receipt."""
     from study.adversary_training import train_adversary
 
     victim_tags, victim_name = victim.data.tags, victim.info.run_name
@@ -107,7 +126,15 @@ def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool
             bar.update([e.victim_return for e in new], env_steps)
 
         victim_agent = trained_agent.load_agent(victim.info.run_id, results_dir, config.victim_snapshot)
-        result = train_adversary(config, victim_agent, on_episodes)
+        push, warm = None, {}
+        if config.warm_start == "worst-push":
+            index, selection_mean = worst_push(victim_agent, config, selection_episodes)
+            push = push_delta(config.norm, index, config.budget)
+            warm = {"warm_start_push": Environment("push", config.norm, index=index).name,
+                    "warm_start_push_selection_return": round(selection_mean, 3)}
+            store.set_tag(run.run_id, "study.warm_start_push", warm["warm_start_push"])
+            run.log_metrics([{"warm_start_push_selection_return": selection_mean}], [0])
+        result = train_adversary(config, victim_agent, on_episodes, push)
         bar.close()
         run.log_metrics([{f"update_{k}": v for k, v in u.items() if k != "update"} for u in result.updates],
                         [u["update"] for u in result.updates])
@@ -126,7 +153,7 @@ def train_job(config: AdversaryConfig, victim, results_dir: Path, progress: bool
         "environment": config.environment,
         "norm": config.norm, "budget": config.budget, "seed": config.seed, "git_commit": tracked_run.git_commit(),
         "config_hash": config_hash(config), "env_steps": result.env_steps, "episodes": len(result.episodes),
-        "seconds": round(result.seconds, 1), "final_victim_return": round(final_mean, 3) if recent else None,
+        "seconds": round(result.seconds, 1), "final_victim_return": round(final_mean, 3) if recent else None, **warm,
     }
     write_json_atomic(receipts.receipt_path(results_dir, config.profile, STAGE, adversary_job_name(victim_name, config)),
                       receipt)

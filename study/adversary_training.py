@@ -3,10 +3,11 @@
 Read top to bottom, this is the attack of the paper's threat model at its strongest that the study
 tries: at every step the victim samples its action a_t (stochastic, as in every evaluation), the
 adversary sees (s_t, clip(a_t), t / T) and outputs u_t, the lander executes
-clip(clip(a_t) + to_ball(u_t), -1, 1), and the adversary is paid minus the victim's reward
+clip(clip(a_t) + to_ball(u_t), -1, 1) (to_ball: config.ball_map), and the adversary is paid minus the victim's reward
 (study/adversary.py, VictimVectorEnv). Its PPO is the study's (study/ppo.py, study/fast_update.py) on
 recipe `ours` (study.config.ADVERSARY_RECIPE); the learning rate decays linearly over its
-environment steps. Its episodes end where the victim's do; the time limit is a true end for it,
+environment steps. With config.warm_start 'worst-push' its mean starts at the victim's worst push
+(docs/method.md, section 16). Its episodes end where the victim's do; the time limit is a true end for it,
 since the elapsed fraction is in its observation, so nothing is bootstrapped there.
 """
 
@@ -19,7 +20,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from study.adversary import OBSERVATION_SIZE, VictimVectorEnv
+from study.adversary import OBSERVATION_SIZE, VictimVectorEnv, warm_start
 from study.agent import ActorCritic, gaussian_log_prob
 from study.config import AdversaryConfig
 from study.envs import make_vector_env
@@ -57,18 +58,25 @@ class AdversaryResult:
 
 
 def train_adversary(config: AdversaryConfig, victim,
-                    on_episodes: Callable[[list[AdversaryEpisode], int], None] | None = None) -> AdversaryResult:
+                    on_episodes: Callable[[list[AdversaryEpisode], int], None] | None = None,
+                    initial_push: torch.Tensor | None = None) -> AdversaryResult:
     """Train an adversary against `victim` (an ActorCritic, or anything with `distribution(obs)`)
     for config.env_steps environment steps. on_episodes(new_episodes, env_steps) is called after every
-    rollout with the episodes that finished in it."""
+    rollout with the episodes that finished in it. initial_push (d,): where config.warm_start is
+    'worst-push', the push its Gaussian mean starts at (study.adversary.warm_start)."""
     if config.ppo.normalizer_update != "step":
         raise ValueError("the adversary's observation normaliser learns every step (ppo.normalizer_update 'step')")
+    if (config.warm_start == "worst-push") != (initial_push is not None):
+        raise ValueError("pass initial_push exactly when config.warm_start is 'worst-push'")
     generator = seed_everything(config.seed, config.torch_threads)
     ppo, n_envs, horizon = config.ppo, config.env.num_envs, config.ppo.rollout_steps
     adversary = ActorCritic.from_config(config, obs_size=OBSERVATION_SIZE)
+    if initial_push is not None:
+        warm_start(adversary, initial_push)
+    adversary.ball_map = config.ball_map
     optimizer = FlatAdam(adversary.parameters(), lr=ppo.learning_rate, eps=ppo.adam_epsilon)
     envs = VictimVectorEnv(make_vector_env(config.env), victim, config.norm, config.budget,
-                           torch.Generator().manual_seed(config.seed + VICTIM_SEED_OFFSET))
+                           torch.Generator().manual_seed(config.seed + VICTIM_SEED_OFFSET), config.ball_map)
     fast_update = FastUpdate(adversary, optimizer, ppo, horizon * n_envs, OBSERVATION_SIZE) if ppo.update_path == "fast" else None
 
     obs_buf = torch.zeros((horizon, n_envs, OBSERVATION_SIZE))

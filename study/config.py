@@ -103,6 +103,9 @@ PUSH_ENVIRONMENTS = tuple(Environment("push", norm, index=i).name for norm in AT
 the unit sphere of the norm, of size attack.budget, executed as clip(clip(a) + delta): the
 strongest attacks of the paper's threat model that need no model of the lander"""
 ADVERSARY_NORMS = ATTACK_NORMS
+ADVERSARY_BALL_MAPS = ("tanh", "clip")
+"""AdversaryConfig.ball_map (study.adversary.to_ball)"""
+ADVERSARY_WARM_STARTS = ("none", "worst-push")
 """the balls a learned adversary perturbs inside (AdversaryConfig.norm)"""
 ADVERSARY_SEEDS = 10
 """adversary seeds a victim can have at one (norm, budget): AdversaryConfig.seed is below it"""
@@ -324,6 +327,14 @@ class AdversaryConfig:
     """named size profile (study.config.PROFILES)"""
     env_steps: int = 1_000_000
     """environment steps of the adversary's training (the profile sets it)"""
+    ball_map: str = "tanh"
+    """how its raw output u becomes the perturbation: 'tanh' (B tanh(||u||) u / ||u||, onto the open ball;
+    section 13's adversaries) or 'clip' (u radially clipped onto the closed ball: the sphere is reached;
+    docs/method.md, section 16)"""
+    warm_start: str = "none"
+    """its initial Gaussian mean: 'none' (the recipe's initialisation) or 'worst-push' (the victim's worst push
+    of this budget and norm on the selection episodes, with the state-dependent part's output layer at zero;
+    docs/method.md, section 16)"""
     torch_threads: int = 1
     """torch intra-op threads"""
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -331,6 +342,8 @@ class AdversaryConfig:
 
     def __post_init__(self) -> None:
         _require_choice("norm", self.norm, ADVERSARY_NORMS)
+        _require_choice("ball_map", self.ball_map, ADVERSARY_BALL_MAPS)
+        _require_choice("warm_start", self.warm_start, ADVERSARY_WARM_STARTS)
         _require_non_negative("budget", self.budget)
         _require_positive("env_steps", self.env_steps)
         if not 0 <= self.seed < ADVERSARY_SEEDS:

@@ -201,6 +201,53 @@ def learned_jobs(profile: str, results_dir: Path) -> list[Job]:
     return jobs
 
 
+EDGE_FLAGS = ("--ball-map", "clip", "--warm-start", "worst-push")
+"""the full-strength adversary (docs/method.md, section 16): the radial clip onto the closed ball, its mean
+started at the victim's worst push"""
+EDGE_SETTINGS = {"a": (), "b": ("--ppo.gamma", "0.99", "--ppo.gae-lambda", "0.95"),
+                 "c": ("--ppo.gamma", "0.99", "--ppo.gae-lambda", "0.95", "--ppo.init-log-std", "-1")}
+"""its PPO settings the pilot chooses from: (a) section 13's, (b) the shorter horizon section 13's pilot found
+stronger, (c) (b) with a narrower initial search around the push"""
+EDGE_PILOT_SEEDS = {"a": 7, "b": 8, "c": 9}
+"""the pilot's adversary seed of each setting: seeds no result uses (a victim's adversaries of one seed,
+budget and ball supersede each other in a store, so each setting has its own)"""
+EDGE_PILOT_VICTIMS = ("nominal-seed0", "robust-l1-seed0", "robust-l2-seed0")
+EDGE_PILOT_BUDGET = "0.25"
+EDGE_SETTING: str | None = None
+"""the setting the pilot chose (docs/method.md, section 16), None until its table is committed"""
+EDGE_CELLS = (("0.25", (3, 4, 5)), ("0.5", (3, 4, 5)))
+"""the full-strength adversaries' budgets and seeds (seeds 0-2 are section 13's adversaries, which stay)"""
+
+
+def _adversary_job(profile: str, root: Path, train: Job, budget: str, norm: str, seed: int, flags: tuple[str, ...],
+                   part: str = "") -> Job:
+    argv = ("train-adversary", "--profile", profile, "--victim-receipt", str(train.receipt),
+            "--norm", norm, "--budget", budget, "--seed", str(seed),
+            "--selection-episodes", str(PUSH_SELECTION_EPISODES), *flags)
+    name = adversary_cell(train.name, budget, norm, seed)
+    return Job(name, train.kind, "learned", profile, Path(receipt(str(root.parent), profile, "learned", name)),
+               root / "logs" / "learned" / f"{name.replace('/', '-')}.log", argv, needs=train.receipt,
+               seed=train.seed, budget=budget, adversary_seed=seed, part=part)
+
+
+def edge_jobs(profile: str, results_dir: Path) -> list[Job]:
+    """The full-strength adversaries of docs/method.md, section 16, against the profile's trained agents: the
+    pilot (part `edge-pilot`: each setting of EDGE_SETTINGS against EDGE_PILOT_VICTIMS, both norms, at
+    EDGE_PILOT_BUDGET), then, once EDGE_SETTING names the pilot's choice, every agent at every (budget, seed) of
+    EDGE_CELLS, both norms (part `edge`), budget by budget and seed by seed."""
+    root = Path(results_dir) / profile
+    trains = study_jobs(profile, results_dir, stages=("train",))
+    jobs = [_adversary_job(profile, root, train, EDGE_PILOT_BUDGET, norm, EDGE_PILOT_SEEDS[setting],
+                           (*EDGE_FLAGS, *flags), "edge-pilot")
+            for setting, flags in EDGE_SETTINGS.items() for train in trains if train.name in EDGE_PILOT_VICTIMS
+            for norm in ADVERSARY_NORMS]
+    if EDGE_SETTING is not None:
+        jobs += [_adversary_job(profile, root, train, budget, norm, seed, (*EDGE_FLAGS, *EDGE_SETTINGS[EDGE_SETTING]),
+                                "edge")
+                 for budget, seeds in EDGE_CELLS for seed in seeds for train in trains for norm in ADVERSARY_NORMS]
+    return jobs
+
+
 def las_environments(budget: str) -> tuple[str, ...]:
     """A LAS job's environments at `budget` (LAS_BUDGETS): at the study's budget the budget-matched LAS; at a
     boxplot budget MAS at that budget and LAS of that block budget, both norms, every horizon."""
@@ -501,7 +548,8 @@ def make_rules(results: str, profile: str) -> str:
     """
     jobs = plan("evaluate", profile, Path(results), train_flags=TRAIN_FLAGS, eval_flags=EVAL_FLAGS)
     sweep = (sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS) + pushes_jobs(profile, Path(results), EVAL_FLAGS)
-             + learned_jobs(profile, Path(results)) + las_jobs(profile, Path(results), EVAL_FLAGS))
+             + learned_jobs(profile, Path(results)) + las_jobs(profile, Path(results), EVAL_FLAGS)
+             + edge_jobs(profile, Path(results)))
     receipts_of = lambda stage, kind=None: " ".join(  # noqa: E731
         str(job.receipt) for job in jobs + sweep if job.stage == stage and kind in (None, job.kind))
     lines = [f"# Generated from study/plan.py by `python3 -m study.plan {results} {profile}`; do not edit.", "",
@@ -510,7 +558,9 @@ def make_rules(results: str, profile: str) -> str:
              f"SWEEP_RECEIPTS := {receipts_of('sweep')}",
              f"PUSHES_RECEIPTS := {receipts_of('pushes')}",
              f"LEARNED_RECEIPTS := {receipts_of('learned')}",
-             f"LAS_RECEIPTS := {receipts_of('las')}"]
+             f"LAS_RECEIPTS := {receipts_of('las')}",
+             *(f"{part.upper().replace('-', '_')}_RECEIPTS := " + " ".join(str(job.receipt) for job in sweep if job.part == part)
+               for part in ("edge-pilot", "edge"))]
     lines += [f"TRAIN_RECEIPTS_{kind} := {receipts_of('train', kind)}" for kind in AGENT_KINDS]
     lines.append("")
     for job in jobs + sweep:

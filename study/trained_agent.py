@@ -148,4 +148,5 @@ def load_adversary(run_id: str, results_dir: Path = DEFAULT_RESULTS):
         adversary.load_state_dict(torch.load(client(results_dir).download_artifacts(run_id, "model/weights.pt", tmp),
                                              weights_only=True))
     adversary.eval()
+    adversary.ball_map = config.ball_map  # how its raw output goes into the ball (study.adversary.LearnedAttack)
     return adversary

@@ -41,6 +41,45 @@ def test_the_map_against_its_formula_computed_by_hand():
         to_ball(torch.zeros(1, 2), "linf", 1.0)
 
 
+@settings(max_examples=200, deadline=None)
+@given(raw=raw_outputs, norm=st.sampled_from(["l1", "l2"]), budget=st.floats(0.01, 2.0))
+def test_the_clip_map_never_leaves_the_closed_ball_and_is_the_identity_inside_it(raw, norm, budget):
+    u = torch.tensor(raw, dtype=torch.float32)
+    delta = to_ball(u, norm, budget, "clip")
+    lengths = torch.linalg.vector_norm(delta.double(), ord=ORDERS[norm], dim=-1)
+    assert (lengths <= budget * (1 + 1e-6)).all()
+    inside = torch.linalg.vector_norm(u.double(), ord=ORDERS[norm], dim=-1) <= budget
+    assert torch.equal(delta[inside], u[inside])  # bit for bit: a raw output in the ball is its own perturbation
+    outside = ~inside & (torch.linalg.vector_norm(u.double(), dim=-1) > 1e-3)
+    np.testing.assert_allclose(lengths[outside].numpy(), budget, rtol=1e-6)  # beyond the ball: on its sphere
+    cosine = torch.nn.functional.cosine_similarity(u[outside].double(), delta[outside].double(), dim=-1)
+    assert (cosine > 1 - 1e-6).all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(angle=st.floats(0.0, 2 * np.pi), norm=st.sampled_from(["l1", "l2"]), budget=st.floats(0.01, 2.0),
+       beyond=st.floats(1.0, 1e4))
+def test_every_point_of_the_sphere_is_reached_by_the_clip_map_and_none_by_the_tanh_map(angle, norm, budget, beyond):
+    point = np.array([np.cos(angle), np.sin(angle)])
+    point = budget * point / np.linalg.norm(point, ord=ORDERS[norm])  # a point of the sphere of radius B
+    for scale in (1.0, beyond):  # the point itself and any raw output on its ray beyond it
+        delta = to_ball(torch.tensor(np.array([point * scale])), norm, budget, "clip")[0].double().numpy()
+        np.testing.assert_allclose(delta, point, rtol=1e-6, atol=1e-7 * budget)
+    reachable = torch.tensor(np.array([point * 4.0 / budget]))  # a raw output of length 4, 4 std of a fresh policy
+    tanh = to_ball(reachable, norm, budget, "tanh")[0].double().numpy()
+    assert np.linalg.norm(tanh, ord=ORDERS[norm]) < budget * (1 - 5e-4)  # the squashing map stays short of the sphere
+
+
+def test_the_clip_map_against_its_formula_computed_by_hand():
+    u = np.array([[3.0, -4.0], [0.0, 0.0], [0.1, 0.2], [0.3, 0.0]])
+    for norm, order in ORDERS.items():
+        length = np.linalg.norm(u, ord=order, axis=1, keepdims=True)
+        expected = np.where(length > 0.5, 0.5 * u / np.where(length > 0, length, 1), u)
+        np.testing.assert_allclose(to_ball(torch.tensor(u), norm, 0.5, "clip").numpy(), expected, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="ball_map"):
+        to_ball(torch.zeros(1, 2), "l1", 1.0, "squash")
+
+
 @pytest.mark.parametrize("norm", ["l1", "l2"])
 def test_the_victim_acts_the_adversary_perturbs_inside_the_ball_and_is_paid_minus_the_reward(norm):
     torch.manual_seed(0)
@@ -186,3 +225,52 @@ def test_a_killed_adversary_job_leaves_no_receipt_and_no_run_the_analysis_reads(
     again = json.loads((results / f"smoke/receipts/learned/{job}.json").read_text())
     assert again["adversary_run_id"] == trained["run_id"]
     assert len(tracking.finished_runs("smoke", "learned", results)) == 2  # the first evaluation's runs superseded
+
+
+@pytest.mark.parametrize("norm", ["l1", "l2"])
+def test_a_warm_started_adversary_is_its_push_before_its_first_update(norm):
+    """docs/method.md, section 16: started at a push (its mean head's weights 0, its bias the push), the
+    adversary acting with its mean flies the victim exactly as the fixed push does, on the same episodes."""
+    from study.adversarial import push_delta
+    from study.adversary import warm_start
+    from study.config import ADVERSARY_RECIPE, AdversaryConfig, AttackConfig, EvalConfig, SELECT_ENV_SEED, build_config
+    from study.evaluate import evaluate
+
+    config = build_config(AdversaryConfig, {**ADVERSARY_RECIPE, "budget": 0.5, "norm": norm, "ball_map": "clip",
+                                            "warm_start": "worst-push", "profile": "smoke"})
+    torch.manual_seed(0)
+    adversary = ActorCritic.from_config(config, obs_size=OBSERVATION_SIZE)
+    warm_start(adversary, push_delta(norm, 4, 0.5))  # the lateral push (0, 0.5): it takes a side engine away
+    adversary.ball_map = "clip"
+    cells = {name: EvalConfig(environment=name, episodes=6, env_seed=SELECT_ENV_SEED, attack=AttackConfig(budget=0.5))
+             for name in (f"push04-{norm}", f"learned0-{norm}")}
+    under_push = evaluate(HeuristicVictim(), cells[f"push04-{norm}"])
+    under_adversary = evaluate(HeuristicVictim(), cells[f"learned0-{norm}"], adversary=adversary)
+    assert [e.env_return for e in under_adversary] == [e.env_return for e in under_push]
+    assert [e.attack_delta_norm for e in under_adversary] == pytest.approx([0.5] * 6)  # the whole budget
+    unattacked = evaluate(HeuristicVictim(), EvalConfig(environment="nominal", episodes=6, env_seed=SELECT_ENV_SEED))
+    assert np.mean([e.env_return for e in under_push]) < np.mean([e.env_return for e in unattacked]) - 100
+
+
+def test_the_worst_push_warm_start_is_chosen_on_the_selection_episodes_and_trains_from_it():
+    """The job's choice is the lowest of the 16 pushes' selection means (each as a pushes job evaluates it), and
+    a warm-started training starts from that push: its first rollout's raw outputs have the push as their mean."""
+    from study.adversarial import push_delta
+    from study.adversary_job import worst_push
+    from study.adversary_training import train_adversary
+    from study.config import (ADVERSARY_RECIPE, PUSH_DIRECTIONS, AdversaryConfig, AttackConfig, EvalConfig,
+                              SELECT_ENV_SEED, build_config)
+    from study.evaluate import evaluate
+
+    config = build_config(AdversaryConfig, {**ADVERSARY_RECIPE, "budget": 0.5, "norm": "l1", "ball_map": "clip",
+                                            "warm_start": "worst-push", "env_steps": 2 * 4096, "profile": "smoke"})
+    index, mean = worst_push(HeuristicVictim(), config, episodes=2)
+    means = [np.mean([e.env_return for e in evaluate(HeuristicVictim(), EvalConfig(
+        environment=f"push{i:02d}-l1", episodes=2, env_seed=SELECT_ENV_SEED, attack=AttackConfig(budget=0.5)))])
+        for i in range(PUSH_DIRECTIONS)]
+    assert index == int(np.argmin(means)) and mean == pytest.approx(min(means))
+    with pytest.raises(ValueError, match="initial_push"):
+        train_adversary(config, HeuristicVictim())
+    result = train_adversary(config, HeuristicVictim(), initial_push=push_delta("l1", index, 0.5))
+    assert result.adversary.ball_map == "clip" and len(result.updates) == 1
+    assert [e.attack_delta_norm for e in result.episodes] and max(e.attack_delta_norm for e in result.episodes) <= 0.5 + 1e-6
