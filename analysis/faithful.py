@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from analysis import verdicts
+from analysis import sensitivity, verdicts
 from analysis.loader import MissingRunsError, cells_episodes
 from analysis.stats import t_test_power
 from study import plan
@@ -127,6 +127,27 @@ def power_table(means: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def sensitivity_table(means: pd.DataFrame) -> pd.DataFrame:
+    """The primary rows under other readings (analysis.sensitivity; docs/method.md, section 16): the exact
+    permutation and rank tests, a bootstrap interval and the leave-one-seed-out range of the difference and
+    of Holm's p, each test adjusted over l1 and l2 as the plan's is. Added after the runs and descriptive.
+
+    means: as claims_table's."""
+    rows = []
+    for claim, rule in PRIMARY.items():
+        group = []
+        for projection in PROJECTIONS:
+            x, y = (_values(means, side) for side in sides(claim, projection, rule))
+            if claim == "the attack hurts the nominal agent":  # paired by seed, as its planned test
+                both = pd.concat([x, y], axis=1, keys=["x", "y"]).dropna()
+                group.append(sensitivity.sensitivity_row((both["x"] - both["y"]).to_numpy()))
+            else:
+                group.append(sensitivity.sensitivity_row(x.to_numpy(), y.to_numpy()))
+        rows += [{"claim": claim, "projection": projection, "rule": rule, **row}
+                 for projection, row in zip(PROJECTIONS, sensitivity.holm_rows(group))]
+    return pd.DataFrame(rows)
+
+
 def seed_means(evaluation: pd.DataFrame) -> pd.DataFrame:
     """evaluation: one row per episode (kind, seed, snapshot, environment, return_scaled) -> seed means."""
     return (evaluation.groupby(["kind", "seed", "snapshot", "environment"], as_index=False)["return_scaled"].mean())
@@ -155,10 +176,36 @@ def _number(value: float, digits: int = 2) -> str:
     return "-" if not np.isfinite(value) else f"{value:.{digits}f}"
 
 
+def _p(value: float) -> str:
+    return "-" if not np.isfinite(value) else f"{value:.2g}"
+
+
+def sensitivity_markdown(table: pd.DataFrame) -> list[str]:
+    """The page's section of sensitivity_table."""
+    lines = ["## Sensitivity of the primary rows (added after the runs, descriptive)", "",
+             "Not part of the plan: no verdict above changes with it (docs/method.md, section 16). The same seed means "
+             "under an exact permutation test (every split of the agents; every sign flip for the paired claim 1), an "
+             "exact rank test (Mann-Whitney; Wilcoxon's signed rank for claim 1), each with Holm over l1 and l2; a "
+             f"percentile bootstrap interval ({sensitivity.BOOTSTRAP_RESAMPLES:,} resamples of the seeds, seeded); and "
+             "each seed dropped in turn: the range of the difference and of the planned test's Holm p, and in how "
+             f"many drops that p is at or above {verdicts.ALPHA}.", "",
+             "| claim | projection | rule | difference | planned test, p (Holm) | permutation, p (Holm) | rank test, "
+             "p (Holm) | bootstrap 95% interval | leave one out: difference | leave one out: p (Holm) | "
+             "drops not significant |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for row in table.itertuples(index=False):
+        lines.append(f"| {row.claim} | {row.projection} | {row.rule} | {_number(row.difference)} | "
+                     f"{_p(row.p_planned_holm)} | {_p(row.p_permutation_holm)} | {_p(row.p_rank_holm)} | "
+                     f"[{_number(row.boot_low)}, {_number(row.boot_high)}] | {_number(row.drop_low)} to "
+                     f"{_number(row.drop_high)} | {_p(row.drop_p_low)} to {_p(row.drop_p_high)} | "
+                     f"{row.drops_not_significant} of {row.drop_count} |")
+    return lines + [""]
+
+
 def markdown(table: pd.DataFrame, evaluation: pd.DataFrame, jobs: int, preliminary: str = "",
-             power: pd.DataFrame | None = None) -> str:
+             power: pd.DataFrame | None = None, sensitive: pd.DataFrame | None = None) -> str:
     """The page: the primary rows first (one headline per claim and projection), every check below, then
-    the plan's power beside the spread measured (power_table)."""
+    the plan's power beside the spread measured (power_table) and the primary rows' sensitivity
+    (sensitivity_table), where there are seeds enough for them."""
     seeds = sorted(evaluation["seed"].unique())
     evaluated = evaluation[["kind", "seed", "snapshot"]].drop_duplicates().shape[0]
     lines = ["# Claim 2 over agents: the faithful arm", ""]
@@ -188,6 +235,8 @@ def markdown(table: pd.DataFrame, evaluation: pd.DataFrame, jobs: int, prelimina
             lines.append(f"| {row.claim} | {row.projection} | {row.rule} | {row.seeds} | {_number(row.planned_sd)} | "
                          f"{_number(row.measured_sd)} | {_number(row.power_planned)} | {_number(row.power_measured)} |")
         lines.append("")
+    if sensitive is not None and len(sensitive):
+        lines += sensitivity_markdown(sensitive)
     return "\n".join(lines)
 
 
@@ -195,4 +244,7 @@ def outputs(evaluation: pd.DataFrame, results_dir: Path, size: str = "full", pre
     means = seed_means(evaluation)
     table = claims_table(means)
     jobs = sum(job.stage == "evaluate" and job.part == "arm" for job in plan.faithful_jobs(Path(results_dir), size))
-    return {"faithful.md": markdown(table, evaluation, jobs, preliminary, power_table(means)), "faithful.csv": table}
+    enough = means.groupby(["kind", "snapshot", "environment"])["seed"].nunique().min() >= 3  # not the smoke size
+    sensitive = sensitivity_table(means) if enough else None
+    return {"faithful.md": markdown(table, evaluation, jobs, preliminary, power_table(means), sensitive),
+            "faithful.csv": table}
