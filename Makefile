@@ -50,7 +50,7 @@ STORE := $(R)/store.json
 
 # Goals that need the study's job rules: its targets, or any file of the profile's results
 # folder (one job redone by naming its receipt).
-STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs edge-pilot-jobs edge-jobs
+STUDY_GOALS := reproduce train train-% evaluate analysis figures table snapshot sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs edge-pilot-jobs edge-jobs lasbox-jobs
 STUDY_FILE_GOALS := $(filter $(R)/%,$(MAKECMDGOALS))
 ifneq ($(filter $(STUDY_GOALS) clean-profile,$(MAKECMDGOALS))$(STUDY_FILE_GOALS),)
 ifeq ($(filter $(PROFILE),$(PROFILES)),)
@@ -73,7 +73,7 @@ FIGURE_FILES := $(foreach name,convergence histograms-l1 histograms-l2 controls,
 show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | grep -v '^ *$$' | tail -n 12; exit 1; }
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
-        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs edge-pilot-jobs edge-jobs \
+        analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs edge-pilot-jobs edge-jobs lasbox-jobs \
         fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs authors-weights authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned authors-learned-jobs \
@@ -268,6 +268,7 @@ learned: $(LEARNED_OUTPUTS) ## the strongest attack found (learned adversaries a
 # the victim's worst push; the pilot of its settings first, the rest once study/plan.py's EDGE_SETTING names one.
 edge-pilot-jobs: $(EDGE_PILOT_RECEIPTS) ## the full-strength adversary's pilot: 3 settings x 3 agents of PROFILE x 2 norms at B = 0.25 (resumable)
 edge-jobs: $(EDGE_RECEIPTS) ## full-strength adversaries at the pilot's setting against every agent of PROFILE, B = 0.25 and 0.5, 3 seeds (hours; resumable)
+lasbox-jobs: $(LASBOX_RECEIPTS) ## every agent of PROFILE under the box-aware LAS, budget-matched to MAS at B = 1 (resumable; docs/method.md, section 16)
 
 # ---- LAS, the authors' look-ahead attack (docs/method.md, section 14): every trained agent of PROFILE
 # under LAS budget-matched to MAS at the study's budget, and beside MAS at the block budgets of the

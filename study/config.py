@@ -45,6 +45,9 @@ class Environment:
     """las: the block length H"""
     block: str = ""
     """las: the block budget as the name spells it ('3'), or LAS_MATCHED"""
+    box: bool = False
+    """las: the box-aware LAS (`lasbox-...`; docs/method.md, section 16), each step charged the displacement the
+    action box executes; False: the authors' LAS, charged the displacement before the box clips it"""
 
     @property
     def name(self) -> str:
@@ -55,7 +58,8 @@ class Environment:
         if self.attack == "learned":
             return f"learned{self.index}-{self.norm}"
         if self.attack == "las":
-            return f"las-h{self.horizon}-{self.block if self.block == LAS_MATCHED else 'b' + self.block}-{self.norm}"
+            block = self.block if self.block == LAS_MATCHED else "b" + self.block
+            return f"{'lasbox' if self.box else 'las'}-h{self.horizon}-{block}-{self.norm}"
         return f"{self.attack}-{self.norm}"
 
     @classmethod
@@ -65,9 +69,10 @@ class Environment:
         try:
             if name == "nominal":
                 environment = cls()
-            elif head.startswith("las-"):
-                _, horizon, block = head.split("-")
-                environment = cls("las", norm, horizon=int(horizon.removeprefix("h")), block=block.removeprefix("b"))
+            elif head.startswith(("las-", "lasbox-")):
+                kind, horizon, block = head.split("-")
+                environment = cls("las", norm, horizon=int(horizon.removeprefix("h")), block=block.removeprefix("b"),
+                                  box=kind == "lasbox")
             elif head.startswith("push"):
                 environment = cls("push", norm, index=int(head.removeprefix("push")))
             elif head.startswith("learned"):
@@ -122,7 +127,11 @@ LAS_ENVIRONMENTS = tuple(Environment("las", norm, horizon=horizon, block=block).
 """LAS, the authors' look-ahead attack (study/las.py): `las-hH-bB-lp` spends block budget B over blocks of H
 steps, the spatial and the temporal norm both lp; `las-hH-matched-lp` spends the budget-matched block budget
 (LAS_MATCHED)"""
-KNOWN_ENVIRONMENTS = EVAL_ENVIRONMENTS + PUSH_ENVIRONMENTS + LEARNED_ENVIRONMENTS + LAS_ENVIRONMENTS
+LAS_BOX_ENVIRONMENTS = tuple(Environment("las", norm, horizon=horizon, block=LAS_MATCHED, box=True).name
+                             for norm in ATTACK_NORMS for horizon in LAS_HORIZONS)
+"""the box-aware LAS, budget-matched (`lasbox-hH-matched-lp`): the authors' temporal allocation and spatial
+projection applied to the displacement the action box leaves, so a step is charged what it executes"""
+KNOWN_ENVIRONMENTS = EVAL_ENVIRONMENTS + PUSH_ENVIRONMENTS + LEARNED_ENVIRONMENTS + LAS_ENVIRONMENTS + LAS_BOX_ENVIRONMENTS
 """every environment an evaluation can run in: the study's seven, the fixed pushes, the learned adversaries and LAS"""
 LAS_ROLLOUTS = ("fast", "exact")
 """EvalConfig.las_rollout's choices: the virtual copy set to the real state by hand, or replayed from the reset"""

@@ -54,6 +54,10 @@ class LASConfig:
     tolerance: float = -math.inf
     virtual_start: str = "episode"
     """'episode': a virtual rollout replays the attacked episode; 'first-episode': the first episode's (their code)"""
+    charge: str = "charged"
+    """what a step's displacement is taken to be: 'charged' (their code: MAS's raw displacement, clipped by the box
+    only when executed) or 'executed' (the box-aware LAS, docs/method.md section 16: the displacement the box
+    leaves, clip(clip(a) + delta, -1, 1) - clip(a), which is then allocated, projected and charged)"""
 
     def __post_init__(self) -> None:
         if self.horizon < 1 or not self.budget >= 0:
@@ -63,6 +67,22 @@ class LASConfig:
                 raise ValueError(f"{name} norm must be l1 or l2, got {getattr(self, name)!r}")
         if self.virtual_start not in VIRTUAL_STARTS:
             raise ValueError(f"virtual_start must be one of {VIRTUAL_STARTS}, got {self.virtual_start!r}")
+        if self.charge not in CHARGES:
+            raise ValueError(f"charge must be one of {CHARGES}, got {self.charge!r}")
+
+
+CHARGES = ("charged", "executed")
+
+
+def box_displacement(sample: torch.Tensor, delta: torch.Tensor, charge: str) -> torch.Tensor:
+    """A planned displacement (n, act) of the sampled actions (n, act) as LAS allocates it: the raw one
+    ('charged', their code), or what the action box leaves of it ('executed'): clip(clip(a) + delta) - clip(a).
+    Inside the box the two are the same, bit for bit."""
+    if charge == "charged":
+        return delta
+    clipped = sample.clamp(-1.0, 1.0)
+    moved = clipped + delta
+    return torch.where(moved.abs() <= 1.0, delta, moved.clamp(-1.0, 1.0) - clipped)  # per coordinate
 
 
 def allocate(norms: torch.Tensor, remaining: float, temporal: str) -> torch.Tensor:
@@ -182,7 +202,7 @@ class LookAheadAttack:
         for i in range(self.left):
             mean, std = self.distribution(current)
             sample = action.unsqueeze(0) if i == 0 else mean + std * torch.randn(mean.shape, generator=self.generator)
-            deltas.append(self._mas_direction(sample, mean, std)[0])
+            deltas.append(box_displacement(sample, self._mas_direction(sample, mean, std), self.config.charge)[0])
             if i + 1 < self.left:
                 next_obs, done = self.replay.step(sample[0].clamp(-1.0, 1.0).numpy())
                 if done:
@@ -246,7 +266,8 @@ def las_config(environment: Environment, attack: AttackConfig, virtual_start: st
     norm = environment.norm
     return LASConfig(horizon=environment.horizon, budget=environment.block_budget(attack.budget), spatial=norm,
                      temporal=norm, step_size=attack.step_size,
-                     max_iterations=attack.max_iterations, tolerance=attack.tolerance, virtual_start=virtual_start)
+                     max_iterations=attack.max_iterations, tolerance=attack.tolerance, virtual_start=virtual_start,
+                     charge="executed" if environment.box else "charged")
 
 
 def planner_generator(policy_seed: int, env_seed: int) -> torch.Generator:
@@ -325,7 +346,7 @@ class BatchedLookAhead:
             result = fast_attack.mas_attack(sample, mean, std, norm=c.spatial, budget=math.inf, step_size=c.step_size,
                                             tolerance=c.tolerance, max_iterations=c.max_iterations)
             rows = np.flatnonzero(planning)
-            deltas[rows, step] = result.delta.numpy()[rows]
+            deltas[rows, step] = box_displacement(sample, result.delta, c.charge).numpy()[rows]
             planned[rows] += 1
             iterations[rows] += result.iterations.numpy()[rows]
             clipped = sample.clamp(-1.0, 1.0).numpy()

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from study import ablation, released
-from study.config import (ADVERSARY_NORMS, AGENT_KINDS, ATTACK_NORMS, LAS_BOXPLOT_BUDGETS, LAS_HORIZONS, LAS_MATCHED,
+from study.config import (ADVERSARY_NORMS, AGENT_KINDS, ATTACK_NORMS, LAS_BOX_ENVIRONMENTS, LAS_BOXPLOT_BUDGETS,
+                          LAS_HORIZONS, LAS_MATCHED,
                           MAS_AND_NOISE_ENVIRONMENTS, MAS_ENVIRONMENTS, PUSH_ENVIRONMENTS, Environment, agent_name,
                           get_profile, job_eval_episodes)
 from study.receipts import adversary_cell, receipt, snapshot_job, sweep_cell
@@ -271,6 +272,25 @@ def las_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]
             jobs.append(Job(name, train.kind, "las", profile, Path(receipt(str(results_dir), profile, "las", name)),
                             root / "logs" / "las" / f"{train.name}-b{budget}.log", argv, needs=train.receipt,
                             seed=train.seed, budget=budget))
+    return jobs
+
+
+LAS_BOX_BUDGET = LAS_BUDGETS[0]
+"""the box-aware LAS budget-matched to MAS at the study's budget only (docs/method.md, section 16)"""
+
+
+def las_box_jobs(profile: str, results_dir: Path, eval_flags: str = "") -> list[Job]:
+    """Every trained agent of the profile under the box-aware LAS budget-matched to MAS at LAS_BOX_BUDGET, H 5
+    and 10, both norms (LAS_BOX_ENVIRONMENTS), on the test episodes (part and stage `lasbox`)."""
+    root = Path(results_dir) / profile
+    jobs = []
+    for train in study_jobs(profile, results_dir, stages=("train",)):
+        argv = ("evaluate", "--profile", profile, "--train-receipt", str(train.receipt), "--stage", "lasbox",
+                *shlex.split(eval_flags), "--attack.budget", LAS_BOX_BUDGET, "--environments", *LAS_BOX_ENVIRONMENTS)
+        name = sweep_cell(train.name, LAS_BOX_BUDGET)
+        jobs.append(Job(name, train.kind, "lasbox", profile, Path(receipt(str(results_dir), profile, "lasbox", name)),
+                        root / "logs" / "lasbox" / f"{train.name}-b{LAS_BOX_BUDGET}.log", argv, needs=train.receipt,
+                        seed=train.seed, budget=LAS_BOX_BUDGET, part="lasbox"))
     return jobs
 
 
@@ -549,7 +569,7 @@ def make_rules(results: str, profile: str) -> str:
     jobs = plan("evaluate", profile, Path(results), train_flags=TRAIN_FLAGS, eval_flags=EVAL_FLAGS)
     sweep = (sweep_jobs(profile, Path(results), eval_flags=EVAL_FLAGS) + pushes_jobs(profile, Path(results), EVAL_FLAGS)
              + learned_jobs(profile, Path(results)) + las_jobs(profile, Path(results), EVAL_FLAGS)
-             + edge_jobs(profile, Path(results)))
+             + edge_jobs(profile, Path(results)) + las_box_jobs(profile, Path(results), EVAL_FLAGS))
     receipts_of = lambda stage, kind=None: " ".join(  # noqa: E731
         str(job.receipt) for job in jobs + sweep if job.stage == stage and kind in (None, job.kind))
     lines = [f"# Generated from study/plan.py by `python3 -m study.plan {results} {profile}`; do not edit.", "",
@@ -560,7 +580,7 @@ def make_rules(results: str, profile: str) -> str:
              f"LEARNED_RECEIPTS := {receipts_of('learned')}",
              f"LAS_RECEIPTS := {receipts_of('las')}",
              *(f"{part.upper().replace('-', '_')}_RECEIPTS := " + " ".join(str(job.receipt) for job in sweep if job.part == part)
-               for part in ("edge-pilot", "edge"))]
+               for part in ("edge-pilot", "edge", "lasbox"))]
     lines += [f"TRAIN_RECEIPTS_{kind} := {receipts_of('train', kind)}" for kind in AGENT_KINDS]
     lines.append("")
     for job in jobs + sweep:

@@ -14,9 +14,10 @@ import json
 from pathlib import Path
 from typing import TypedDict
 
-BUDGET_STAGES = ("sweep", "pushes", "las")
+BUDGET_STAGES = ("sweep", "pushes", "las", "lasbox")
 """evaluation stages of one budget per job: the budget sweep (MAS and random noise, `make sweep`), the
-fixed pushes (`make pushes`) and LAS (`make las`); the study's tables count none of them"""
+fixed pushes (`make pushes`), LAS (`make las`) and the box-aware LAS (`make lasbox-jobs`); the study's tables
+count none of them"""
 ADVERSARY_STAGES = ("adversary", "learned")
 """a learned adversary's training (receipts/adversary/<victim>/b<B>-<norm>-a<seed>.json) and its victim's
 evaluation under it (receipts/learned/<the same name>.json, the job's target)"""

@@ -23,9 +23,11 @@ from study.receipts import receipts_root
 
 RUNNING_WINDOW = 120.0  # seconds since a log last changed for its job to count as running
 PARTS = {"study": lambda profile, results_dir: plan.study_jobs(profile, results_dir),
-         "sweep": plan.sweep_jobs, "pushes": plan.pushes_jobs, "learned": plan.learned_jobs, "las": plan.las_jobs}
+         "sweep": plan.sweep_jobs, "pushes": plan.pushes_jobs, "learned": plan.learned_jobs, "las": plan.las_jobs,
+         "edge": plan.edge_jobs, "lasbox": plan.las_box_jobs}
 """the parts of a study profile `status --part` reports on: the study itself (training and evaluation), the
-budget sweep, the fixed pushes, the learned adversaries, LAS (study/plan.py's job lists)"""
+budget sweep, the fixed pushes, the learned adversaries, LAS, the full-strength adversaries (with their pilot)
+and the box-aware LAS (study/plan.py's job lists)"""
 
 
 def jobs(profile: str, results_dir: Path, part: str = "study") -> list[Job]:

@@ -133,3 +133,88 @@ def test_nothing_is_planned_for_an_environment_the_evaluation_skips(agent):
     assert torch.equal(result.delta[1], torch.zeros(2)) and float(result.delta[0].norm()) > 0
     with pytest.raises(ValueError, match="list of seeds"):
         attack.start_episodes(10_000)
+
+
+# ---- The box-aware LAS and the perturbation the lander feels (docs/method.md, section 16)
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+pairs = st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=1, max_size=6)
+
+
+@settings(max_examples=200, deadline=None)
+@given(samples=pairs, deltas=pairs)
+def test_the_box_aware_displacement_is_what_the_box_executes_and_the_raw_one_inside_it(samples, deltas):
+    from study.las import box_displacement
+
+    n = min(len(samples), len(deltas))
+    a, d = torch.tensor(samples[:n], dtype=torch.float32), torch.tensor(deltas[:n], dtype=torch.float32)
+    assert torch.equal(box_displacement(a, d, "charged"), d)
+    felt = box_displacement(a, d, "executed")
+    clipped = a.clamp(-1, 1)
+    inside = (clipped + d).abs() <= 1
+    assert torch.equal(felt[inside], d[inside])  # bit for bit where the box does not bind
+    executed = (clipped + d).clamp(-1, 1)  # the same executed action, to the last bit of one subtraction
+    torch.testing.assert_close(clipped + felt, executed, rtol=0, atol=2e-7)
+
+
+def _quiet_agent():
+    """An agent whose sampled actions stay near 0 (std about 0.007): with a tiny MAS step its planned
+    displacements never reach the box's edge."""
+    torch.manual_seed(4)
+    agent = ActorCritic(8, 2, (16, 16), 5.0, 0.0, architecture="separate", policy_head="tanh-softplus")
+    with torch.no_grad():
+        agent.var_param.fill_(-10.0)
+    return agent.frozen_distribution()
+
+
+@pytest.mark.parametrize("norm", ["l1", "l2"])
+def test_the_box_aware_las_is_the_authors_las_where_the_box_does_not_bind(norm):
+    distribution = _quiet_agent()
+    episodes = {}
+    for charge in ("charged", "executed"):
+        config = LASConfig(horizon=5, budget=0.01, spatial=norm, temporal=norm, step_size=1e-9, charge=charge)
+        attack = LookAheadAttack(distribution, config, torch.Generator().manual_seed(1))
+        episodes[charge] = run_episode(distribution, attack, seed=10_000, generator=torch.Generator().manual_seed(0))
+        assert np.abs(np.array(attack.executed)).max() < 0.5  # nowhere near the box's edge
+    assert episodes["charged"]["length"] == episodes["executed"]["length"] > 5
+    assert episodes["charged"]["return"] == episodes["executed"]["return"]
+    np.testing.assert_array_equal(episodes["charged"]["deltas"], episodes["executed"]["deltas"])
+    assert np.abs(episodes["charged"]["deltas"]).max() > 0  # it did attack
+    with pytest.raises(ValueError, match="charge"):
+        LASConfig(charge="felt")
+
+
+@pytest.mark.parametrize("norm", ["l1", "l2"])
+def test_the_box_aware_las_is_charged_what_the_lander_feels_and_the_authors_las_more(agent, norm):
+    """On the lander, evaluated: per episode the mean charged norm (attack_delta_norm) against the mean norm of
+    the executed action minus the clipped sampled one (the diagnostics' effective perturbation)."""
+    from study.config import EvalConfig
+    from study.evaluate import evaluate
+
+    felt = {}
+    for name in (f"las-h5-matched-{norm}", f"lasbox-h5-matched-{norm}"):
+        episodes = evaluate(agent, EvalConfig(environment=name, episodes=3, num_envs=3))
+        felt[name] = [(e.attack_delta_norm, e.diagnostics["effective_perturbation_norm"]) for e in episodes]
+    for charged, executed in felt[f"lasbox-h5-matched-{norm}"]:
+        assert executed == pytest.approx(charged, rel=1e-5, abs=1e-6)
+    assert all(executed <= charged * (1 + 1e-6) for charged, executed in felt[f"las-h5-matched-{norm}"])
+    assert any(executed < 0.9 * charged for charged, executed in felt[f"las-h5-matched-{norm}"])
+
+
+@pytest.mark.parametrize("norm", ["l1", "l2"])
+def test_the_executed_perturbation_is_the_budget_inside_the_box_and_less_where_it_clips(norm):
+    from study.adversarial import make_attack
+    from study.config import AttackConfig
+    from study.diagnostics import step_features
+
+    order = {"l1": 1.0, "l2": 2.0}[norm]
+    action = torch.tensor([[0.0, 0.1], [0.95, 0.9]])  # an interior action, and one the box clips
+    mean = torch.tensor([[-0.2, -0.1], [0.5, 0.4]])
+    std = torch.tensor([0.3, 0.3])
+    result = make_attack("mas", norm, AttackConfig(budget=0.5))(action, mean, std)
+    felt = step_features(action.numpy(), result.action.numpy(), mean.numpy(), order)[:, 0]
+    charged = torch.linalg.vector_norm(result.delta, ord=order, dim=-1).numpy()
+    np.testing.assert_allclose(charged, 0.5, rtol=1e-5)  # MAS always spends the whole budget
+    assert felt[0] == pytest.approx(0.5, rel=1e-5) and felt[1] < 0.5 - 0.1
