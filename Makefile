@@ -74,7 +74,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs edge-pilot-jobs edge-jobs lasbox-jobs \
-        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise-jobs \
+        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise-jobs feasibility-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs authors-weights authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned authors-learned-jobs \
         tracking-server
@@ -414,6 +414,10 @@ faithful-learned: $(FAITHFUL_LEARNED_OUTPUTS) ## claim 2's agents under learned 
 	@echo "done: $(FA)/learned.md"
 
 faithful-noise-jobs: $(FAITHFUL_NOISE_RECEIPTS) ## claim 2's control: the faithful robust recipe trained under noise of the full budget, 2 norms x 10 seeds, evaluated as the arm (hours; resumable)
+
+# ---- Feasibility measured by training (docs/method.md, section 16; study/plan.py's FEASIBILITY_PUSHES): the
+# study's recipe trained with a fixed push on at every step, evaluated unattacked and under that push.
+feasibility-jobs: $(FEASIBILITY_RECEIPTS) ## agents trained under each fixed push of the plan, 3 seeds, evaluated under it (hours; resumable)
 endif
 
 # ---- EXECUTOR=ray: the same jobs (study/plan.py) as Ray tasks on the cluster RAY_ADDRESS names

@@ -138,9 +138,10 @@ LAS_ROLLOUTS = ("fast", "exact")
 LAS_VIRTUAL_STARTS = ("episode", "first-episode")
 """EvalConfig.las_virtual_start's choices: the attacked episode (the study's reading) or the evaluation's first (the authors' code)"""
 
-TRAIN_ADVERSARIES = ("mas", "random-full")
-"""What perturbs a robust agent's actions in training: the MAS attack (the paper), or random noise
-of the same size (the training-side control: is the adversary needed, or any noise of that size?)."""
+TRAIN_ADVERSARIES = ("mas", "random-full", "push")
+"""What perturbs a robust agent's actions in training: the MAS attack (the paper), random noise
+of the same size (the training-side control: is the adversary needed, or any noise of that size?),
+or one fixed push at every step (feasibility measured by training, docs/method.md section 16)."""
 
 
 class ConfigError(ValueError):
@@ -284,7 +285,9 @@ class RunConfig:
     variant: str = ""
     """arm of the ablation this run belongs to (empty for the study itself); prefixes the run name"""
     adversary: str = "mas"
-    """what perturbs a robust agent's actions in training: 'mas' (the paper) or 'random-full' (noise of the full budget)"""
+    """what perturbs a robust agent's actions in training: 'mas' (the paper), 'random-full' (noise of the full budget) or 'push' (the fixed push `push_direction` of radius attack.budget at every step)"""
+    push_direction: int = -1
+    """with adversary 'push': the direction of the PUSH_DIRECTIONS grid on the unit sphere of the agent's norm, as pushNN-lp spells it (-1: no push)"""
     init_from: str = ""
     """run id of a FINISHED nominal training run (same seed and recipe) to start from; empty: a fresh policy (Algorithm 1)"""
     episodes: int = 15_000
@@ -435,6 +438,8 @@ PROFILES = {
     "fast-path": Profile("fast-path", 3_000, (0, 1, 2, 3, 4), 100, committed=True),
     # Claim 2 over agents: the authors' fitted recipe at 10 seeds (study/plan.py, FAITHFUL; docs/method.md, section 12).
     "faithful": Profile("faithful", 15_000, tuple(range(10)), 100, committed=True),
+    # Feasibility measured by training: the study's recipe under a fixed push (study/plan.py, FEASIBILITY; section 16).
+    "feasibility": Profile("feasibility", 15_000, (0, 1, 2), 100, committed=True),
 }
 
 RECIPES: dict[str, dict[str, object]] = {
@@ -553,6 +558,13 @@ def _validate_run_config(config: RunConfig) -> None:
     if config.recipe not in RECIPES:
         raise ConfigError(f"unknown recipe {config.recipe!r}; known: {', '.join(RECIPES)}")
     _require_choice("adversary", config.adversary, TRAIN_ADVERSARIES)
+    if (config.adversary == "push") != (config.push_direction != -1):
+        raise ConfigError("push_direction is the direction of adversary 'push' (and only of it): 0 .. "
+                          f"{PUSH_DIRECTIONS - 1}, got {config.push_direction} with adversary {config.adversary!r}")
+    if config.adversary == "push" and not 0 <= config.push_direction < PUSH_DIRECTIONS:
+        raise ConfigError(f"push_direction must be in 0 .. {PUSH_DIRECTIONS - 1}, got {config.push_direction}")
+    if config.adversary == "push" and config.agent == "nominal":
+        raise ConfigError("a push-trained agent is a robust kind (robust-l1 or robust-l2: the push's ball)")
     if config.variant and not all(c.isalnum() or c in "-_" for c in config.variant):
         raise ConfigError(f"variant must be letters, digits, '-' or '_', got {config.variant!r}")
     _require_positive("episodes", config.episodes)

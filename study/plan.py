@@ -523,8 +523,49 @@ def faithful_jobs(results_dir: Path, size: str = "full") -> list[Job]:
             + noise + snapshot_pushes_jobs(FAITHFUL, root, noise_victims, size, NOISE_PUSH_BUDGETS, NOISE))
 
 
+FEASIBILITY = "feasibility"
+"""feasibility measured by training (docs/method.md, section 16): the study's recipe trained under a fixed push"""
+FEASIBILITY_PUSHES = ((4, "0.5"), (12, "0.5"), (8, "0.5"), (8, "1"), (8, "0.25"), (4, "0.25"), (12, "0.25"))
+"""(direction of the l1 grid, budget) of each push trained under, in the order they run: a lateral push of 0.5 to
+either side, the main engine pushed down by 0.5 and by 1, then each kind's commonest worst push at 0.25 (the
+study's nominal agents (-0.25, 0), robust-l1 (0, 0.25), robust-l2 (0, -0.25)). Axis pushes: the same in both balls"""
+
+
+def feasibility_variant(direction: int, budget: str) -> str:
+    """The run-name prefix of the agents trained under a push: push04-b050 for direction 4 at 0.5."""
+    return f"push{direction:02d}-b{round(float(budget) * 100):03d}"
+
+
+def feasibility_jobs(results_dir: Path, size: str = "full") -> list[Job]:
+    """Each push of FEASIBILITY_PUSHES x the profile's seeds: the study's recipe (`authors-head`, the 7-seed
+    study's agents') trained with the push on at every step (`--adversary push`), then evaluated unattacked and
+    under the push it trained under on the test episodes; push by push, seed by seed."""
+    if size not in released.SIZES:
+        raise SystemExit(f"unknown size {size!r}; known: {', '.join(released.SIZES)}")
+    profile, smoke = get_profile(FEASIBILITY), size == "smoke"
+    root = Path(results_dir) / FEASIBILITY
+    jobs = []
+    for direction, budget in FEASIBILITY_PUSHES[:1] if smoke else FEASIBILITY_PUSHES:
+        variant = feasibility_variant(direction, budget)
+        for seed in profile.seeds[:1] if smoke else profile.seeds:
+            name = agent_name("robust-l1", seed, variant)
+            train_receipt = Path(receipt(str(results_dir), FEASIBILITY, "train", name))
+            argv = ("train", "--agent", "robust-l1", "--seed", str(seed), "--profile", FEASIBILITY,
+                    "--adversary", "push", "--push-direction", str(direction), "--attack.budget", budget,
+                    "--variant", variant, *(("--episodes", "40") if smoke else ()))
+            jobs.append(Job(name, "robust-l1", "train", FEASIBILITY, train_receipt, root / "logs" / f"{name}.train.log",
+                            argv, episodes=40 if smoke else profile.train_episodes, seed=seed, budget=budget))
+            push = Environment("push", "l1", index=direction).name
+            argv = ("evaluate", "--profile", FEASIBILITY, "--train-receipt", str(train_receipt), "--attack.budget", budget,
+                    "--environments", "nominal", push, "--episodes", str(job_eval_episodes(FEASIBILITY, size)))
+            jobs.append(Job(name, "robust-l1", "evaluate", FEASIBILITY,
+                            Path(receipt(str(results_dir), FEASIBILITY, "evaluate", name)),
+                            root / "logs" / f"{name}.evaluate.log", argv, needs=train_receipt, seed=seed, budget=budget))
+    return jobs
+
+
 EXPERIMENTS = {"ablation": ablation_jobs, FAST_PATH: fast_path_jobs, FAITHFUL: faithful_jobs,
-               released.PROFILE: released_jobs}
+               released.PROFILE: released_jobs, FEASIBILITY: feasibility_jobs}
 """experiments whose make rules `experiment_rules` writes (`python3 -m study.plan experiment NAME RESULTS SIZE`):
 each a function (results folder, size) -> its jobs"""
 

@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from study.config import RunConfig, config_hash, flat_params, to_dict
+from study.config import Environment, RunConfig, config_hash, flat_params, to_dict
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 METRIC_BATCH = 1000  # MLflow's log_batch accepts at most 1000 metrics a call
@@ -190,6 +190,8 @@ def evaluation_tags(config, stage: str, command: str, profile: str, training_run
     what the agent was trained under, so that a table can say when it differs from the test."""
     train_tags = training_run.data.tags
     trained_under = f"{train_config.adversary}-{train_config.attack_norm}" if train_config.attack_norm else "none"
+    if train_config.adversary == "push":
+        trained_under = Environment("push", train_config.attack_norm, index=train_config.push_direction).name
     return run_tags(config, stage, command, profile=profile, **{
         TAG_AGENT: train_tags[TAG_AGENT], TAG_SEED: train_tags[TAG_SEED], TAG_ENVIRONMENT: config.environment,
         TAG_TRAINING_RUN: training_run.info.run_id, TAG_PARENT: training_run.info.run_id,

@@ -74,6 +74,8 @@ def build_envs(config: RunConfig, agent: ActorCritic):
 
     if config.adversary == "mas":
         attack = make_attack("mas", config.attack_norm, config.attack)
+    elif config.adversary == "push":  # feasibility by training: the same push at every step, as pushNN-lp
+        attack = make_attack("push", config.attack_norm, config.attack, push=config.push_direction)
     else:  # the training-side control: noise of the attack's full size, its own generator
         full = dataclasses.replace(config.attack, random_fraction="full")
         attack = make_attack("random", config.attack_norm, full,

@@ -151,3 +151,52 @@ def test_evaluate_refuses_a_run_of_another_profile(smoke_run, capsys):
     assert code == 2
     assert f"run {receipt['run_id']} is not in the experiment of profile 'quick'" in capsys.readouterr().err
     assert not tracking.finished_runs("quick", "evaluate", results)
+
+
+@pytest.mark.parametrize("direction, budget", [(4, 0.5), (8, 1.0)])
+def test_a_push_trained_agents_environment_applies_the_push_at_every_step(direction, budget):
+    """Feasibility by training (docs/method.md, section 16): with `--adversary push` the training environment
+    executes clip(clip(a) + push) at every step, whatever the policy samples; the lander stepped with those
+    actions by hand sees the same observations."""
+    from study.adversarial import push_delta
+    from study.config import ConfigError, EnvConfig, build_config
+    from study.envs import make_vector_env
+    from study.train import build_envs
+
+    config = build_config(RunConfig, {"agent": "robust-l1", "adversary": "push", "push_direction": direction,
+                                      "attack.budget": budget, "profile": "smoke"})
+    agent = ActorCritic.from_config(config)
+    envs, shadow = build_envs(config, agent), make_vector_env(EnvConfig(), config.env.num_envs)
+    obs, _ = envs.reset(seed=5)
+    shadow_obs, _ = shadow.reset(seed=5)
+    push = push_delta("l1", direction, budget).numpy()
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        np.testing.assert_array_equal(obs, shadow_obs)
+        action = rng.normal(scale=1.5, size=(config.env.num_envs, 2)).astype(np.float32)
+        mean, std = agent.distribution(torch.as_tensor(obs))
+        obs, reward, *_, info = envs.step_with_distribution(action, mean, std)
+        expected = np.clip(np.clip(action, -1, 1) + push, -1, 1)
+        np.testing.assert_array_equal(info["executed_action"], expected)
+        shadow_obs, *_ = shadow.step(expected)
+    for bad in ({"adversary": "push"}, {"adversary": "mas", "push_direction": 3},
+                {"adversary": "push", "push_direction": 16}, {"agent": "nominal", "adversary": "push", "push_direction": 0}):
+        with pytest.raises(ConfigError, match="push"):
+            build_config(RunConfig, {"agent": "robust-l1", "profile": "smoke", **bad})
+
+
+def test_the_feasibility_experiment_trains_each_push_and_evaluates_it_under_that_push():
+    from study import plan
+
+    jobs = plan.feasibility_jobs(Path("R"))
+    trains = [job for job in jobs if job.stage == "train"]
+    assert len(trains) == len(plan.FEASIBILITY_PUSHES) * 3
+    for job in jobs:
+        argv = list(job.argv)
+        direction = int(job.name.split("/")[0][4:6])
+        assert argv[argv.index("--attack.budget") + 1] == job.budget
+        if job.stage == "train":
+            assert argv[argv.index("--push-direction") + 1] == str(direction) and "--adversary" in argv
+        else:
+            environments = argv[argv.index("--environments") + 1:argv.index("--episodes")]
+            assert environments == ["nominal", f"push{direction:02d}-l1"] and job.needs in {t.receipt for t in trains}
