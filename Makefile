@@ -74,7 +74,7 @@ show_failure = { echo "FAILED $(1); last lines of $(2):"; tr '\r' '\n' < $(2) | 
 
 .PHONY: help install test bench reproduce train train-nominal train-robust-l1 train-robust-l2 evaluate \
         analysis figures table snapshot ui clean-profile ablation ablation-jobs export import status sweep sweep-jobs pushes pushes-jobs learned learned-jobs las las-jobs edge-pilot-jobs edge-jobs lasbox-jobs \
-        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise-jobs feasibility-jobs \
+        fast-path fast-path-jobs faithful faithful-jobs faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise faithful-noise-jobs feasibility-jobs \
         authors-agent authors-calibration authors-robust authors-paper-length authors-agent-jobs authors-calibration-jobs \
         authors-robust-jobs authors-paper-length-jobs authors-weights authors-pushes authors-pushes-jobs authors-las authors-las-jobs authors-learned authors-learned-jobs \
         tracking-server
@@ -292,7 +292,7 @@ endif
 # ABLATION_SIZE and RELEASED_SIZE, older names, are EXPERIMENT_SIZE too.
 EXPERIMENT_SIZE ?= $(or $(ABLATION_SIZE),$(RELEASED_SIZE),full)
 EXPERIMENTS := $(shell $(PYTHON) -m study.plan experiments)
-EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise-jobs
+EXPERIMENT_GOALS := $(foreach e,$(EXPERIMENTS),$(e) $(e)-jobs $(RESULTS)/$(e)/%) authors-% faithful-pushes faithful-pushes-jobs faithful-las faithful-las-jobs faithful-learned faithful-learned-jobs faithful-noise faithful-noise-jobs
 ifneq ($(filter $(EXPERIMENT_GOALS),$(MAKECMDGOALS)),)
 include $(foreach e,$(EXPERIMENTS),.make/rules-$(e)-$(EXPERIMENT_SIZE).mk)
 endif
@@ -414,6 +414,18 @@ faithful-learned: $(FAITHFUL_LEARNED_OUTPUTS) ## claim 2's agents under learned 
 	@echo "done: $(FA)/learned.md"
 
 faithful-noise-jobs: $(FAITHFUL_NOISE_RECEIPTS) ## claim 2's control: the faithful robust recipe trained under noise of the full budget, 2 norms x 10 seeds, evaluated as the arm (hours; resumable)
+
+FAITHFUL_NOISE_OUTPUTS := $(FA)/noise.md $(FA)/noise.csv $(FA)/noise_levels.csv $(FA)/noise_eval_episodes.parquet \
+  $(FA)/noise_pushes_episodes.parquet $(FIGURES)/faithful/noise-levels.png $(FIGURES)/faithful/noise-levels.pdf
+
+$(FAITHFUL_NOISE_OUTPUTS) &: $(FAITHFUL_NOISE_RECEIPTS) $(FA)/eval_episodes.parquet $(FA)/pushes_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+	@mkdir -p $(FA)/logs
+	@echo "analysis faithful-noise: log in $(FA)/logs/analysis-noise.log"
+	@$(PY) -m analysis faithful-noise --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \
+	  --rebuild-snapshot > $(FA)/logs/analysis-noise.log 2>&1 || $(call show_failure,analysis faithful-noise,$(FA)/logs/analysis-noise.log)
+
+faithful-noise: $(FAITHFUL_NOISE_OUTPUTS) ## claim 2's control: noise-trained beside MAS-trained agents, results/faithful/noise.md
+	@echo "done: $(FA)/noise.md"
 
 # ---- Feasibility measured by training (docs/method.md, section 16; study/plan.py's FEASIBILITY_PUSHES): the
 # study's recipe trained with a fixed push on at every step, evaluated unattacked and under that push.

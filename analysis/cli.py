@@ -41,6 +41,9 @@ without writing anything. Reruns on the same runs give byte-identical files.
   faithful-learned results/faithful/learned.{md,csv}, learned_claims.csv, learned_episodes.parquet,
                learned_curves.parquet (claim 2's agents under learned adversaries; needs its pushes page's snapshot)
   released-learned the same under results/released/ (the released agent and the paper-length arm)
+  faithful-noise results/faithful/noise.{md,csv}, noise_levels.csv, noise_eval_episodes.parquet,
+               noise_pushes_episodes.parquet, <figures>/faithful/noise-levels.{png,pdf} (claim 2's noise-trained
+               control; reads the faithful arm's and its pushes' snapshots)
 """
 
 from __future__ import annotations
@@ -151,6 +154,8 @@ def make_parser() -> argparse.ArgumentParser:
                           "LAS (docs/method.md, section 14)"),
                          ("faithful-learned", "claim 2's agents under learned adversaries beside their pushes "
                           "(docs/method.md, section 13)"),
+                         ("faithful-noise", "claim 2's control: the faithful recipe trained under noise of the same "
+                          "size, beside the MAS-trained and nominal agents (docs/method.md, section 15)"),
                          ("released-learned", "the released agent and the paper-length arm under learned adversaries "
                           "beside their pushes (docs/method.md, section 13)")):
         sub = commands.add_parser(name, help=helped)
@@ -229,6 +234,41 @@ def run_faithful(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     preliminary = f"the evaluations done so far (`python -m analysis {FAITHFUL} --available`)" if available else ""
     products = faithful.outputs(pd.read_parquet(path), results_dir, size, preliminary)
     return [path] + write_products(products, root, Path(figures_dir) / root.relative_to(results_dir))
+
+
+NOISE_FILES = {"eval": "noise_eval_episodes.parquet", "pushes": "noise_pushes_episodes.parquet"}
+"""the noise-trained control's snapshots, beside the faithful arm's (results/faithful/)"""
+
+
+def run_faithful_noise(results_dir: Path, figures_dir: Path, size: str, rebuild: bool, available: bool = False) -> list[Path]:
+    """The noise-trained control's page (docs/method.md, section 15), from its snapshots (built from the store when
+    missing or asked for) beside the faithful arm's committed ones, which it reads and never writes; available: the
+    control's jobs done so far, apart under partial/faithful-noise/."""
+    from analysis import faithful, noise, snapshot_pushes
+    from study import plan
+
+    arm = Path(results_dir) / plan.FAITHFUL
+    root = Path(results_dir) / ("partial/faithful-noise" if available else plan.FAITHFUL)
+    paths = {part: root / name for part, name in NOISE_FILES.items()}
+    if available or rebuild or not all(path.exists() for path in paths.values()):
+        evaluation = faithful.load(results_dir, size, available_only=available, part=plan.NOISE)
+        pushed = snapshot_pushes.load(snapshot_pushes.NOISE_PUSHES, results_dir, size, available_only=available)
+        loader.write_parquet_atomic(evaluation, paths["eval"])
+        loader.write_parquet_atomic(pushed, paths["pushes"])
+    for name in (faithful.SNAPSHOT_FILES["eval"], snapshot_pushes.SNAPSHOT):
+        if not (arm / name).exists():
+            raise FileNotFoundError(f"{arm / name} is missing: the faithful arm's snapshot the control is read beside "
+                                    f"(`python -m analysis faithful` and `faithful-pushes` write it)")
+    evaluation = pd.concat([pd.read_parquet(arm / faithful.SNAPSHOT_FILES["eval"]).assign(group="faithful"),
+                            pd.read_parquet(paths["eval"]).assign(group="noise")], ignore_index=True)
+    pushed = pd.concat([pd.read_parquet(arm / snapshot_pushes.SNAPSHOT), pd.read_parquet(paths["pushes"])],
+                       ignore_index=True)
+    planned = sum(job.stage == "train" and job.part == plan.NOISE for job in plan.faithful_jobs(Path(results_dir), size))
+    figures_root = Path(figures_dir) / root.relative_to(results_dir)
+    preliminary = ("the control's jobs done so far (`python -m analysis faithful-noise --available`); `make "
+                   "faithful-noise` writes the full page under results/faithful/.") if available else ""
+    products = noise.outputs(evaluation, pushed, planned, str(figures_root), preliminary)
+    return list(paths.values()) + write_products(products, root, figures_root)
 
 
 def run_snapshot_page(module: str, command: str, beside: str | None = None):
@@ -635,7 +675,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(path)
             return 0
         experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,
-                            "ablation": run_ablation,
+                            "ablation": run_ablation, "faithful-noise": run_faithful_noise,
                             **{name: run_snapshot_page(module, name, name.replace("-learned", "-pushes")
                                                        if module == "snapshot_learned" else None)
                                for name, module in SNAPSHOT_PAGES.items()}}

@@ -153,14 +153,16 @@ def seed_means(evaluation: pd.DataFrame) -> pd.DataFrame:
     return (evaluation.groupby(["kind", "seed", "snapshot", "environment"], as_index=False)["return_scaled"].mean())
 
 
-def load(results_dir: Path, size: str = "full", available_only: bool = False) -> pd.DataFrame:
-    """Every evaluation's episodes, read from the store through the arm's receipts; refuses unless every
-    job is evaluated (available_only: those that are)."""
-    jobs = [job for job in plan.faithful_jobs(Path(results_dir), size) if job.stage == "evaluate" and job.part == "arm"]
+def load(results_dir: Path, size: str = "full", available_only: bool = False, part: str = "arm") -> pd.DataFrame:
+    """Every evaluation's episodes of the experiment's part `part` (the arm, or the noise-trained control),
+    read from the store through its receipts; refuses unless every job is evaluated (available_only: those
+    that are)."""
+    jobs = [job for job in plan.faithful_jobs(Path(results_dir), size) if job.stage == "evaluate" and job.part == part]
     done = [job for job in jobs if job.receipt.exists()]
     if not done or (len(done) < len(jobs) and not available_only):
-        raise MissingRunsError(f"{len(done)} of the {len(jobs)} evaluations of experiment {plan.FAITHFUL!r} are done; "
-                               f"run `make {plan.FAITHFUL}-jobs` first (or look at those with --available)")
+        target = f"{plan.FAITHFUL}-jobs" if part == "arm" else f"{plan.FAITHFUL}-{part}-jobs"
+        raise MissingRunsError(f"{len(done)} of the {len(jobs)} evaluations of part {part!r} of experiment "
+                               f"{plan.FAITHFUL!r} are done; run `make {target}` first (or look at those with --available)")
 
     def columns(job, receipt: dict, environment: str) -> dict:
         return dict(kind=job.kind, seed=job.seed, environment=environment, snapshot=receipt.get("snapshot", "final"))

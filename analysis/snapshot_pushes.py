@@ -46,6 +46,8 @@ class Page:
     group_by_snapshot: bool
     """groups are arm and snapshot (the released experiment's), or the arm alone (the faithful arm's snapshot
     is the one claim 2 judges in each ball, so it differs by norm within one group)"""
+    part: str = ""
+    """the experiment's part whose jobs it reads ('': the part named as the stage, `pushes`)"""
 
 
 PAGES = {
@@ -62,6 +64,11 @@ PAGES = {
         "unattacked: asymmetric), each under MAS and all 32 pushes; the released agent's rows are one agent's, "
         "without a test over agents.", group_by_snapshot=True),
 }
+NOISE_PUSHES = Page(plan.FAITHFUL, "faithful-noise", "faithful-noise-jobs", "58f02f8",
+                    "The noise-trained control's agents under the fixed pushes",
+                    "Each noise-trained agent at its `best-in-mas-lp` snapshot under the 16 lp pushes and MAS-lp at B = 0.25.",
+                    group_by_snapshot=False, part=plan.NOISE)
+"""the noise-trained control's pushes (docs/method.md, section 15), read by analysis/noise.py's page"""
 SNAPSHOT = "pushes_episodes.parquet"
 ATTACKS = ("none", "mas", "worst-push")
 """the columns of its attack table: unattacked, MAS, the worst push (no random control is run)"""
@@ -86,7 +93,7 @@ def done_jobs(page: Page, stage: str, results_dir: Path, size: str, available_on
     """(every job of the page's experiment, its jobs of `stage` whose receipts exist); refuses unless every one
     of that stage is done (available_only: unless one is)."""
     jobs = plan.EXPERIMENTS[page.experiment](Path(results_dir), size)
-    staged = [job for job in jobs if job.stage == stage and job.part == stage]
+    staged = [job for job in jobs if job.stage == stage and job.part == (page.part or stage)]
     done = [job for job in staged if job.receipt.exists()]
     if not done or (len(done) < len(staged) and not available_only):
         raise MissingRunsError(f"{len(done)} of the {len(staged)} {stage} jobs of experiment {page.experiment!r} are "
