@@ -273,7 +273,8 @@ lasbox-jobs: $(LASBOX_RECEIPTS) ## every agent of PROFILE under the box-aware LA
 # ---- LAS, the authors' look-ahead attack (docs/method.md, section 14): every trained agent of PROFILE
 # under LAS budget-matched to MAS at the study's budget, and beside MAS at the block budgets of the
 # authors' boxplot (study/plan.py's LAS_BUDGETS), on the test episodes.
-LAS_OUTPUTS := $(R)/las.md $(R)/las.csv $(R)/las_claims.csv $(R)/las_episodes.parquet $(F)/las-attacks.png $(F)/las-attacks.pdf
+LAS_OUTPUTS := $(R)/las.md $(R)/las.csv $(R)/las_claims.csv $(R)/las_felt.csv $(R)/las_episodes.parquet $(R)/las_felt.parquet \
+  $(F)/las-attacks.png $(F)/las-attacks.pdf
 
 las-jobs: $(LAS_RECEIPTS) ## every trained agent of PROFILE under LAS, budget-matched to MAS and at the authors' boxplot budgets (resumable)
 

@@ -18,8 +18,9 @@ without writing anything. Reruns on the same runs give byte-identical files.
                <figures>/<p>/pushes-attacks.{png,pdf}, pushes-directions.{png,pdf} (the fixed pushes; needs the sweep)
   learned      results/<p>/learned.{md,csv}, learned_claims.csv, learned_episodes.parquet, learned_curves.parquet,
                <figures>/<p>/learned-curves.{png,pdf} (the learned adversaries; needs the sweep and the pushes)
-  las          results/<p>/las.{md,csv}, las_claims.csv, las_episodes.parquet, <figures>/<p>/las-attacks.{png,pdf}
-               (LAS beside MAS; needs the study's snapshot)
+  las          results/<p>/las.{md,csv}, las_claims.csv, las_felt.csv, las_episodes.parquet, las_felt.parquet,
+               <figures>/<p>/las-attacks.{png,pdf} (LAS beside MAS, and what the lander feels of each; needs the
+               study's snapshot)
   rollouts     <figures>/<p>/rollouts-l1.gif, rollouts-l2.gif (2 x 2 animations; needs the store's agents)
   ablation     results/ablation/ablation.{md,csv}, ablation_tests.csv, diagnostics.csv,
                <figures>/ablation/training-curves.{png,pdf} (the ablation's own runs)
@@ -584,7 +585,7 @@ def run_las(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: boo
     """LAS's outputs from its snapshot (built from the store when missing or asked for) and the study's
     evaluation snapshot (unattacked and MAS at B = 1), which must exist; available: the budgets whose jobs
     are all done, always from the store, written apart under LAS_AVAILABLE (a preliminary page, which says so)."""
-    from analysis import las
+    from analysis import felt, las
 
     tables_dir, figures_out = _page_folders(profile, results_dir, figures_dir, LAS_AVAILABLE if available else None)
     snapshot = tables_dir / las.SNAPSHOT
@@ -592,16 +593,34 @@ def run_las(profile: Profile, results_dir: Path, figures_dir: Path, rebuild: boo
     if not evaluation.exists():
         raise FileNotFoundError(f"{evaluation} is missing: LAS is read beside the study's evaluation; "
                                 f"run `make snapshot PROFILE={profile.name}` first")
+    felt_snapshot = tables_dir / felt.SNAPSHOT
     if available or rebuild or not snapshot.exists():
         loader.write_parquet_atomic(las.load(profile, results_dir, available_only=available), snapshot)
+    if available or rebuild or not felt_snapshot.exists():
+        loader.write_parquet_atomic(las_felt_cells(profile, results_dir), felt_snapshot)
     episodes = pd.read_parquet(snapshot)
     preliminary = ""
     if available:
         done = sorted(set(episodes["budget"]))
         preliminary = f"budgets {', '.join(f'{b:g}' for b in done)} of the plan's {', '.join(las.LAS_BUDGETS)}"
     products = las.outputs(episodes, pd.read_parquet(evaluation), profile.name, preliminary,
-                           _named_figures(profile, LAS_AVAILABLE if available else None))
-    return [snapshot, *write_products(products, tables_dir, figures_out)]
+                           _named_figures(profile, LAS_AVAILABLE if available else None), pd.read_parquet(felt_snapshot))
+    return [snapshot, felt_snapshot, *write_products(products, tables_dir, figures_out)]
+
+
+def las_felt_cells(profile: Profile, results_dir: Path) -> pd.DataFrame:
+    """analysis/felt.py's cells of a study profile from the store: the LAS jobs done, the study's evaluations
+    (MAS at B = 1) and the box-aware LAS jobs done (docs/method.md, section 16)."""
+    from analysis import felt
+    from study import plan
+
+    jobs = [job for job in (plan.las_jobs(profile.name, Path(results_dir))
+                            + plan.study_jobs(profile.name, Path(results_dir), stages=("evaluate",))
+                            + plan.las_box_jobs(profile.name, Path(results_dir))) if job.receipt.exists()]
+    if not jobs:
+        raise loader.MissingRunsError(f"no LAS or evaluation job of profile {profile.name!r} is done: nothing felt "
+                                      f"to read (`make import PROFILE={profile.name}` loads the committed runs)")
+    return felt.load(results_dir, jobs, lambda job, receipt: job.budget or 1.0)
 
 
 def run_rollouts(profile: Profile, seed: int | None, env_seed: int, results_dir: Path, figures_dir: Path,

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from analysis import pushes, stats, verdicts
+from analysis import felt, pushes, stats, verdicts
 from analysis.figures import KIND_COLORS, style
 from analysis.loader import LoaderError, cells_episodes, finished_jobs
 from study.config import AGENT_KINDS, LAS_HORIZONS, LAS_MATCHED, MAS_ENVIRONMENTS, Environment, Profile
@@ -227,14 +227,19 @@ def markdown(table: pd.DataFrame, claims: pd.DataFrame, profile: str, preliminar
 
 
 def outputs(las: pd.DataFrame, evaluation: pd.DataFrame, profile: str, preliminary: str = "",
-            figures: str = "") -> dict[str, object]:
+            figures: str = "", felt_cells: pd.DataFrame | None = None) -> dict[str, object]:
     """las.md, las.csv (the attack table), las_claims.csv and the attacks' figure (written to `figures`,
-    as the page names it; paper_figures/<profile> by default)."""
+    as the page names it; paper_figures/<profile> by default); with felt_cells (analysis/felt.py's snapshot),
+    the page's section on what the lander feels and las_felt.csv."""
     seeds = seed_means(las, evaluation)
     table = attack_table(seeds)
     claims = claims_table(seeds)
     episodes = int(las.groupby(["kind", "seed", "budget", "environment"]).size().max())
     agents = len(las[["kind", "seed"]].drop_duplicates())
-    return {"las.md": markdown(table, claims, profile, preliminary, agents, episodes,
-                               figures or f"paper_figures/{profile}"), "las.csv": table,
-            "las_claims.csv": claims, "las-attacks": plot_attacks(table)}
+    page = markdown(table, claims, profile, preliminary, agents, episodes, figures or f"paper_figures/{profile}")
+    products = {"las.md": page, "las.csv": table, "las_claims.csv": claims, "las-attacks": plot_attacks(table)}
+    if felt_cells is not None:
+        felt_table = felt.felt_table(felt_cells)
+        products["las.md"] = page + "\n" + "\n".join(felt.markdown(felt_table))
+        products["las_felt.csv"] = felt_table
+    return products

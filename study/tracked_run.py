@@ -52,7 +52,11 @@ def weights_withheld(tags: dict[str, str]) -> str:
     return f"imported ({tags[TAG_SOURCE]}): not the study's to redistribute" if tags.get(TAG_SOURCE) else ""
 
 
+@functools.cache  # once per process: the code a job runs is the code it loaded at its start
 def git_commit() -> str:
+    """The commit of the project's tree, '-dirty' if tracked files had uncommitted changes ('unknown' outside
+    git); read once per process (`git status` costs about 0.3 s in a tree of this size, and every run's tags
+    and every receipt carry it)."""
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True,
                                 text=True, check=True).stdout.strip()

@@ -402,7 +402,7 @@ PAGES_FROM_SNAPSHOTS = {
                ("pushes-attacks.png", "pushes-directions.png")),
     "learned": ("paper", ("learned_episodes.parquet", "learned_curves.parquet"),
                 ("paper/pushes_episodes.parquet", "paper/sweep_episodes.parquet"), ("learned-curves.png",)),
-    "las": ("paper", ("las_episodes.parquet",), ("paper/eval_episodes.parquet",), ("las-attacks.png",)),
+    "las": ("paper", ("las_episodes.parquet", "las_felt.parquet"), ("paper/eval_episodes.parquet",), ("las-attacks.png",)),
     "released-las": ("released", ("las_episodes.parquet",), (), ("las-attacks.png",)),
     "released-learned": ("released", ("learned_episodes.parquet", "learned_curves.parquet"), ("released/pushes_episodes.parquet",), ()),
     "faithful-las": ("faithful", ("las_episodes.parquet",), (), ("las-attacks.png",)),
