@@ -42,6 +42,7 @@ without writing anything. Reruns on the same runs give byte-identical files.
   faithful-learned results/faithful/learned.{md,csv}, learned_claims.csv, learned_episodes.parquet,
                learned_curves.parquet (claim 2's agents under learned adversaries; needs its pushes page's snapshot)
   released-learned the same under results/released/ (the released agent and the paper-length arm)
+  edge-pilot   results/partial/learned-edge-pilot/pilot.{md,csv} (the full-strength adversary's pilot: its setting)
   faithful-noise results/faithful/noise.{md,csv}, noise_levels.csv, noise_eval_episodes.parquet,
                noise_pushes_episodes.parquet, <figures>/faithful/noise-levels.{png,pdf} (claim 2's noise-trained
                control; reads the faithful arm's and its pushes' snapshots)
@@ -133,6 +134,9 @@ def make_parser() -> argparse.ArgumentParser:
         _common(sub, rebuild=f"rebuild {snapshot} from the store")
         sub.add_argument("--available", action="store_true",
                          help=f"a preliminary look at {complete}, written under <results>/{folder}/ and <figures>/{folder}/")
+    sub = commands.add_parser("edge-pilot", help="the full-strength adversary's pilot: which setting the full-strength "
+                              "adversaries run at (docs/method.md, section 16), from the pilot jobs' receipts")
+    sub.add_argument("--results-dir", type=Path, default=Path("results"), help="the results folder (default: results)")
     sub = commands.add_parser("rollouts", help="2 x 2 animations per norm: nominal/robust agent, nominal/attacked env")
     _common(sub)
     sub.add_argument("--seed", type=int, help="training seed of the agents (default: the profile's first)")
@@ -237,6 +241,8 @@ def run_faithful(results_dir: Path, figures_dir: Path, size: str, rebuild: bool,
     return [path] + write_products(products, root, Path(figures_dir) / root.relative_to(results_dir))
 
 
+EDGE_PILOT = "partial/learned-edge-pilot"
+"""where the full-strength adversary's pilot table goes (under the results folder): a choice, not a result"""
 NOISE_FILES = {"eval": "noise_eval_episodes.parquet", "pushes": "noise_pushes_episodes.parquet"}
 """the noise-trained control's snapshots, beside the faithful arm's (results/faithful/)"""
 
@@ -691,6 +697,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "rollouts":
             for path in run_rollouts(get_profile(args.profile), args.seed, args.env_seed, args.results_dir,
                                      args.figures_dir, args.variant, args.learned_budget):
+                print(path)
+            return 0
+        if args.command == "edge-pilot":
+            from analysis import edge
+
+            root = Path(args.results_dir) / EDGE_PILOT
+            for path in write_products(edge.outputs(edge.pilot_rows(args.results_dir)), root, root):
                 print(path)
             return 0
         experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,

@@ -206,10 +206,12 @@ EDGE_FLAGS = ("--ball-map", "clip", "--warm-start", "worst-push")
 """the full-strength adversary (docs/method.md, section 16): the radial clip onto the closed ball, its mean
 started at the victim's worst push"""
 EDGE_SETTINGS = {"a": (), "b": ("--ppo.gamma", "0.99", "--ppo.gae-lambda", "0.95"),
-                 "c": ("--ppo.gamma", "0.99", "--ppo.gae-lambda", "0.95", "--ppo.init-log-std", "-1")}
+                 "c": ("--ppo.gamma", "0.99", "--ppo.gae-lambda", "0.95", "--ppo.init-log-std", "-1"),
+                 "d": ("--ppo.init-log-std", "-3")}
 """its PPO settings the pilot chooses from: (a) section 13's, (b) the shorter horizon section 13's pilot found
-stronger, (c) (b) with a narrower initial search around the push"""
-EDGE_PILOT_SEEDS = {"a": 7, "b": 8, "c": 9}
+stronger, (c) (b) with a narrower initial search around the push; (d), added after (a) and (b) left their
+starting push (docs/method.md, section 16): (a) with a search of std 0.05, a fifth of the pilot's budget"""
+EDGE_PILOT_SEEDS = {"a": 7, "b": 8, "c": 9, "d": 6}
 """the pilot's adversary seed of each setting: seeds no result uses (a victim's adversaries of one seed,
 budget and ball supersede each other in a store, so each setting has its own)"""
 EDGE_PILOT_VICTIMS = ("nominal-seed0", "robust-l1-seed0", "robust-l2-seed0")

@@ -1,0 +1,34 @@
+"""The full-strength adversary's pilot (analysis/edge.py): the choice reads only the selection episodes, and only
+once every setting has every pair."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from analysis import edge
+from study import plan
+
+
+def _rows(selection: dict[str, float], complete: bool = True) -> pd.DataFrame:
+    rows = []
+    for setting, value in selection.items():
+        for victim in plan.EDGE_PILOT_VICTIMS[:None if complete else 1]:
+            for norm in ("l1", "l2"):
+                rows.append({"setting": setting, "victim": victim, "norm": norm, "adversary_seed": plan.EDGE_PILOT_SEEDS[setting],
+                             "push": f"push04-{norm}", "push_selection": 1.5, "learned_selection": value,
+                             "learned_test": 3.0 - value})  # the test means would choose the opposite
+    return pd.DataFrame(rows, columns=edge.COLUMNS)
+
+
+def test_the_pilot_chooses_the_lowest_selection_mean_and_never_the_test_episodes():
+    values = {"a": 1.6, "b": 1.7, "c": 1.4, "d": 1.5}
+    chosen, summary = edge.choose(_rows(values))
+    assert chosen == "c"
+    assert dict(zip(summary["setting"], summary["beats_push"])) == {"a": 0, "b": 0, "c": 6, "d": 0}
+
+
+def test_no_choice_until_every_setting_has_every_pair():
+    assert edge.choose(_rows({"a": 1.6, "b": 1.7, "c": 1.4}))[0] is None  # setting d not run
+    rows = pd.concat([_rows({"a": 1.6, "b": 1.7, "d": 1.5}), _rows({"c": 1.0}, complete=False)])
+    assert edge.choose(rows)[0] is None  # c has 2 of its 6 pairs
+    assert "none yet" in edge.outputs(rows)["pilot.md"]
