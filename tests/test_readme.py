@@ -66,3 +66,18 @@ def test_a_row_it_cannot_place_is_listed_and_left():
     assert result.text == document and result.replaced == []
     assert result.unplaced == [("p.md", "| hurts | l3 | 0.1 | 0.5 |"), ("p.md", "some prose 0.91")]
 
+
+
+def test_every_table_of_the_readme_and_the_docs_has_its_header_row():
+    """A markdown table renders as a table only with a header row and its separator: every block of '|' lines
+    in README.md and docs/*.md starts with both (a quote of some rows carries its table's header)."""
+    import re
+
+    separator = re.compile(r"^\|(\s*:?-+:?\s*\|)+\s*$")
+    root = Path(__file__).resolve().parents[1]
+    for document in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        lines = document.read_text().splitlines()
+        for i, line in enumerate(lines):
+            if line.startswith("|") and (i == 0 or not lines[i - 1].startswith("|")):
+                assert i + 1 < len(lines) and separator.match(lines[i + 1]) and not separator.match(line), \
+                    f"{document.name}:{i + 1}: a table without its header row: {line[:80]}"
