@@ -463,7 +463,7 @@ import: | $(NEED_PY) ## load results/PROFILE/exported-runs/ into the store (a fr
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
 	$(PY) -m study import --profile $(PROFILE) --results-dir $(RESULTS)$(if $(FULL_HISTORY), --full-history)
 
-status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE (PART=sweep, pushes, learned, las: those jobs), time spent and left
+status: | $(NEED_PY) ## jobs done, running and missing per stage of PROFILE (PART=<a part it lists>: those jobs), time spent and left
 	@$(if $(filter $(PROFILE),$(EXPORT_PROFILES)),,$(error unknown PROFILE '$(PROFILE)'; known: $(EXPORT_PROFILES)))
 	@$(PY) -m study status --profile $(PROFILE) --results-dir $(RESULTS)$(if $(PART), --part $(PART))
 

@@ -175,9 +175,9 @@ def make_parser() -> argparse.ArgumentParser:
     status.add_argument("--line", action="store_true", help="one line: jobs done and the time left")
     status.add_argument("--of-stage", metavar="STAGE",
                         help="the part a job of this stage belongs to (its progress line after a job: make's); overrides --part")
-    status.add_argument("--part", choices=tuple(PARTS), default="study",
-                        help="which jobs of a study profile: the study itself (default), the budget sweep, the fixed "
-                             "pushes, the learned adversaries or LAS")
+    status.add_argument("--part", default="study",
+                        help=f"which jobs: of a study profile one of {', '.join(PARTS)} (the study itself by default); of "
+                             "an experiment one of the parts its status lists (the faithful experiment's arm, pushes, ...)")
     common(status)
 
     bench = commands.add_parser("bench", help="environment and training throughput, to results/bench.json")
@@ -298,11 +298,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{len(mapping)} runs of {source} are in the store (experiment of profile {args.profile})")
             return 0
         if args.command == "status":
-            from study.status import report
+            from study.status import parts_of, report
 
             if args.profile != "ablation":
                 get_profile(args.profile)
-            part = args.part if args.of_stage is None else (args.of_stage if args.of_stage in PARTS else "study")
+            part = args.part if args.of_stage is None else (
+                args.of_stage if args.of_stage in parts_of(args.profile, args.results_dir) else "study")
             print(report(args.profile, args.results_dir, one_line=args.line, part=part))
             return 0
         if args.command == "bench":

@@ -30,14 +30,28 @@ budget sweep, the fixed pushes, the learned adversaries, LAS, the full-strength 
 and the box-aware LAS (study/plan.py's job lists)"""
 
 
-def jobs(profile: str, results_dir: Path, part: str = "study") -> list[Job]:
-    if part != "study":
-        if profile in plan.EXPERIMENTS:
-            raise ConfigError(f"--part {part}: the parts are of a study profile, not of {profile!r}")
-        return PARTS[part](profile, results_dir)
+def parts_of(profile: str, results_dir: Path) -> list[str]:
+    """The parts `--part` takes for a profile: PARTS for a study profile, the parts its jobs name for an experiment."""
     if profile in plan.EXPERIMENTS:
-        return plan.EXPERIMENTS[profile](results_dir)
-    return plan.study_jobs(profile, results_dir)
+        return ["study", *dict.fromkeys(job.part for job in plan.EXPERIMENTS[profile](results_dir) if job.part)]
+    return list(PARTS)
+
+
+def jobs(profile: str, results_dir: Path, part: str = "study") -> list[Job]:
+    """The jobs of a profile, or of one of its parts: of a study profile, a part of PARTS; of an experiment, a
+    part its jobs name (study.plan.Job.part: the faithful experiment's `arm`, `pushes`, `noise`, ...)."""
+    if profile in plan.EXPERIMENTS:
+        every = plan.EXPERIMENTS[profile](results_dir)
+        if part == "study":
+            return every
+        parts = list(dict.fromkeys(job.part for job in every if job.part))
+        if part not in parts:
+            raise ConfigError(f"--part {part!r}: experiment {profile!r} has the parts "
+                              f"{', '.join(parts) if parts else '(none)'}")
+        return [job for job in every if job.part == part]
+    if part not in PARTS:
+        raise ConfigError(f"--part {part!r}: a study profile has the parts {', '.join(PARTS)}")
+    return PARTS[part](profile, results_dir) if part != "study" else plan.study_jobs(profile, results_dir)
 
 
 def _arm(job: Job) -> str:
@@ -108,7 +122,7 @@ def _part_lines(profile: str, results_dir: Path, part: str, states: dict) -> lis
     if profile in plan.EXPERIMENTS:
         parts = dict.fromkeys(job.part for job in states if job.part)
         return [f"  part {name:13s} {sum(states[j] == 'done' for j in states if j.part == name):4d} of "
-                f"{sum(j.part == name for j in states):4d} jobs done" for name in parts]
+                f"{sum(j.part == name for j in states):4d} jobs done (PART={name}: its stages and time)" for name in parts]
     if part != "study":
         return []
     lines = []

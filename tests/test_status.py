@@ -132,4 +132,24 @@ def test_a_part_of_the_study_and_a_learned_job_timed_by_its_adversary_and_its_ev
     assert f"time left: roughly {(len(jobs) - 1) * 120 / 2 / 60:.0f} min on 2 cores" in text
     assert report("smoke", tmp_path, cores=2).splitlines()[0] == "smoke: 0 of 6 jobs done"  # the study's own jobs
     assert main(["status", "--profile", "ablation", "--part", "pushes", "--results-dir", str(tmp_path)]) == 2
-    assert "parts are of a study profile" in capsys.readouterr().err
+    assert "experiment 'ablation' has the parts (none)" in capsys.readouterr().err
+
+
+def test_every_part_the_status_names_is_one_part_accepts(tmp_path):
+    """`make status PROFILE=faithful` lists parts as `PART=<name>`; each of them is a --part that works, and a
+    part it does not list is one line naming the ones it has."""
+    import re
+
+    import pytest
+
+    from study.config import ConfigError
+    from study.status import report
+
+    for profile in ("faithful", "released", "paper"):
+        text = report(profile, tmp_path)
+        named = re.findall(r"PART=([\w-]+)", text)
+        assert named, profile
+        for part in named:
+            assert report(profile, tmp_path, part=part).startswith(f"{profile} {part}:")
+        with pytest.raises(ConfigError, match="has the parts"):
+            report(profile, tmp_path, part="bogus")
