@@ -703,7 +703,8 @@ def main(argv: list[str] | None = None) -> int:
             from analysis import edge
 
             root = Path(args.results_dir) / EDGE_PILOT
-            for path in write_products(edge.outputs(edge.pilot_rows(args.results_dir)), root, root):
+            pushes_episodes = pd.read_parquet(Path(args.results_dir) / edge.PROFILE / "pushes_episodes.parquet")
+            for path in write_products(edge.outputs(edge.pilot_rows(args.results_dir), pushes_episodes), root, root):
                 print(path)
             return 0
         experiment_pages = {"released": run_released, "faithful": run_faithful, "fast-path": run_fast_path,

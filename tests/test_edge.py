@@ -22,13 +22,18 @@ def _rows(selection: dict[str, float], complete: bool = True) -> pd.DataFrame:
 
 def test_the_pilot_chooses_the_lowest_selection_mean_and_never_the_test_episodes():
     values = {"a": 1.6, "b": 1.7, "c": 1.4, "d": 1.5}
-    chosen, summary = edge.choose(_rows(values))
+    chosen, summary = edge.choose(_rows(values).assign(push_test=2.0))
     assert chosen == "c"
     assert dict(zip(summary["setting"], summary["beats_push"])) == {"a": 0, "b": 0, "c": 6, "d": 0}
 
 
 def test_no_choice_until_every_setting_has_every_pair():
-    assert edge.choose(_rows({"a": 1.6, "b": 1.7, "c": 1.4}))[0] is None  # setting d not run
+    assert edge.choose(_rows({"a": 1.6, "b": 1.7, "c": 1.4}).assign(push_test=2.0))[0] is None  # setting d not run
     rows = pd.concat([_rows({"a": 1.6, "b": 1.7, "d": 1.5}), _rows({"c": 1.0}, complete=False)])
-    assert edge.choose(rows)[0] is None  # c has 2 of its 6 pairs
-    assert "none yet" in edge.outputs(rows)["pilot.md"]
+    assert edge.choose(rows.assign(push_test=2.0))[0] is None  # c has 2 of its 6 pairs
+    pushes = pd.DataFrame({"kind": "nominal", "seed": 0, "budget": 0.25, "norm": "l1", "direction": 4,
+                           "episodes": ["test", "test", "selection"], "episode": [1, 2, 1], "return_scaled": [1.0, 2.0, 0.5]})
+    products = edge.outputs(rows, pushes)
+    assert "none yet" in products["pilot.md"]
+    tested = products["pilot.csv"]
+    assert set(tested[(tested["victim"] == "nominal-seed0") & (tested["norm"] == "l1")]["push_test"]) == {1.5}
