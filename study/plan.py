@@ -216,8 +216,9 @@ EDGE_PILOT_SEEDS = {"a": 7, "b": 8, "c": 9, "d": 6}
 budget and ball supersede each other in a store, so each setting has its own)"""
 EDGE_PILOT_VICTIMS = ("nominal-seed0", "robust-l1-seed0", "robust-l2-seed0")
 EDGE_PILOT_BUDGET = "0.25"
-EDGE_SETTING: str | None = None
-"""the setting the pilot chose (docs/method.md, section 16), None until its table is committed"""
+EDGE_SETTING: str | None = "a"
+"""the setting the pilot chose (docs/method.md, section 16; results/partial/learned-edge-pilot/pilot.md: the lowest
+mean selection return over its six pairs), None until its table was committed"""
 EDGE_CELLS = (("0.25", (3, 4, 5)), ("0.5", (3, 4, 5)))
 """the full-strength adversaries' budgets and seeds (seeds 0-2 are section 13's adversaries, which stay)"""
 

@@ -28,7 +28,7 @@ DIRTY_OK = "--allow-dirty"
 
 
 def test_each_agent_is_pushed_at_the_snapshot_claim_2_judges_in_that_ball():
-    jobs = [job for job in plan.faithful_jobs(Path("R")) if job.stage == "pushes"]
+    jobs = [job for job in plan.faithful_jobs(Path("R")) if job.stage == "pushes" and job.part == "pushes"]
     assert len(jobs) == len(plan.EXPERIMENT_PUSH_BUDGETS) * (10 * (2 + 1 + 1) - 2 - 1 - 1 - 1)  # 4 agents without snapshots
     assert not {job.name for job in jobs} & set(plan.FAITHFUL_WITHOUT_SNAPSHOTS)
     assert {job.part for job in jobs} == {"pushes"} and jobs[0].budget == "0.25"
@@ -153,9 +153,20 @@ def test_the_faithful_experiment_end_to_end_at_smoke_size(tmp_path):
         for job in ready:
             assert main([*job.argv, DIRTY_OK, "--results-dir", str(results), "--no-progress"]) == 0, job.receipt
             pending.remove(job)
-    for page in ("faithful", "faithful-pushes", "faithful-las", "faithful-learned"):
+    for page in ("faithful", "faithful-pushes", "faithful-las", "faithful-learned", "faithful-noise"):
         assert analysis_main([page, "--results-dir", str(results), "--figures-dir", str(figures), "--size", "smoke",
                               "--rebuild-snapshot"]) == 0, page
+    noise_page = (results / "faithful" / "noise.md").read_text()  # the noise-trained control beside the arm
+    assert "**adversarial training beats noise training**" in noise_page and "58f02f8" in noise_page
+    noise_eval = pd.read_parquet(results / "faithful" / "noise_eval_episodes.parquet")
+    assert set(noise_eval["kind"]) == {"robust-l1", "robust-l2"} and len(noise_eval)
+    noise_pushes = pd.read_parquet(results / "faithful" / "noise_pushes_episodes.parquet")
+    assert set(noise_pushes["group"]) == {"noise"} and set(noise_pushes["budget"].dropna()) == {0.25}
+    levels = pd.read_csv(results / "faithful" / "noise_levels.csv")
+    assert set(levels["training"]) == {"nominal", "noise", "mas"} and (figures / "faithful" / "noise-levels.png").exists()
+    for train in (job for job in plan.faithful_jobs(results, "smoke") if job.part == plan.NOISE and job.stage == "train"):
+        run = tracking.get_run(json.loads(train.receipt.read_text())["run_id"], results)
+        assert run.data.params["adversary"] == "random-full" and run.info.run_name.startswith("noise/")
     episodes = pd.read_parquet(results / "faithful" / snapshot_pushes.SNAPSHOT)
     evaluation = pd.read_parquet(results / "faithful" / "eval_episodes.parquet")
     victims = [(kind, snapshot, norm) for kind in ("nominal", "robust-l1", "robust-l2")

@@ -200,3 +200,39 @@ def test_the_feasibility_experiment_trains_each_push_and_evaluates_it_under_that
         else:
             environments = argv[argv.index("--environments") + 1:argv.index("--episodes")]
             assert environments == ["nominal", f"push{direction:02d}-l1"] and job.needs in {t.receipt for t in trains}
+
+
+@pytest.mark.parametrize("norm", ["l1", "l2"])
+def test_the_noise_control_perturbs_by_the_full_budget_at_every_step_whatever_the_policy(norm):
+    """docs/method.md, section 15: `--adversary random-full` draws delta uniform on the sphere of radius B at every
+    training step, from a generator of its own: the same deltas for any policy, and the whole budget each time."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from study.config import build_config
+    from study.train import build_envs
+
+    @settings(max_examples=10, deadline=None)
+    @given(budget=st.floats(0.05, 2.0), seed=st.integers(0, 50))
+    def check(budget, seed):
+        config = build_config(RunConfig, {"agent": f"robust-{norm}", "adversary": "random-full", "seed": seed,
+                                          "attack.budget": budget, "profile": "smoke", "env.num_envs": 4})
+        norms, executed = [], []
+        for weights_seed in (0, 1):  # two different policies
+            torch.manual_seed(weights_seed)
+            agent = ActorCritic.from_config(config)
+            envs = build_envs(config, agent)
+            obs, _ = envs.reset(seed=3)
+            actions = np.zeros((4, 2), dtype=np.float32)  # the same sampled actions for both policies
+            rows, moves = [], []
+            for _ in range(20):
+                mean, std = agent.distribution(torch.as_tensor(obs))
+                obs, *_, info = envs.step_with_distribution(actions, mean, std)
+                rows.append(info["attack_delta_norm"])
+                moves.append(info["executed_action"])
+            norms.append(np.array(rows))
+            executed.append(np.array(moves))
+        np.testing.assert_allclose(norms[0], budget, rtol=1e-5)  # the whole budget at every step
+        np.testing.assert_array_equal(executed[0], executed[1])  # the same perturbation whatever the policy
+
+    check()
