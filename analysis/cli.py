@@ -259,7 +259,12 @@ def run_faithful_noise(results_dir: Path, figures_dir: Path, size: str, rebuild:
     paths = {part: root / name for part, name in NOISE_FILES.items()}
     if available or rebuild or not all(path.exists() for path in paths.values()):
         evaluation = faithful.load(results_dir, size, available_only=available, part=plan.NOISE)
-        pushed = snapshot_pushes.load(snapshot_pushes.NOISE_PUSHES, results_dir, size, available_only=available)
+        try:
+            pushed = snapshot_pushes.load(snapshot_pushes.NOISE_PUSHES, results_dir, size, available_only=available)
+        except loader.MissingRunsError:
+            if not available:
+                raise
+            pushed = pd.DataFrame(columns=snapshot_pushes.COLUMNS)  # a preliminary page before any pushes job
         loader.write_parquet_atomic(evaluation, paths["eval"])
         loader.write_parquet_atomic(pushed, paths["pushes"])
     for name in (faithful.SNAPSHOT_FILES["eval"], snapshot_pushes.SNAPSHOT):
