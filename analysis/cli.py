@@ -279,7 +279,8 @@ def run_faithful_noise(results_dir: Path, figures_dir: Path, size: str, rebuild:
     figures_root = Path(figures_dir) / root.relative_to(results_dir)
     preliminary = ("the control's jobs done so far (`python -m analysis faithful-noise --available`); `make "
                    "faithful-noise` writes the full page under results/faithful/.") if available else ""
-    products = noise.outputs(evaluation, pushed, planned, str(figures_root), preliminary)
+    named = (Path("paper_figures") / root.relative_to(results_dir)).as_posix()  # as make writes it, wherever it is
+    products = noise.outputs(evaluation, pushed, planned, named, preliminary)
     return list(paths.values()) + write_products(products, root, figures_root)
 
 
