@@ -419,7 +419,10 @@ faithful-noise-jobs: $(FAITHFUL_NOISE_RECEIPTS) ## claim 2's control: the faithf
 FAITHFUL_NOISE_OUTPUTS := $(FA)/noise.md $(FA)/noise.csv $(FA)/noise_levels.csv $(FA)/noise_eval_episodes.parquet \
   $(FA)/noise_pushes_episodes.parquet $(FIGURES)/faithful/noise-levels.png $(FIGURES)/faithful/noise-levels.pdf
 
-$(FAITHFUL_NOISE_OUTPUTS) &: $(FAITHFUL_NOISE_RECEIPTS) $(FA)/eval_episodes.parquet $(FA)/pushes_episodes.parquet $(ANALYSIS_CODE) | $(NEED_PY)
+# A page target never trains: the control's runs come from `make faithful-noise-jobs` (or `make import PROFILE=faithful`);
+# without them the page says which are missing and writes nothing. The arm's snapshots it reads are committed files,
+# not prerequisites (their rules would queue the arm's jobs).
+$(FAITHFUL_NOISE_OUTPUTS) &: $(ANALYSIS_CODE) | $(NEED_PY)
 	@mkdir -p $(FA)/logs
 	@echo "analysis faithful-noise: log in $(FA)/logs/analysis-noise.log"
 	@$(PY) -m analysis faithful-noise --results-dir $(RESULTS) --figures-dir $(FIGURES) --size $(EXPERIMENT_SIZE) \

@@ -162,7 +162,8 @@ def load(results_dir: Path, size: str = "full", available_only: bool = False, pa
     if not done or (len(done) < len(jobs) and not available_only):
         target = f"{plan.FAITHFUL}-jobs" if part == "arm" else f"{plan.FAITHFUL}-{part}-jobs"
         raise MissingRunsError(f"{len(done)} of the {len(jobs)} evaluations of part {part!r} of experiment "
-                               f"{plan.FAITHFUL!r} are done; run `make {target}` first (or look at those with --available)")
+                               f"{plan.FAITHFUL!r} are done; `make import PROFILE={plan.FAITHFUL}` loads the committed ones (minutes), `make "
+                               f"{target}` trains the rest (hours), or look at those done with --available")
 
     def columns(job, receipt: dict, environment: str) -> dict:
         return dict(kind=job.kind, seed=job.seed, environment=environment, snapshot=receipt.get("snapshot", "final"))
